@@ -1,0 +1,243 @@
+"""The coupled feedback-Nash backward pass of an LQ game, with max-ent policy covariances.
+
+Player i minimizes, over t = 0..T-1 plus a terminal cost at T,
+
+    c_i,t = 1/2 x^T Q_i,t x + l_i,t^T x + sum_j (1/2 u_j^T R_ij,t u_j + r_ij,t^T u_j)
+
+subject to x_{t+1} = A_t x_t + sum_j B_j,t u_j,t. The feedback-Nash equilibrium (Basar & Olsder, Cor. 6.1;
+with the linear terms as in DESIGN.md section 2) has u_i,t = -P_i,t x_t - alpha_i,t. The maximum-entropy
+equilibrium (Mehr et al., T-RO 2023) has the same means and adds the Gaussian covariance
+Sigma_i,t = lambda inv(S_ii,t) with S_ii,t = R_ii,t + B_i,t^T Z_i,t+1 B_i,t.
+
+Shapes: T steps, N players, n joint state dimension, d control dimension per player.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+from scipy.linalg.lapack import dgesv as _gesv
+
+
+class Repair(StrEnum):
+    """How to repair a block S_ii that is not positive definite (the tractability-rationality trick)."""
+
+    EIG_CLIP = "eig_clip"
+    """Clip the eigenvalues of S_ii from below at a floor (the smallest eigenvalue of R_ii)."""
+    DIAG_SHIFT = "diag_shift"
+    """S_ii + (|lambda_min| + shift * mean|diag S_ii|) I, as in the paper's code but scaled by the diagonal."""
+    NONE = "none"
+    """No repair: a non-positive-definite S_ii is an error."""
+
+
+@dataclass(frozen=True, eq=False)
+class LQGameSolution:
+    """Solution of the LQ game. Policy: u_i,t = -P[t, i] x_t - alpha[t, i] + w, w ~ N(0, Sigma[t, i]).
+
+    P: (T, N, d, n) feedback gains.
+    alpha: (T, N, d) feedforward terms.
+    Sigma: (T, N, d, d) max-ent policy covariances (symmetric positive definite).
+    Z: (N, T+1, n, n) value Hessians, V_i,t(x) = 1/2 x^T Z[i, t] x + zeta[i, t]^T x + const.
+    zeta: (N, T+1, n) value gradients.
+    repaired: (T, N) bool, True where S_ii was not positive definite and was repaired.
+    entropy_change: (T, N) [nats] 0.5 log det(Sigma~) - 0.5 log det(lambda |S_ii|^-1) of each repaired block
+        (|S_ii| has the absolute eigenvalues of S_ii, since the unrepaired "covariance" is not one); 0 elsewhere.
+    """
+
+    P: np.ndarray
+    alpha: np.ndarray
+    Sigma: np.ndarray
+    Z: np.ndarray
+    zeta: np.ndarray
+    repaired: np.ndarray
+    entropy_change: np.ndarray
+
+    @property
+    def num_repaired(self) -> int:
+        """Number of repaired (t, i) blocks."""
+        return int(np.count_nonzero(self.repaired))
+
+
+def _check(name: str, arr, shape: tuple[int, ...]) -> np.ndarray:
+    arr = np.asarray(arr, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"solve_lq_game: {name} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ValueError(f"solve_lq_game: {name} contains NaN or inf (first at index {tuple(int(k) for k in bad)})")
+    return arr
+
+
+def _not_positive_definite(blocks: np.ndarray) -> np.ndarray:
+    """(N, d, d) -> (N,) True where the symmetric part is not positive definite (Cholesky would fail)."""
+    if blocks.shape[-1] == 2:
+        a, b, c = blocks[:, 0, 0], 0.5 * (blocks[:, 0, 1] + blocks[:, 1, 0]), blocks[:, 1, 1]
+        return ~((a > 0) & (a * c - b * b > 0))
+    sym = 0.5 * (blocks + np.swapaxes(blocks, -1, -2))
+    return np.linalg.eigvalsh(sym)[:, 0] <= 0
+
+
+def _inv_spd(blocks: np.ndarray) -> np.ndarray:
+    """Symmetric inverse of (N, d, d) positive definite blocks (closed form for d = 2)."""
+    if blocks.shape[-1] == 2:
+        a, b, c = blocks[:, 0, 0], 0.5 * (blocks[:, 0, 1] + blocks[:, 1, 0]), blocks[:, 1, 1]
+        det = a * c - b * b
+        out = np.empty_like(blocks)
+        out[:, 0, 0] = c / det
+        out[:, 1, 1] = a / det
+        out[:, 0, 1] = out[:, 1, 0] = -b / det
+        return out
+    inv = np.linalg.inv(0.5 * (blocks + np.swapaxes(blocks, -1, -2)))
+    return 0.5 * (inv + np.swapaxes(inv, -1, -2))
+
+
+def _repair_blocks(
+    s_diag: np.ndarray, bad: np.ndarray, r_diag: np.ndarray, repair: Repair, shift: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Repair the blocks marked ``bad``. s_diag, r_diag (N, d, d) -> (S~ (N, d, d), entropy change (N,) [nats]).
+
+    The repaired block is symmetric positive definite; blocks not marked bad are returned unchanged.
+    """
+    sym = 0.5 * (s_diag + np.swapaxes(s_diag, -1, -2))
+    eig, vec = np.linalg.eigh(sym)  # (N, d), (N, d, d)
+    if repair is Repair.EIG_CLIP:
+        r_sym = 0.5 * (r_diag + np.swapaxes(r_diag, -1, -2))
+        floor = np.maximum(np.linalg.eigvalsh(r_sym)[:, :1], 1e-9)
+        new_eig = np.maximum(eig, floor)
+    else:  # DIAG_SHIFT
+        scale = np.maximum(np.mean(np.abs(np.diagonal(sym, axis1=-2, axis2=-1)), axis=-1, keepdims=True), 1e-9)
+        new_eig = eig + (np.abs(eig[:, :1]) + shift * scale)
+    rebuilt = np.einsum("nij,nj,nkj->nik", vec, new_eig, vec)
+    fixed = np.where(bad[:, None, None], rebuilt, s_diag)
+    # Entropy of N(0, lam M^-1) is 0.5 log det(2 pi e lam M^-1): the change is 0.5 sum log(|eig| / eig~).
+    abs_eig = np.maximum(np.abs(eig), 1e-300)
+    dh = 0.5 * np.sum(np.log(abs_eig) - np.log(new_eig), axis=-1)
+    return fixed, np.where(bad, dh, 0.0)
+
+
+def solve_lq_game(
+    A,
+    B,
+    Q,
+    l,
+    R,
+    r,
+    temperature: float = 1.0,
+    repair: Repair | str = Repair.NONE,
+    repair_shift: float = 1e-3,
+) -> LQGameSolution:
+    """Coupled feedback-Nash backward pass with max-ent covariances (DESIGN.md section 2).
+
+    Args:
+        A: (T, n, n) state transition.
+        B: (T, N, n, d) control matrices, B[t, j] multiplies u_j,t.
+        Q: (N, T+1, n, n) state cost Hessians of each player (Q[:, T] is the terminal cost).
+        l: (N, T+1, n) state cost gradients.
+        R: (N, T, N, d, d) R[i, t, j] is player i's Hessian with respect to u_j at t.
+        r: (N, T, N, d) r[i, t, j] is player i's gradient with respect to u_j at t.
+        temperature: lambda > 0 [cost units]; Sigma_i = lambda inv(S_ii).
+        repair: what to do where S_ii is not positive definite (see :class:`Repair`); applied only there, to
+            both the gain solve and the covariance.
+        repair_shift: relative extra shift of :attr:`Repair.DIAG_SHIFT`.
+
+    Raises:
+        ValueError naming the argument, expected and actual shape for bad shapes or NaN/inf; naming t for a
+        singular S, or (t, i) for a non-positive-definite S_ii with ``repair="none"``.
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    if not (np.isfinite(temperature) and temperature > 0):
+        raise ValueError(f"solve_lq_game: temperature must be positive and finite, got {temperature!r}")
+    if A.ndim != 3 or A.shape[1] != A.shape[2]:
+        raise ValueError(f"solve_lq_game: A must have shape (T, n, n), got {A.shape}")
+    T, n, _ = A.shape
+    if B.ndim != 4:
+        raise ValueError(f"solve_lq_game: B must have shape (T, N, n, d) = ({T}, N, {n}, d), got {B.shape}")
+    N, d = B.shape[1], B.shape[3]
+    A = _check("A", A, (T, n, n))
+    B = _check("B", B, (T, N, n, d))
+    Q = _check("Q", Q, (N, T + 1, n, n))
+    l = _check("l", l, (N, T + 1, n))
+    R = _check("R", R, (N, T, N, d, d))
+    r = _check("r", r, (N, T, N, d))
+    return _backward_pass(A, B, Q, l, R, r, float(temperature), Repair(repair), float(repair_shift))
+
+
+def _backward_pass(A, B, Q, l, R, r, temperature: float, repair: Repair, repair_shift: float) -> LQGameSolution:
+    """The backward pass of :func:`solve_lq_game` on validated float arrays."""
+    T, N, n, d = B.shape
+    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))  # symmetric Hessians keep every Z symmetric without re-symmetrizing
+    R = 0.5 * (R + np.swapaxes(R, -1, -2))
+
+    nd = N * d
+    P = np.empty((T, N, d, n))
+    alpha = np.empty((T, N, d))
+    Z = np.empty((N, T + 1, n, n))
+    zeta = np.empty((N, T + 1, n))
+    repaired = np.zeros((T, N), dtype=bool)
+    dh = np.zeros((T, N))
+    Sdiag = np.empty((T, N, d, d))  # the (repaired) blocks S_ii
+    Z[:, T] = Q[:, T]
+    zeta[:, T] = l[:, T]
+    idx = np.arange(N)
+
+    # Precomputed for all t: B_i^T, [B_1 .. B_N], R as block-diagonal (N d, N d) matrices.
+    BT = np.swapaxes(B, -1, -2)  # (T, N, d, n)
+    Bcat = B.transpose(0, 2, 1, 3).reshape(T, n, nd)  # (T, n, N d)
+    Rbd = np.zeros((N, T, N, d, N, d))  # Rbd[i, t] = blockdiag_j R[i, t, j]
+    Rbd[:, :, idx, :, idx, :] = np.moveaxis(R, 2, 0)
+    Rbd = Rbd.reshape(N, T, nd, nd)
+    Rii = R[idx, :, idx]  # (N, T, d, d): R[i, t, i]
+    Sbd = np.zeros((T, N, d, N, d))  # blockdiag_i R[i, t, i]
+    Sbd[:, idx, :, idx, :] = Rii
+    Sbd = Sbd.reshape(T, nd, nd)
+    rii = r[idx, :, idx]  # (N, T, d)
+    rcat = r.reshape(N, T, nd)
+
+    for t in range(T - 1, -1, -1):
+        Zt, zt = Z[:, t + 1], zeta[:, t + 1]  # (N, n, n), (N, n)
+        BtZ = BT[t] @ Zt  # (N, d, n): B_i^T Z_i
+        # S[i, j] = delta_ij R_ii + B_i^T Z_i B_j as one (N d, N d) matrix.
+        S = (BtZ @ Bcat[t]).reshape(nd, nd) + Sbd[t]
+        S4 = S.reshape(N, d, N, d)
+        if d == 2:  # cheap positive-definiteness test of the 2x2 blocks S_ii on diagonal views
+            diag, upper = S.diagonal(), S.diagonal(1)
+            a, b, c = diag[0::2], upper[0::2], diag[1::2]
+            bad = ~((a > 0) & (a * c - b * b > 0))
+        else:
+            bad = _not_positive_definite(S4[idx, :, idx, :])
+        if bad.any():
+            if repair is Repair.NONE:
+                i_bad = int(np.flatnonzero(bad)[0])
+                raise ValueError(
+                    f"solve_lq_game: S_ii is not positive definite at t={t}, i={i_bad}; "
+                    "use repair='eig_clip' or 'diag_shift'"
+                )
+            fixed, dh[t] = _repair_blocks(S4[idx, :, idx, :], bad, Rii[:, t], repair, repair_shift)
+            S4[idx, :, idx, :] = fixed
+            repaired[t] = bad
+        Sdiag[t] = S4[idx, :, idx, :]
+        rhs = np.empty((N, d, n + 1))
+        np.matmul(BtZ, A[t], out=rhs[:, :, :n])  # Y_P[i] = B_i^T Z_i A
+        rhs[:, :, n] = (BT[t] @ zt[:, :, None])[:, :, 0] + rii[:, t]  # Y_a[i] = B_i^T zeta_i + r_ii
+        _, _, sol, info = _gesv(S, rhs.reshape(nd, n + 1))
+        if info != 0:
+            raise ValueError(f"solve_lq_game: S is singular at t={t}")
+        Pcat = sol[:, :n]  # (N d, n)
+        acat = sol[:, n]  # (N d,)
+        P[t] = Pcat.reshape(N, d, n)
+        alpha[t] = acat.reshape(N, d)
+
+        F = A[t] - Bcat[t] @ Pcat  # (n, n)
+        beta = -Bcat[t] @ acat  # (n,)
+        RbP = Rbd[:, t] @ Pcat  # (N, N d, n)
+        Z[:, t] = F.T @ (Zt @ F) + Q[:, t] + Pcat.T @ RbP  # + sum_j P_j^T R_ij P_j (symmetric: Q, R are)
+        PRa = (Rbd[:, t] @ acat - rcat[:, t]) @ Pcat  # (N, n): sum_j P_j^T (R_ij alpha_j - r_ij)
+        zeta[:, t] = (zt + (Zt @ beta)) @ F + l[:, t] + PRa
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(alpha))):
+        raise ValueError("solve_lq_game: S is numerically singular (non-finite gains)")
+    Sigma = temperature * _inv_spd(Sdiag.reshape(T * N, d, d)).reshape(T, N, d, d)
+    return LQGameSolution(P=P, alpha=alpha, Sigma=Sigma, Z=Z, zeta=zeta, repaired=repaired, entropy_change=dh)
+
