@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
+import shlex
 import sys
+from pathlib import Path
 
 from mairl import __version__
 
@@ -17,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     _add_solve(sub)
+    _add_evaluate(sub)
     return parser
 
 
@@ -36,6 +40,133 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     sol = solve_game(game, x0, theta)
     print(sol.summary())
     return 0 if sol.converged else 1
+
+
+def _predictor_list(text: str) -> list[str]:
+    """argparse type for ``--predictors cv,maxent``: registered names only (the error lists them)."""
+    from mairl.forecast import predictor_names
+
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    known = predictor_names()
+    unknown = [n for n in names if n not in known]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown predictor(s) {', '.join(unknown) or repr(text)}; registered predictors: {', '.join(known)}"
+        )
+    return list(dict.fromkeys(names))
+
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="benchmark predictors on real pedestrian data (ADE/FDE, minADE/FDE@K, NLL, coverage)",
+        description=(
+            "Fit each predictor on the training split of each scene and score it on the test split "
+            "(observe 8 steps, predict 12). Writes OUT/metrics.json, OUT/table.md and figures."
+        ),
+    )
+    p.add_argument("--dataset", choices=["ethucy", "speedway", "sgan"], required=True,
+                   help="ethucy: leave-one-out scenes; speedway: the two BlueCity recordings; "
+                        "sgan: any standard-format files given by --train/--test")
+    p.add_argument("--data-dir", type=Path, default=None,
+                   help="ethucy: the ethucy folder (or the data root holding it); speedway: the speedway folder. "
+                        "Default: $SOCNAV_DATA/<dataset>")
+    p.add_argument("--train", type=Path, nargs="+", default=None, metavar="PATH",
+                   help="sgan: training files or directories (standard format)")
+    p.add_argument("--test", type=Path, nargs="+", default=None, metavar="PATH",
+                   help="sgan: test files or directories (standard format)")
+    p.add_argument("--name", default=None, help="sgan: scene name (default: from the first --test path)")
+    p.add_argument("--frame-step", type=int, default=10, help="sgan: frame ids per step (default 10)")
+    p.add_argument("--dt", type=float, default=0.4, help="sgan: seconds per step (default 0.4)")
+    p.add_argument("--scenes", default=None, help="ethucy: comma-separated subset of eth,hotel,univ,zara1,zara2")
+    p.add_argument("--predictors", type=_predictor_list, default=["cv"],
+                   help="comma-separated registered predictor names (default: cv)")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
+    p.add_argument("--k", type=int, default=20, help="samples per forecast for minADE/minFDE (default 20)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_evaluate, _parser=p)
+
+
+def _evaluate_command(args: argparse.Namespace) -> str:
+    """The canonical command line that reproduces this run (written into the reports)."""
+    parts = ["mairl", "evaluate", "--dataset", args.dataset]
+    if args.dataset == "sgan":
+        parts += ["--train", *map(str, args.train), "--test", *map(str, args.test)]
+        if args.name:
+            parts += ["--name", args.name]
+        if args.frame_step != 10 or args.dt != 0.4:
+            parts += ["--frame-step", str(args.frame_step), "--dt", str(args.dt)]
+    else:
+        parts += ["--data-dir", str(args.data_dir)]
+    if args.scenes:
+        parts += ["--scenes", args.scenes]
+    parts += ["--predictors", ",".join(args.predictors), "--out", str(args.out)]
+    if args.seed != 0:
+        parts += ["--seed", str(args.seed)]
+    if args.k != 20:
+        parts += ["--k", str(args.k)]
+    return shlex.join(parts)
+
+
+def _sgan_scene_name(path: Path) -> str:
+    path = Path(path)
+    name = path.stem if path.is_file() else path.name
+    if name in ("test", "val", "train") and path.parent.name:
+        name = path.parent.name
+    return name or "custom"
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from mairl.data import DataFormatError, ethucy_splits, speedway_splits, standard_split
+    from mairl.evaluate_report import evaluate_with_progress, write_report
+
+    parser: argparse.ArgumentParser = args._parser
+    if args.k < 1:
+        parser.error("--k must be >= 1")
+    if args.dataset == "sgan":
+        if not args.train or not args.test:
+            parser.error("--dataset sgan needs --train PATH... and --test PATH...")
+    else:
+        if args.train or args.test:
+            parser.error(f"--train/--test are for --dataset sgan; --dataset {args.dataset} uses --data-dir")
+        if args.data_dir is None:
+            root = os.environ.get("SOCNAV_DATA")
+            if not root:
+                parser.error(f"--dataset {args.dataset} needs --data-dir (or $SOCNAV_DATA)")
+            args.data_dir = Path(root) / args.dataset
+    if args.scenes and args.dataset != "ethucy":
+        parser.error("--scenes is for --dataset ethucy")
+    try:
+        if args.dataset == "ethucy":
+            from mairl.data import ETHUCY_SCENES
+
+            scenes = tuple(s.strip() for s in args.scenes.split(",")) if args.scenes else ETHUCY_SCENES
+            bad = [s for s in scenes if s not in ETHUCY_SCENES]
+            if bad:
+                parser.error(f"unknown scene(s) {', '.join(bad)}; choose from {', '.join(ETHUCY_SCENES)}")
+            splits = ethucy_splits(args.data_dir, scenes)
+        elif args.dataset == "speedway":
+            splits = speedway_splits(args.data_dir)
+        else:
+            name = args.name or _sgan_scene_name(args.test[0])
+            splits = (standard_split(name, args.train, args.test, frame_step=args.frame_step, dt=args.dt),)
+    except (DataFormatError, FileNotFoundError) as exc:
+        print(f"mairl evaluate: error: {exc}", file=sys.stderr)
+        return 1
+    evaluation = evaluate_with_progress(
+        args.predictors, splits, seed=args.seed, k=args.k, show=not args.no_progress
+    )
+    command = _evaluate_command(args)
+    paths = write_report(evaluation, args.out, dataset=args.dataset, command=command, figures=not args.no_figures)
+    results = evaluation.results()
+    for pred in evaluation.predictors:
+        for scene, row in results[pred].items():
+            print(f"{pred:>8s} {scene:>8s}  ADE {row['ade']:.3f}  FDE {row['fde']:.3f}  "
+                  f"windows {row['n_windows']}  agent-windows {row['n_agent_windows']}")
+    print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,238 @@
+"""Observation/prediction windows for the standard protocol.
+
+A window is T = n_obs + n_pred consecutive sample steps of one recording (20 = 8 + 12 by default, 8 s at
+2.5 Hz). An agent belongs to the window if it is present at all T steps; a window is kept if it has at least
+``min_agents`` such agents (2). Windows start at every step (stride 1), as in Social-GAN's loader, which is what
+the reference numbers use. A predictor sees only :attr:`Window.observation` — the first n_obs steps — and
+velocities are backward differences of those steps (see :class:`mairl.forecast.Observation`).
+
+Everything left out is counted in a :class:`WindowSummary`: start steps with too few complete agents, and
+agent-windows of agents present for only part of a window.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from mairl.data.readers import Recording
+from mairl.forecast import Observation
+
+__all__ = ["Window", "WindowSet", "WindowSummary", "make_windows", "resample"]
+
+
+@dataclass(frozen=True, eq=False)
+class Window:
+    """One window: N agents present at all T = n_obs + n_pred consecutive steps of one recording.
+
+    Fields:
+        xy: (N, T, 2) positions [m]; steps ``[:n_obs]`` are observed, ``[n_obs:]`` are the future to predict.
+        agent: (N,) agent ids, ascending.
+        frame: (T,) frame ids of the steps.
+        dt: duration of one step [s].
+        n_obs: number of observed steps.
+        source: the recording the window was cut from.
+    """
+
+    xy: np.ndarray
+    agent: np.ndarray
+    frame: np.ndarray
+    dt: float
+    n_obs: int
+    source: str
+
+    def __post_init__(self) -> None:
+        n, t = self.agent.shape[0], self.frame.shape[0]
+        if self.xy.shape != (n, t, 2):
+            raise ValueError(f"Window.xy must have shape ({n}, {t}, 2), got {self.xy.shape}")
+        if not 2 <= self.n_obs < t:
+            raise ValueError(f"Window.n_obs must be in [2, {t}), got {self.n_obs}")
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.agent.shape[0])
+
+    @property
+    def n_pred(self) -> int:
+        return int(self.frame.shape[0]) - self.n_obs
+
+    @property
+    def observation(self) -> Observation:
+        """What a predictor may see: the first n_obs steps."""
+        return Observation(xy=self.xy[:, : self.n_obs], dt=self.dt, agent=self.agent)
+
+    @property
+    def future(self) -> np.ndarray:
+        """(N, n_pred, 2) ground-truth future positions [m]."""
+        return self.xy[:, self.n_obs :]
+
+
+@dataclass(frozen=True, eq=False)
+class WindowSummary:
+    """What windowing one recording kept and left out (counts).
+
+    Fields:
+        source: the recording.
+        n_starts: candidate start steps (windows that fit in the recording and the frame range).
+        n_windows: windows kept.
+        n_starts_few_agents: candidate starts dropped because fewer than ``min_agents`` agents were complete.
+        n_agent_windows: (agent, window) pairs kept.
+        n_agent_windows_partial: (agent, start) pairs of agents present for part of a candidate window only.
+    """
+
+    source: str
+    n_starts: int
+    n_windows: int
+    n_starts_few_agents: int
+    n_agent_windows: int
+    n_agent_windows_partial: int
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "source": self.source,
+            "n_starts": self.n_starts,
+            "n_windows": self.n_windows,
+            "n_starts_few_agents": self.n_starts_few_agents,
+            "n_agent_windows": self.n_agent_windows,
+            "n_agent_windows_partial": self.n_agent_windows_partial,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class WindowSet:
+    """Windows cut from one or more recordings, with one summary per recording.
+
+    Fields:
+        windows: the windows, in recording order then start order.
+        summaries: one :class:`WindowSummary` per recording.
+    """
+
+    windows: tuple[Window, ...]
+    summaries: tuple[WindowSummary, ...]
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def __iter__(self) -> Iterator[Window]:
+        return iter(self.windows)
+
+    def __getitem__(self, i: int) -> Window:
+        return self.windows[i]
+
+    @property
+    def n_agent_windows(self) -> int:
+        return sum(w.n_agents for w in self.windows)
+
+    @staticmethod
+    def concat(sets: Iterable[WindowSet]) -> WindowSet:
+        sets = list(sets)
+        return WindowSet(
+            windows=tuple(w for s in sets for w in s.windows),
+            summaries=tuple(m for s in sets for m in s.summaries),
+        )
+
+
+def resample(recording: Recording, every: int, *, origin: int | None = None) -> Recording:
+    """Keep every ``every``-th step of a recording (10 Hz -> 2.5 Hz: every=4).
+
+    Steps are counted from ``origin`` (a frame id; default the recording's first frame, which is what the
+    reference Speedway numbers use). The new step is ``every`` times longer (``frame_step`` and ``dt`` are
+    scaled); frame ids are unchanged.
+    """
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    if recording.n_rows == 0 or every == 1:
+        return replace(recording, frame_step=recording.frame_step * every, dt=recording.dt * every)
+    first = int(recording.frame.min()) if origin is None else int(origin)
+    keep = ((recording.frame - first) // recording.frame_step) % every == 0
+    return replace(
+        recording,
+        frame=recording.frame[keep],
+        agent=recording.agent[keep],
+        xy=recording.xy[keep],
+        speed=None if recording.speed is None else recording.speed[keep],
+        frame_step=recording.frame_step * every,
+        dt=recording.dt * every,
+    )
+
+
+def make_windows(
+    recording: Recording,
+    *,
+    n_obs: int = 8,
+    n_pred: int = 12,
+    min_agents: int = 2,
+    stride: int = 1,
+    first_frame: int | None = None,
+    last_frame: int | None = None,
+) -> WindowSet:
+    """Cut the standard-protocol windows out of one recording.
+
+    Args:
+        recording: tracks on a grid of ``recording.frame_step`` frame ids per step.
+        n_obs, n_pred: observed and predicted steps (T = n_obs + n_pred).
+        min_agents: a window needs at least this many agents present at all T steps.
+        stride: steps between consecutive start steps (1 = every step, the reference protocol).
+        first_frame, last_frame: if given, only windows wholly inside [first_frame, last_frame] (inclusive).
+
+    Returns:
+        A :class:`WindowSet` with one summary.
+    """
+    t_win = n_obs + n_pred
+    if n_obs < 2 or n_pred < 1 or min_agents < 1 or stride < 1:
+        raise ValueError(f"bad window parameters: n_obs={n_obs}, n_pred={n_pred}, min_agents={min_agents}, "
+                         f"stride={stride}")
+    empty = WindowSet((), (WindowSummary(recording.source, 0, 0, 0, 0, 0),))
+    if recording.n_rows == 0:
+        return empty
+    # Dense grid: agents x steps.
+    f0 = int(recording.frame.min())
+    step = (recording.frame - f0) // recording.frame_step  # (M,)
+    n_steps = int(step.max()) + 1
+    ids, a_idx = np.unique(recording.agent, return_inverse=True)
+    present = np.zeros((ids.size, n_steps), dtype=bool)  # (A, S)
+    present[a_idx, step] = True
+    pos = np.full((ids.size, n_steps, 2), np.nan)  # (A, S, 2)
+    pos[a_idx, step] = recording.xy
+    if n_steps < t_win:
+        return empty
+    # Agents present at every step of the window starting at s: sliding sums of the presence mask.
+    csum = np.concatenate([np.zeros((ids.size, 1), dtype=np.int64), np.cumsum(present, axis=1)], axis=1)
+    counts = csum[:, t_win:] - csum[:, : n_steps - t_win + 1]  # (A, S - T + 1)
+    complete = counts == t_win
+    partial = (counts > 0) & ~complete
+    starts = np.arange(0, n_steps - t_win + 1, stride)
+    start_frame = f0 + starts * recording.frame_step
+    end_frame = start_frame + (t_win - 1) * recording.frame_step
+    inside = np.ones(starts.shape, dtype=bool)
+    if first_frame is not None:
+        inside &= start_frame >= first_frame
+    if last_frame is not None:
+        inside &= end_frame <= last_frame
+    starts = starts[inside]
+    n_complete = complete[:, starts].sum(axis=0)  # (n_starts,)
+    kept = starts[n_complete >= min_agents]
+    windows = []
+    for s in kept:
+        members = np.flatnonzero(complete[:, s])
+        windows.append(
+            Window(
+                xy=pos[members, s : s + t_win].copy(),
+                agent=ids[members],
+                frame=f0 + (s + np.arange(t_win)) * recording.frame_step,
+                dt=recording.dt,
+                n_obs=n_obs,
+                source=recording.source,
+            )
+        )
+    summary = WindowSummary(
+        source=recording.source,
+        n_starts=int(starts.size),
+        n_windows=len(windows),
+        n_starts_few_agents=int((n_complete < min_agents).sum()),
+        n_agent_windows=int(sum(w.n_agents for w in windows)),
+        n_agent_windows_partial=int(partial[:, starts].sum()),
+    )
+    return WindowSet(tuple(windows), (summary,))

@@ -1,0 +1,342 @@
+"""Prediction metrics and the evaluation loop (pure: no files, no printing).
+
+Metrics, per scene, over all agent-windows of its test windows (an agent-window = one agent in one window;
+averages are over agent-windows, not per window first — that is how the reference numbers are computed):
+
+- ``ade`` [m]: mean over agent-windows and the H predicted steps of the L2 error of the forecast mean.
+- ``fde`` [m]: mean over agent-windows of the L2 error of the mean at the last step.
+- ``min_ade_20`` / ``min_fde_20`` [m]: K = 20 trajectory samples; per agent-window the smallest ADE (FDE) over
+  the samples (each minimum taken on its own), then averaged.
+- ``nll`` [nats]: Gaussian negative log-likelihood of the true position under the step's marginal
+  N(mean, cov), ``0.5 d^2 + 0.5 log det(cov) + log(2 pi)`` (d^2 the squared Mahalanobis distance), averaged over
+  agent-windows and steps. It is the NLL of a 2-D density in m^-2, so it depends on the unit (metres here);
+  lower is better, and it may be negative.
+- ``coverage_50/90/95``: fraction of (agent-window, step) pairs whose true position lies inside the forecast's
+  50/90/95% ellipse, ``d^2 <= chi2_2.ppf(p) = -2 log(1 - p)``; a calibrated forecast scores p.
+- ``n_windows``, ``n_agent_windows``: counts.
+
+The scene ``"mean"`` averages each metric over the scenes (unweighted); its counts are totals.
+"""
+
+from __future__ import annotations
+
+import time
+import zlib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mairl.data.protocols import SceneSplit
+from mairl.data.windows import Window
+from mairl.forecast import GaussianForecast, Predictor, get_predictor
+
+__all__ = [
+    "COVERAGE_LEVELS",
+    "Evaluation",
+    "ForecastScores",
+    "MEAN_SCENE",
+    "ade",
+    "coverage",
+    "displacement_error",
+    "evaluate",
+    "fde",
+    "gaussian_nll",
+    "mahalanobis2",
+    "metric_units",
+    "min_ade_fde",
+    "score_forecast",
+    "score_windows",
+    "summarize",
+]
+
+COVERAGE_LEVELS = (0.50, 0.90, 0.95)
+"""Nominal levels of the coverage metrics."""
+
+MEAN_SCENE = "mean"
+"""Name of the pseudo-scene that averages the scenes."""
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Metric kernels
+
+
+def displacement_error(mean: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(N, H) L2 distance [m] between predicted (N, H, 2) and true (N, H, 2) positions."""
+    return np.linalg.norm(mean - truth, axis=-1)
+
+
+def ade(error: np.ndarray) -> float:
+    """Average displacement error [m]: mean of an (A, H) error array over agents and steps."""
+    return float(np.mean(error))
+
+
+def fde(error: np.ndarray) -> float:
+    """Final displacement error [m]: mean of the last column of an (A, H) error array."""
+    return float(np.mean(error[:, -1]))
+
+
+def min_ade_fde(samples: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Best-of-K errors per agent: samples (K, N, H, 2), truth (N, H, 2) -> (min ADE (N,), min FDE (N,)) [m].
+
+    The two minima are taken independently (the sample with the best ADE need not have the best FDE).
+    """
+    err = np.linalg.norm(samples - truth[None], axis=-1)  # (K, N, H)
+    return err.mean(axis=2).min(axis=0), err[:, :, -1].min(axis=0)
+
+
+def mahalanobis2(forecast: GaussianForecast, truth: np.ndarray) -> np.ndarray:
+    """(N, H) squared Mahalanobis distance of truth (N, H, 2) [m] under each step's N(mean, cov)."""
+    d = truth - forecast.mean  # (N, H, 2)
+    c = forecast.cov
+    a, b, cc = c[..., 0, 0], 0.5 * (c[..., 0, 1] + c[..., 1, 0]), c[..., 1, 1]  # (N, H) each
+    det = a * cc - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (cc * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
+
+
+def gaussian_nll(forecast: GaussianForecast, truth: np.ndarray) -> np.ndarray:
+    """(N, H) negative log-density [nats] of truth (N, H, 2) [m] under each step's 2-D N(mean, cov).
+
+    ``0.5 d^2 + 0.5 log det(cov) + log(2 pi)``; singular covariances give inf.
+    """
+    c = forecast.cov
+    det = c[..., 0, 0] * c[..., 1, 1] - c[..., 0, 1] * c[..., 1, 0]  # (N, H)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return 0.5 * mahalanobis2(forecast, truth) + 0.5 * np.log(det) + LOG_2PI
+
+
+def coverage(m2: np.ndarray, level: float) -> float:
+    """Fraction of squared Mahalanobis distances (any shape) inside the ``level`` ellipse of a 2-D Gaussian."""
+    return float(np.mean(m2 <= -2.0 * np.log1p(-level)))
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Scores of many forecasts
+
+
+@dataclass(frozen=True, eq=False)
+class ForecastScores:
+    """Per agent-window scores of one predictor on a list of windows; A agent-windows, H steps.
+
+    Fields:
+        window: (A,) index of the window each row comes from.
+        error: (A, H) L2 error of the forecast mean [m].
+        min_ade: (A,) best-of-K ADE [m].
+        min_fde: (A,) best-of-K FDE [m].
+        mahalanobis2: (A, H) squared Mahalanobis distance of the truth.
+        nll: (A, H) Gaussian negative log-likelihood [nats].
+        k: number of samples behind min_ade / min_fde.
+        n_windows: number of windows scored.
+    """
+
+    window: np.ndarray
+    error: np.ndarray
+    min_ade: np.ndarray
+    min_fde: np.ndarray
+    mahalanobis2: np.ndarray
+    nll: np.ndarray
+    k: int
+    n_windows: int
+
+    @property
+    def n_agent_windows(self) -> int:
+        return int(self.window.shape[0])
+
+    @property
+    def rmse(self) -> np.ndarray:
+        """(A,) per-trajectory RMSE of the mean [m]: sqrt of the mean over steps of the squared error."""
+        return np.sqrt(np.mean(self.error**2, axis=1))
+
+    @staticmethod
+    def concat(parts: Sequence[ForecastScores], k: int, horizon: int) -> ForecastScores:
+        if not parts:
+            empty = np.zeros((0, horizon))
+            return ForecastScores(np.zeros(0, dtype=np.int64), empty, np.zeros(0), np.zeros(0), empty, empty, k, 0)
+        offsets = np.cumsum([0] + [p.n_windows for p in parts[:-1]])
+        return ForecastScores(
+            window=np.concatenate([p.window + o for p, o in zip(parts, offsets, strict=True)]),
+            error=np.concatenate([p.error for p in parts]),
+            min_ade=np.concatenate([p.min_ade for p in parts]),
+            min_fde=np.concatenate([p.min_fde for p in parts]),
+            mahalanobis2=np.concatenate([p.mahalanobis2 for p in parts]),
+            nll=np.concatenate([p.nll for p in parts]),
+            k=k,
+            n_windows=int(sum(p.n_windows for p in parts)),
+        )
+
+
+def score_forecast(
+    forecast: GaussianForecast, truth: np.ndarray, rng: np.random.Generator, k: int = 20
+) -> ForecastScores:
+    """Score one forecast against the truth (N, H, 2) [m]; ``k`` samples are drawn from ``rng``."""
+    if forecast.mean.shape != truth.shape:
+        raise ValueError(f"forecast mean {forecast.mean.shape} and truth {truth.shape} differ in shape")
+    min_a, min_f = min_ade_fde(forecast.sample(k, rng), truth)
+    return ForecastScores(
+        window=np.zeros(truth.shape[0], dtype=np.int64),
+        error=displacement_error(forecast.mean, truth),
+        min_ade=min_a,
+        min_fde=min_f,
+        mahalanobis2=mahalanobis2(forecast, truth),
+        nll=gaussian_nll(forecast, truth),
+        k=k,
+        n_windows=1,
+    )
+
+
+def score_windows(
+    predictor: Predictor,
+    windows: Sequence[Window],
+    rng: np.random.Generator,
+    *,
+    k: int = 20,
+    progress: Callable[[int], None] | None = None,
+) -> ForecastScores:
+    """Predict every window from its observation only and score it against its future.
+
+    ``progress`` (if given) is called with 1 after each window.
+    """
+    parts = []
+    for w in windows:
+        forecast = predictor.predict(w.observation, w.n_pred, rng)
+        parts.append(score_forecast(forecast, w.future, rng, k))
+        if progress is not None:
+            progress(1)
+    horizon = windows[0].n_pred if windows else 0
+    return ForecastScores.concat(parts, k, horizon)
+
+
+def metric_units(k: int = 20) -> dict[str, str]:
+    """Metric name -> unit, in report order."""
+    units = {"ade": "m", "fde": "m", f"min_ade_{k}": "m", f"min_fde_{k}": "m", "nll": "nats"}
+    units.update({f"coverage_{round(100 * p)}": "fraction" for p in COVERAGE_LEVELS})
+    units.update({"n_windows": "count", "n_agent_windows": "count"})
+    return units
+
+
+def summarize(scores: ForecastScores) -> dict[str, float]:
+    """The scene metrics (see the module docstring) from per agent-window scores."""
+    if scores.n_agent_windows == 0:
+        out = {name: float("nan") for name in metric_units(scores.k)}
+        out.update(n_windows=scores.n_windows, n_agent_windows=0)
+        return out
+    out: dict[str, float] = {
+        "ade": ade(scores.error),
+        "fde": fde(scores.error),
+        f"min_ade_{scores.k}": float(np.mean(scores.min_ade)),
+        f"min_fde_{scores.k}": float(np.mean(scores.min_fde)),
+        "nll": float(np.mean(scores.nll)),
+    }
+    for p in COVERAGE_LEVELS:
+        out[f"coverage_{round(100 * p)}"] = coverage(scores.mahalanobis2, p)
+    out["n_windows"] = scores.n_windows
+    out["n_agent_windows"] = scores.n_agent_windows
+    return out
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The evaluation loop
+
+
+def _scene_rng(seed: int, predictor: str, scene: str) -> np.random.Generator:
+    """A generator that depends only on (seed, predictor name, scene name), not on evaluation order."""
+    words = [seed, zlib.crc32(predictor.encode()), zlib.crc32(scene.encode())]
+    return np.random.default_rng(np.random.SeedSequence(words))
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """Scores of several predictors on several scenes.
+
+    Fields:
+        predictors: predictor names, in order.
+        scenes: the scene splits, in order.
+        scores: (predictor, scene) -> per agent-window scores on the scene's test windows.
+        fitted: (predictor, scene) -> the predictor fitted on that scene's training windows.
+        fit_seconds / predict_seconds: (predictor, scene) -> wall time of fitting / of predicting and scoring.
+        seed, k: the evaluation seed and the number of samples per forecast.
+    """
+
+    predictors: tuple[str, ...]
+    scenes: tuple[SceneSplit, ...]
+    scores: dict[tuple[str, str], ForecastScores]
+    fitted: dict[tuple[str, str], Predictor]
+    fit_seconds: dict[tuple[str, str], float] = field(default_factory=dict)
+    predict_seconds: dict[tuple[str, str], float] = field(default_factory=dict)
+    seed: int = 0
+    k: int = 20
+
+    @property
+    def scene_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.scenes)
+
+    def results(self) -> dict[str, dict[str, dict[str, float]]]:
+        """``results[predictor][scene][metric]``, plus the scene ``"mean"`` (metrics averaged, counts summed)."""
+        out: dict[str, dict[str, dict[str, float]]] = {}
+        for p in self.predictors:
+            per_scene = {s: summarize(self.scores[p, s]) for s in self.scene_names}
+            out[p] = dict(per_scene)
+            out[p][MEAN_SCENE] = mean_over_scenes(list(per_scene.values()))
+        return out
+
+
+def mean_over_scenes(rows: Sequence[Mapping[str, float]]) -> dict[str, float]:
+    """Average of per-scene metrics (unweighted); counts (``n_*``) are summed."""
+    if not rows:
+        return {}
+    out: dict[str, float] = {}
+    for key in rows[0]:
+        values = [float(r[key]) for r in rows]
+        out[key] = int(sum(values)) if key.startswith("n_") else float(np.mean(values))
+    return out
+
+
+def evaluate(
+    predictors: Sequence[str] | Mapping[str, Predictor],
+    scenes: Sequence[SceneSplit],
+    *,
+    seed: int = 0,
+    k: int = 20,
+    progress: Callable[[int], None] | None = None,
+) -> Evaluation:
+    """Fit each predictor on each scene's training windows, then score it on that scene's test windows.
+
+    Args:
+        predictors: registered names, or name -> unfitted predictor.
+        scenes: the scene splits.
+        seed: evaluation seed; each (predictor, scene) gets its own generator derived from it and the names.
+        k: samples per forecast for the best-of-K metrics.
+        progress: called with 1 after each scored test window.
+    """
+    if isinstance(predictors, Mapping):
+        unfitted = dict(predictors)
+    else:
+        unfitted = {name: get_predictor(name) for name in predictors}
+    scores: dict[tuple[str, str], ForecastScores] = {}
+    fitted: dict[tuple[str, str], Predictor] = {}
+    fit_s: dict[tuple[str, str], float] = {}
+    pred_s: dict[tuple[str, str], float] = {}
+    for scene in scenes:
+        for name, predictor in unfitted.items():
+            t0 = time.perf_counter()
+            model = predictor.fit(scene.train.windows)
+            t1 = time.perf_counter()
+            scores[name, scene.name] = score_windows(
+                model, scene.test.windows, _scene_rng(seed, name, scene.name), k=k, progress=progress
+            )
+            fit_s[name, scene.name] = t1 - t0
+            pred_s[name, scene.name] = time.perf_counter() - t1
+            fitted[name, scene.name] = model
+    return Evaluation(
+        predictors=tuple(unfitted),
+        scenes=tuple(scenes),
+        scores=scores,
+        fitted=fitted,
+        fit_seconds=fit_s,
+        predict_seconds=pred_s,
+        seed=seed,
+        k=k,
+    )

@@ -1,0 +1,207 @@
+"""The prediction interface: what a predictor sees, what it returns, and the registry of predictors.
+
+This is a low module (numpy only): the data windows, the predictors, the evaluation and socnav's planners all
+import it, and it imports none of them (the built-in predictors in :mod:`mairl.predict` are loaded lazily by
+the registry functions).
+
+- :class:`Observation`: observed histories of all N agents of a scene on a common clock (the input).
+- :class:`GaussianForecast`: per-agent, per-step Gaussian marginals over future positions (the output),
+  with trajectory samples on request.
+- :class:`Predictor`: the plug-in protocol, ``fit(train_windows)`` then ``predict(observation, horizon, rng)``.
+- ``register_predictor`` / ``get_predictor`` / ``predictor_names``: the registry, keyed by name
+  (``cv`` here; later ``maxent`` and ``mairl``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from mairl.data.windows import Window
+
+__all__ = [
+    "GaussianForecast",
+    "Observation",
+    "Predictor",
+    "UnknownPredictorError",
+    "get_predictor",
+    "predictor_names",
+    "register_predictor",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """Observed histories of all N agents of a scene, sampled every ``dt`` seconds.
+
+    Fields:
+        xy: (N, T_obs, 2) positions [m]; ``xy[:, -1]`` is the present.
+        dt: time step [s].
+        agent: (N,) integer agent ids (labels only; predictors must not depend on their values).
+
+    Everything a predictor may use is in here; the future is not. Velocities are derived from the positions
+    by backward differences (see :attr:`velocity`), so they cannot leak the future either.
+    """
+
+    xy: np.ndarray
+    dt: float
+    agent: np.ndarray
+
+    def __post_init__(self) -> None:
+        xy = np.asarray(self.xy, dtype=float)
+        if xy.ndim != 3 or xy.shape[2] != 2 or xy.shape[1] < 2:
+            raise ValueError(f"Observation.xy must have shape (N, T_obs >= 2, 2), got {xy.shape}")
+        agent = np.asarray(self.agent)
+        if agent.shape != (xy.shape[0],):
+            raise ValueError(f"Observation.agent must have shape ({xy.shape[0]},), got {agent.shape}")
+        if not self.dt > 0:
+            raise ValueError(f"Observation.dt must be positive, got {self.dt}")
+        object.__setattr__(self, "xy", xy)
+        object.__setattr__(self, "agent", agent)
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.xy.shape[0])
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.xy.shape[1])
+
+    @property
+    def position(self) -> np.ndarray:
+        """(N, 2) current (last observed) positions [m]."""
+        return self.xy[:, -1]
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """(N, T_obs, 2) velocities [m/s] by backward differences, v_t = (p_t - p_{t-1}) / dt.
+
+        The first step has no predecessor inside the window; it repeats v_1 (the first difference), so every
+        entry is finite and depends on observed positions only.
+        """
+        v = np.diff(self.xy, axis=1) / self.dt  # (N, T_obs - 1, 2)
+        return np.concatenate([v[:, :1], v], axis=1)
+
+    @property
+    def last_velocity(self) -> np.ndarray:
+        """(N, 2) backward-difference velocity at the last observed step [m/s]."""
+        return (self.xy[:, -1] - self.xy[:, -2]) / self.dt
+
+
+@dataclass(frozen=True, eq=False)
+class GaussianForecast:
+    """Gaussian marginals over the future positions of N agents for H steps.
+
+    Fields:
+        mean: (N, H, 2) predicted mean positions [m]; step h is ``(h + 1) * dt`` after the present.
+        cov: (N, H, 2, 2) covariance of each position [m^2], symmetric positive semi-definite.
+        dt: time step [s].
+
+    :meth:`sample` draws whole trajectories whose per-step marginals are exactly ``N(mean, cov)``.
+    """
+
+    mean: np.ndarray
+    cov: np.ndarray
+    dt: float
+
+    def __post_init__(self) -> None:
+        mean = np.asarray(self.mean, dtype=float)
+        cov = np.asarray(self.cov, dtype=float)
+        if mean.ndim != 3 or mean.shape[2] != 2:
+            raise ValueError(f"GaussianForecast.mean must have shape (N, H, 2), got {mean.shape}")
+        if cov.shape != (*mean.shape, 2):
+            raise ValueError(f"GaussianForecast.cov must have shape {(*mean.shape, 2)}, got {cov.shape}")
+        object.__setattr__(self, "mean", mean)
+        object.__setattr__(self, "cov", cov)
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.mean.shape[0])
+
+    @property
+    def horizon(self) -> int:
+        return int(self.mean.shape[1])
+
+    def cholesky(self) -> np.ndarray:
+        """(N, H, 2, 2) lower Cholesky factors of ``cov`` (a 1e-12 m^2 jitter keeps singular PSD blocks valid)."""
+        return np.linalg.cholesky(self.cov + 1e-12 * np.eye(2))
+
+    def sample(self, k: int, rng: np.random.Generator) -> np.ndarray:
+        """Draw ``k`` trajectory samples, shape (K, N, H, 2) [m].
+
+        One standard normal pair is drawn per (sample, agent) and shared by all steps, scaled by each step's
+        Cholesky factor: x_h = mean_h + L_h z. Every marginal is exactly ``N(mean_h, cov_h)``, and the errors are
+        fully correlated in time (as they are for an uncertain velocity), so samples are smooth trajectories
+        rather than independent per-step jitter.
+        """
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        z = rng.standard_normal((k, self.n_agents, 2))  # (K, N, 2), shared by all H steps
+        chol = self.cholesky()  # (N, H, 2, 2)
+        return self.mean[None] + np.einsum("nhij,knj->knhi", chol, z)  # (K, N, H, 2)
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    """A trajectory predictor: fitted on training windows, then queried one scene at a time.
+
+    ``fit`` returns a fitted predictor (a new object; the receiver is not changed) and may use only the
+    windows it is given: the evaluation passes the training split, never the test split. ``predict`` sees the
+    observed past of every agent in the scene and returns a forecast for ``horizon`` steps of ``observation.dt``;
+    ``rng`` is the only source of randomness (the same seed gives the same forecast).
+    """
+
+    name: str
+
+    def fit(self, train: Sequence[Window]) -> Predictor: ...
+
+    def predict(self, observation: Observation, horizon: int, rng: np.random.Generator) -> GaussianForecast: ...
+
+
+PredictorFactory = Callable[[], Predictor]
+
+_REGISTRY: dict[str, PredictorFactory] = {}
+
+
+class UnknownPredictorError(KeyError):
+    """Raised by :func:`get_predictor` for a name that is not registered; the message lists the known names."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0])
+
+
+def register_predictor(name: str, factory: PredictorFactory) -> None:
+    """Register ``factory`` (a zero-argument callable returning an unfitted predictor) under ``name``.
+
+    Duplicate names are rejected.
+    """
+    if not name or not name.isidentifier():
+        raise ValueError(f"predictor name must be a non-empty identifier, got {name!r}")
+    if name in _REGISTRY:
+        raise ValueError(f"predictor {name!r} is already registered")
+    _REGISTRY[name] = factory
+
+
+def _load_builtin_predictors() -> None:
+    import mairl.predict  # noqa: F401  (registers the built-in predictors on import)
+
+
+def predictor_names() -> tuple[str, ...]:
+    """Names of all registered predictors, in registration order."""
+    _load_builtin_predictors()
+    return tuple(_REGISTRY)
+
+
+def get_predictor(name: str) -> Predictor:
+    """A new, unfitted predictor registered under ``name``; unknown names raise :class:`UnknownPredictorError`."""
+    _load_builtin_predictors()
+    try:
+        factory = _REGISTRY[name]
+    except KeyError:
+        known = ", ".join(_REGISTRY) or "(none)"
+        raise UnknownPredictorError(f"unknown predictor {name!r}; registered predictors: {known}") from None
+    return factory()
