@@ -35,19 +35,25 @@ class FeatureParams:
     radii: (N,) disc radii r_i [m].
     pair_weights: (N, N) weight w_ij >= 0 that agent i puts on avoiding agent j (zero diagonal); this is how a
         pedestrian's visibility of the robot enters the game.
+    obstacles: optional (T+1, K, 2) positions [m] of K non-reactive movers over the horizon (e.g. the others'
+        constant-velocity futures in single-agent MaxEnt IRL). Every agent avoids them with the proximity kernel;
+        state features must then be evaluated on inputs whose time axis is the (T+1) axis, (..., T+1, N, 4).
+    obstacle_radii: (K,) their radii [m] (present when obstacles are).
     """
 
     goals: np.ndarray
     v_pref: np.ndarray
     radii: np.ndarray
     pair_weights: np.ndarray
+    obstacles: np.ndarray | None = None
+    obstacle_radii: np.ndarray | None = None
 
     @property
     def num_agents(self) -> int:
         return self.goals.shape[0]
 
     @staticmethod
-    def create(goals, v_pref, radii, pair_weights=None) -> FeatureParams:
+    def create(goals, v_pref, radii, pair_weights=None, obstacles=None, obstacle_radii=0.3) -> FeatureParams:
         """Build and validate parameters; ``pair_weights`` defaults to all-ones off the diagonal."""
         goals = np.asarray(goals, dtype=float)
         if goals.ndim != 2 or goals.shape[1] != 2:
@@ -68,7 +74,16 @@ class FeatureParams:
         if np.any(pair_weights < 0):
             raise ValueError("FeatureParams: pair_weights must be non-negative")
         pair_weights = pair_weights * (1.0 - np.eye(n))
-        return FeatureParams(goals=goals, v_pref=v_pref, radii=radii, pair_weights=pair_weights)
+        obs_r = None
+        if obstacles is not None:
+            obstacles = np.asarray(obstacles, dtype=float)
+            if obstacles.ndim != 3 or obstacles.shape[2] != 2:
+                raise ValueError(f"FeatureParams: obstacles must have shape (T+1, K, 2), got {obstacles.shape}")
+            obs_r = np.broadcast_to(np.asarray(obstacle_radii, dtype=float), (obstacles.shape[1],)).copy()
+            if not (np.all(np.isfinite(obstacles)) and np.all(np.isfinite(obs_r))):
+                raise ValueError("FeatureParams: obstacles contain NaN or inf")
+        return FeatureParams(goals=goals, v_pref=v_pref, radii=radii, pair_weights=pair_weights,
+                             obstacles=obstacles, obstacle_radii=obs_r)
 
 
 @dataclass(frozen=True, eq=False)
@@ -232,6 +247,12 @@ def proximity_feature(x, u, params: FeatureParams, exact_hessian: bool = False, 
     f, df, d2f = _proximity_kernel(gap)
     w = params.pair_weights  # (N, N), zero diagonal
     value = np.sum(w * f, axis=-1)
+    if params.obstacles is not None:
+        # Non-reactive obstacles: local terms sum_k f(d_ik) on p_i only.
+        dq = p[..., :, None, :] - params.obstacles[:, None, :, :]  # (..., T+1, N, K, 2)
+        qdist = np.sqrt(np.sum(dq**2, axis=-1) + DISTANCE_EPS**2)
+        qf, qdf, qd2f = _proximity_kernel(qdist - (params.radii[:, None] + params.obstacle_radii[None, :]))
+        value = value + np.sum(qf, axis=-1)
     if not derivatives:
         return FeatureTerms(value)
     wdf = w * df  # (..., N, N)
@@ -246,7 +267,17 @@ def proximity_feature(x, u, params: FeatureParams, exact_hessian: bool = False, 
     m = (w * d2f)[..., None, None] * eet
     if exact_hessian:
         m = m + (wdf / dist)[..., None, None] * (np.eye(2) - eet)
-    return FeatureTerms(value, grad_x, hess_pair=m)
+    if params.obstacles is None:
+        return FeatureTerms(value, grad_x, hess_pair=m)
+    qe = dq / qdist[..., None]
+    grad_x[..., idx, idx, :2] += np.sum(qdf[..., None] * qe, axis=-2)
+    qeet = qe[..., :, None] * qe[..., None, :]
+    qh = qd2f[..., None, None] * qeet
+    if exact_hessian:
+        qh = qh + (qdf / qdist)[..., None, None] * (np.eye(2) - qeet)
+    local = np.zeros(x.shape[:-1] + (4, 4))
+    local[..., :2, :2] = np.sum(qh, axis=-3)
+    return FeatureTerms(value, grad_x, hess_local=local, hess_pair=m)
 
 
 FEATURES: dict[str, Feature] = {}

@@ -123,3 +123,24 @@ def test_unknown_and_duplicate_features_are_errors():
         get_feature("comfort")
     with pytest.raises(ValueError, match="already registered"):
         register_feature(get_feature("goal"))
+
+
+def test_obstacles_enter_proximity_with_correct_derivatives():
+    rng = np.random.default_rng(11)
+    T1, n, k = 5, 2, 3
+    obstacles = rng.normal(size=(T1, k, 2)) * 2
+    params = FeatureParams.create(rng.normal(size=(n, 2)), 1.3, 0.3, obstacles=obstacles, obstacle_radii=0.25)
+    x = rng.normal(size=(T1, n, 4)) * 2
+    feat = get_feature("proximity")
+    terms = feat(x, None, params, exact_hessian=True)
+    num = _numeric_grad(lambda z: feat(z, None, params).value, x)
+    np.testing.assert_allclose(terms.grad_x, num, atol=1e-6)
+    numh = np.stack([_numeric_grad(lambda z, j=j, a=a: feat(z, None, params).grad_x[..., j, a], x)
+                     for j in range(n) for a in range(4)], axis=-3)
+    np.testing.assert_allclose(terms.hess_x.reshape(numh.shape), numh, atol=1e-5)
+    # The obstacle value is the kernel of the surface distance.
+    alone = FeatureParams.create(params.goals, 1.3, 0.3, pair_weights=np.zeros((n, n)), obstacles=obstacles[:, :1],
+                                 obstacle_radii=0.25)
+    d = np.linalg.norm(x[..., :2] - obstacles[:, None, 0], axis=-1) - 0.55
+    np.testing.assert_allclose(feat(x, None, alone).value, (0.2 * d + 1) ** -10, rtol=1e-9)
+    assert np.linalg.eigvalsh(feat(x, None, params).hess_x.reshape(T1, n, 4 * n, 4 * n)).min() >= -1e-10
