@@ -1,0 +1,125 @@
+"""Simulation speed: a 60 s intersection_dense episode at 10 Hz with the goal_seek robot, for 10/20/40/80
+pedestrians present at once, as the ratio of simulated to wall-clock time (median of repeats), on one core.
+
+The flow rates of intersection_dense are scaled so that the mean number of pedestrians present equals the target
+count (calibrated with a few social-force runs; the walkways are pre-filled at t = 0), and the
+robot's preferred speed is lowered so that it is still crossing at 60 s (the episode runs the full minute).
+
+    .venv/bin/python bench/bench_sim.py [--crowd social_force] [--counts 10,20,40,80] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # one core: no BLAS threads
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import importlib.metadata  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from socnav.crowd import crowd_names, make_crowd  # noqa: E402
+from socnav.planners import make_planner  # noqa: E402
+from socnav.rollout import run_episode  # noqa: E402
+from socnav.scenario import Scenario, expected_presence, load_scenario  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def scaled_scenario(base: Scenario, factor: float, duration: float) -> Scenario:
+    """intersection_dense with flow rates x factor and a robot still crossing at the end."""
+    flows = tuple(dataclasses.replace(f, rate=f.rate * factor) for f in base.flows)
+    robot = dataclasses.replace(base.robot, preferred_speed=0.35)  # 23 m at 0.35 m/s: > 60 s
+    return dataclasses.replace(base, flows=flows, robot=robot, duration=duration)
+
+
+def calibrated_scenario(base: Scenario, count: int, duration: float, seed: int) -> Scenario:
+    """Scale the rates so that the mean number present equals `count`: start from the free-flow estimate, then
+    correct twice by the measured mean under social force (crowding slows walkers, so more are present). The
+    same scenario is then used for every crowd model."""
+    factor = count / expected_presence(base)
+    for _ in range(2):
+        ep = run_episode(scaled_scenario(base, factor, duration), make_planner("goal_seek"),
+                         make_crowd("social_force"), seed)
+        factor *= count / ep.ped_active.sum(axis=1).mean()
+    return scaled_scenario(base, factor, duration)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--crowd", default="social_force", help=f"crowd model ({', '.join(crowd_names())})")
+    p.add_argument("--counts", default="10,20,40,80", help="pedestrians present at once, comma list")
+    p.add_argument("--repeats", type=int, default=3, help="repeats per count (median reported)")
+    p.add_argument("--duration", type=float, default=60.0, help="simulated time per episode [s]")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=str(REPO / "results" / "bench" / "sim.md"), help="markdown report")
+    args = p.parse_args(argv)
+    if args.crowd not in crowd_names():
+        p.error(f"argument --crowd: unknown crowd model '{args.crowd}' (registered: {', '.join(crowd_names())})")
+    counts = [int(c) for c in args.counts.split(",")]
+    base = load_scenario(REPO / "scenarios" / "intersection_dense.toml")
+
+    header = ("| target N | present mean / max | total N | sim / wall (median) | min-max | crowd ms/tick | "
+              "physics ms/tick | planner ms/tick | ped-ped contacts |")
+    lines = [header, "|---" * (header.count("|") - 1) + "|"]
+    print(header)
+    print(lines[1])
+    for count in counts:
+        s = calibrated_scenario(base, count, args.duration, args.seed)
+        ratios, eps = [], []
+        for _ in range(args.repeats):
+            crowd, planner = make_crowd(args.crowd), make_planner("goal_seek")
+            t0 = time.perf_counter()
+            ep = run_episode(s, planner, crowd, args.seed)
+            wall = time.perf_counter() - t0
+            ratios.append(ep.duration_s / wall)
+            eps.append(ep)
+        ep = eps[0]
+        present = ep.ped_active.sum(axis=1)
+        c = ep.contacts
+        line = (f"| {count} | {present.mean():.1f} / {present.max()} | {ep.num_pedestrians} | "
+                f"{statistics.median(ratios):.0f}x | {min(ratios):.0f}-{max(ratios):.0f}x | "
+                f"{1e3 * np.median([e.crowd_time_s.mean() for e in eps]):.2f} | "
+                f"{1e3 * np.median([e.physics_time_s.mean() for e in eps]):.2f} | "
+                f"{1e3 * np.median([e.plans.time_s.mean() for e in eps]):.3f} | "
+                f"{int(np.count_nonzero((c.a >= 0) & (c.b >= 0)))} |")
+        print(line, flush=True)
+        lines.append(line)
+
+    command = "OMP_NUM_THREADS=1 .venv/bin/python bench/bench_sim.py " + " ".join(
+        a for a in (sys.argv[1:] if argv is None else argv))
+    report = [
+        "# Simulation speed",
+        "",
+        f"`{command.strip()}`",
+        "",
+        f"A {args.duration:.0f} s `intersection_dense` episode at 10 Hz (dt = 0.1 s, 10 physics substeps), crowd",
+        f"`{args.crowd}`, robot `goal_seek` (preferred speed lowered to 0.35 m/s so it is still crossing at the end),",
+        "flow rates scaled so the mean number of pedestrians present equals the target (calibrated with social force;",
+        "walkways pre-filled at t = 0). Ratio = simulated time / wall-clock time of `run_episode`, median of",
+        f"{args.repeats} repeats, one process, BLAS threads 1. Total N = pedestrians of the episode (the fixed agent",
+        "count with the active mask). Times per tick are means over the episode.",
+        "",
+        *lines,
+        "",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+        f"numpy {np.__version__}, pymunk {importlib.metadata.version('pymunk')}.",
+        "",
+    ]
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(report))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

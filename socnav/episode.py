@@ -1,0 +1,329 @@
+"""The data every room shares: world state, observation, plan output, and the recorded Episode.
+
+All state is frozen dataclasses of numpy arrays; shapes and units are in the docstrings. N is the number of
+pedestrians of the episode (fixed; `active` masks say who is in the world), T the number of control ticks.
+Serialization (`save_episode` / `load_episode`: one .npz of arrays plus one .json of everything else) is derived
+from `dataclasses.fields` in one place (`_flatten` / `_unflatten`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import Enum, StrEnum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROBOT = -1
+"""Contact participant code of the robot (pedestrians are 0..N-1)."""
+WALL = -2
+"""Contact participant code of a wall (ContactLog.wall holds which one)."""
+
+FORMAT_VERSION = 1
+
+
+class Outcome(StrEnum):
+    """How an episode ended."""
+
+    SUCCESS = "success"
+    """The robot came within its goal tolerance."""
+    TIMEOUT = "timeout"
+    """The time limit was reached first."""
+
+
+@dataclass(frozen=True, eq=False)
+class WorldState:
+    """Pedestrians at one instant. All arrays are (N, ...); rows of inactive pedestrians hold their last (or
+    first) position and zero velocity.
+
+    time [s], tick (control tick index), position (N, 2) [m], velocity (N, 2) [m/s], active (N,) bool,
+    radius (N,) [m].
+    """
+
+    time: float
+    tick: int
+    position: np.ndarray
+    velocity: np.ndarray
+    active: np.ndarray
+    radius: np.ndarray
+
+    @property
+    def states(self) -> np.ndarray:
+        """(N, 4): px, py, vx, vy [m, m/s]."""
+        return np.concatenate([self.position, self.velocity], axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class RobotState:
+    """The robot at one instant: position (2,) [m], velocity (2,) [m/s], radius [m]."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    radius: float
+
+    @property
+    def state(self) -> np.ndarray:
+        """(4,): px, py, vx, vy."""
+        return np.concatenate([self.position, self.velocity])
+
+
+@dataclass(frozen=True, eq=False)
+class Forecast:
+    """Predicted Gaussian futures of the pedestrians: mean (N, H, 2) [m], cov (N, H, 2, 2) [m^2], step dt [s].
+    Step h is the prediction for time t + (h + 1) dt."""
+
+    mean: np.ndarray
+    cov: np.ndarray
+    dt: float
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """What a planner sees at a tick.
+
+    time [s], tick, dt (control period) [s]; robot: the robot's state; goal (2,) [m];
+    pedestrians: the world state of all N pedestrians (use pedestrians.active); walls (S, 2, 2) [m] wall edges;
+    forecast: the predictor's output for this tick, or None.
+    """
+
+    time: float
+    tick: int
+    dt: float
+    robot: RobotState
+    goal: np.ndarray
+    pedestrians: WorldState
+    walls: np.ndarray
+    forecast: Forecast | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class PlanOutput:
+    """A planner's answer for one tick.
+
+    velocity (2,) [m/s]: desired robot velocity (the harness clips it to the speed and acceleration limits);
+    path (H, 2) [m] or None: the planned positions, if the planner has them; status: free-form solver status
+    ("ok" when there is nothing to say); stats: named scalar diagnostics (slack, iterations, ...).
+    """
+
+    velocity: np.ndarray
+    path: np.ndarray | None = None
+    status: str = "ok"
+    stats: Mapping[str, float] = field(default_factory=lambda: types.MappingProxyType({}))
+
+
+@dataclass(frozen=True, eq=False)
+class ContactLog:
+    """Contacts, one record per touch (a pymunk `begin` event), in time order. All arrays are (C,).
+
+    tick: control tick; time [s]: end of the substep in which the touch began; a, b: participants
+    (pedestrian index >= 0, ROBOT or WALL), ordered pedestrians first (a < b between two), then the robot, then
+    the wall: (i, j), (i, ROBOT), (i, WALL), (ROBOT, WALL);
+    wall: index into Episode.wall_names when a participant is WALL, else -1;
+    impulse [N s]: magnitude of the contact impulse applied in the substep where the touch began.
+    """
+
+    tick: np.ndarray
+    time: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    wall: np.ndarray
+    impulse: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.tick.shape[0])
+
+    @staticmethod
+    def empty() -> ContactLog:
+        i, f = np.zeros(0, dtype=np.int64), np.zeros(0)
+        return ContactLog(tick=i, time=f, a=i, b=i, wall=i, impulse=f)
+
+
+@dataclass(frozen=True, eq=False)
+class PlanLog:
+    """The planner's outputs per tick. velocity (T, 2) [m/s] as returned (before clipping); status (T,) str;
+    path (T, H, 2) [m], NaN where a planner gave no (or a shorter) path, H = 0 when it never did;
+    time_s (T,) [s]: wall-clock time of each plan() call, measured by the harness;
+    stats: name -> (T,) array of the PlanOutput.stats values (NaN where absent)."""
+
+    velocity: np.ndarray
+    status: np.ndarray
+    path: np.ndarray
+    time_s: np.ndarray
+    stats: Mapping[str, np.ndarray] = field(default_factory=lambda: types.MappingProxyType({}))
+
+
+@dataclass(frozen=True, eq=False)
+class ForecastLog:
+    """The forecasts the planner saw: mean (T, N, H, 2) [m], cov (T, N, H, 2, 2) [m^2], step dt [s]."""
+
+    mean: np.ndarray
+    cov: np.ndarray
+    dt: float
+
+
+@dataclass(frozen=True, eq=False)
+class Episode:
+    """One recorded episode. T ticks, states at T + 1 instants, N pedestrians, S wall edges.
+
+    time (T+1,) [s]. Pedestrians: ped_states (T+1, N, 4) [m, m/s] (px, py, vx, vy), ped_active (T+1, N) bool,
+    ped_commands (T, N, 2) [m/s] desired velocities as applied (after clipping), ped_radius (N,) [m],
+    ped_goal (N, 2) [m], ped_spawn_time (N,) [s] scheduled, ped_spawn_tick (N,) actual (-1: never spawned).
+    Robot: robot_states (T+1, 4), robot_commands (T, 2) [m/s] as applied, robot_radius [m], robot_goal (2,) [m],
+    robot_goal_tolerance [m]. Walls: walls (S, 2, 2) [m], wall_owner (S,) index into wall_names.
+    crowd_time_s, physics_time_s (T,) [s]: wall-clock per tick. spawn_delayed: pedestrians whose spawn waited
+    for a free start. bounds: (xmin, xmax, ymin, ymax) [m] of the world.
+    """
+
+    scenario: str
+    seed: int
+    planner: str
+    crowd: str
+    dt: float
+    outcome: Outcome
+    time: np.ndarray
+    ped_states: np.ndarray
+    ped_active: np.ndarray
+    ped_commands: np.ndarray
+    ped_radius: np.ndarray
+    ped_goal: np.ndarray
+    ped_spawn_time: np.ndarray
+    ped_spawn_tick: np.ndarray
+    robot_states: np.ndarray
+    robot_commands: np.ndarray
+    robot_radius: float
+    robot_goal: np.ndarray
+    robot_goal_tolerance: float
+    walls: np.ndarray
+    wall_owner: np.ndarray
+    wall_names: tuple[str, ...]
+    bounds: tuple[float, float, float, float]
+    contacts: ContactLog
+    plans: PlanLog
+    crowd_time_s: np.ndarray
+    physics_time_s: np.ndarray
+    spawn_delayed: int = 0
+    forecasts: ForecastLog | None = None
+
+    @property
+    def num_ticks(self) -> int:
+        return int(self.robot_commands.shape[0])
+
+    @property
+    def num_pedestrians(self) -> int:
+        return int(self.ped_states.shape[1])
+
+    @property
+    def duration_s(self) -> float:
+        """Simulated time [s]."""
+        return float(self.time[-1] - self.time[0])
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Serialization, derived from dataclasses.fields in one place
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _field_kind(tp: Any) -> tuple[str, Any]:
+    """Classify a field type: ('array'|'dataclass'|'mapping'|'enum'|'tuple'|'scalar', inner type)."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        tp = next(a for a in args if a is not type(None))
+        origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if tp is np.ndarray:
+        return "array", tp
+    if dataclasses.is_dataclass(tp):
+        return "dataclass", tp
+    if origin in (Mapping, dict):
+        return "mapping", args[1]
+    if isinstance(tp, type) and issubclass(tp, Enum):
+        return "enum", tp
+    if origin is tuple:
+        return "tuple", tp
+    return "scalar", tp
+
+
+def _flatten(obj: Any, prefix: str, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+    hints = typing.get_type_hints(type(obj))
+    for f in dataclasses.fields(obj):
+        key, value = prefix + f.name, getattr(obj, f.name)
+        kind, _ = _field_kind(hints[f.name])
+        if value is None:
+            meta[key] = None
+        elif kind == "array":
+            arrays[key] = np.asarray(value)
+        elif kind == "dataclass":
+            meta[key] = {}
+            _flatten(value, key + ".", arrays, meta)
+        elif kind == "mapping":
+            meta[key] = sorted(value)
+            for k, v in value.items():
+                arrays[f"{key}.{k}"] = np.asarray(v)
+        elif kind == "enum":
+            meta[key] = value.value
+        elif kind == "tuple":
+            meta[key] = list(value)
+        else:
+            meta[key] = value
+
+
+def _unflatten(cls: type, prefix: str, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> Any:
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        key = prefix + f.name
+        kind, inner = _field_kind(hints[f.name])
+        if key in meta and meta[key] is None:
+            kwargs[f.name] = None
+        elif kind == "array":
+            kwargs[f.name] = arrays[key]
+        elif kind == "dataclass":
+            kwargs[f.name] = _unflatten(inner, key + ".", arrays, meta)
+        elif kind == "mapping":
+            kwargs[f.name] = types.MappingProxyType({k: arrays[f"{key}.{k}"] for k in meta[key]})
+        elif kind == "enum":
+            kwargs[f.name] = inner(meta[key])
+        elif kind == "tuple":
+            kwargs[f.name] = tuple(meta[key])
+        else:
+            kwargs[f.name] = meta[key]
+    return cls(**kwargs)
+
+
+def episode_paths(path: str | os.PathLike[str]) -> tuple[Path, Path]:
+    """The (.npz, .json) pair of an episode path given with or without a suffix."""
+    p = Path(path)
+    if p.suffix in (".npz", ".json"):
+        p = p.with_suffix("")
+    return p.with_name(p.name + ".npz"), p.with_name(p.name + ".json")
+
+
+def save_episode(episode: Episode, path: str | os.PathLike[str]) -> tuple[Path, Path]:
+    """Write `path`.npz (arrays, no pickles) and `path`.json (everything else); returns both paths."""
+    arrays: dict[str, np.ndarray] = {}
+    meta: dict[str, Any] = {}
+    _flatten(episode, "", arrays, meta)
+    npz, js = episode_paths(path)
+    npz.parent.mkdir(parents=True, exist_ok=True)
+    with npz.open("wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    js.write_text(json.dumps({"format_version": FORMAT_VERSION, "fields": meta}, indent=1) + "\n")
+    return npz, js
+
+
+def load_episode(path: str | os.PathLike[str]) -> Episode:
+    """Read an episode written by save_episode (`path` with or without .npz/.json)."""
+    npz, js = episode_paths(path)
+    doc = json.loads(js.read_text())
+    if doc.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{js}: format_version {doc.get('format_version')!r}, expected {FORMAT_VERSION}")
+    with np.load(npz, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    return _unflatten(Episode, "", arrays, doc["fields"])

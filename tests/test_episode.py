@@ -1,0 +1,89 @@
+"""Episodes survive save/load exactly: every field, including nested logs, plan stats and forecasts."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from socnav.crowd import make_crowd
+from socnav.episode import Episode, Forecast, Observation, PlanOutput, episode_paths, load_episode, save_episode
+from socnav.rollout import run_episode
+from socnav.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class PathPlanner:
+    """Goal seeking with a (variable-length) planned path and diagnostics, to exercise every PlanLog field."""
+
+    def reset(self, scenario, seed: int) -> None:
+        self.speed = scenario.robot.preferred_speed
+
+    def plan(self, observation: Observation) -> PlanOutput:
+        d = observation.goal - observation.robot.position
+        v = d / max(np.linalg.norm(d), 1e-9) * self.speed
+        h = 3 + observation.tick % 3
+        path = observation.robot.position + v * observation.dt * np.arange(1, h + 1)[:, None]
+        stats = {"slack": 0.1 * observation.tick} if observation.tick % 2 else {"iterations": 4.0}
+        return PlanOutput(velocity=v, path=path, status="optimal" if observation.tick % 5 else "fallback",
+                          stats=stats)
+
+
+class Forecasts:
+    def reset(self, scenario, seed: int) -> None:
+        pass
+
+    def forecast(self, observation: Observation) -> Forecast:
+        n = observation.pedestrians.position.shape[0]
+        mean = np.repeat(observation.pedestrians.position[:, None, :], 4, axis=1)
+        return Forecast(mean=mean, cov=np.tile(np.eye(2), (n, 4, 1, 1)) * 0.2, dt=0.4)
+
+
+def assert_same(a: object, b: object, where: str = "episode") -> None:
+    assert type(a) is type(b), where
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        key = f"{where}.{f.name}"
+        if dataclasses.is_dataclass(x):
+            assert_same(x, y, key)
+        elif isinstance(x, np.ndarray):
+            assert isinstance(y, np.ndarray) and x.dtype == y.dtype and x.shape == y.shape, key
+            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), key
+        elif hasattr(x, "keys"):
+            assert sorted(x) == sorted(y), key
+            for k in x:
+                assert np.array_equal(x[k], y[k], equal_nan=True), f"{key}[{k}]"
+        else:
+            assert x == y and type(x) is type(y), key
+
+
+def test_save_load_round_trip_keeps_every_field(tmp_path: Path) -> None:
+    s = dataclasses.replace(load_scenario(REPO / "scenarios" / "corridor.toml"), duration=15.0)
+    ep = run_episode(s, PathPlanner(), make_crowd("social_force"), seed=2, predictor=Forecasts(),
+                     planner_name="path", crowd_name="social_force")
+    assert ep.contacts.count > 0 and ep.forecasts is not None and set(ep.plans.stats) == {"slack", "iterations"}
+    npz, js = save_episode(ep, tmp_path / "ep")
+    assert (npz.name, js.name) == ("ep.npz", "ep.json")
+    back = load_episode(npz)
+    assert_same(ep, back)
+    assert isinstance(back, Episode) and back.outcome is ep.outcome
+    assert np.isnan(back.plans.path[0, 3:]).all() and not np.isnan(back.plans.path[2]).any()
+    # readable without pickles, and the json names its fields
+    with np.load(npz, allow_pickle=False) as data:
+        assert "ped_states" in data.files and "contacts.impulse" in data.files
+    assert json.loads(js.read_text())["fields"]["scenario"] == "corridor"
+
+
+def test_round_trip_without_forecasts_or_paths(tmp_path: Path) -> None:
+    s = dataclasses.replace(load_scenario(REPO / "scenarios" / "crossing_low.toml"), duration=2.0)
+    from socnav.planners import make_planner
+
+    ep = run_episode(s, make_planner("goal_seek"), make_crowd("cv"), seed=0)
+    save_episode(ep, tmp_path / "ep.json")  # any of the two suffixes names the pair
+    assert all(p.is_file() for p in episode_paths(tmp_path / "ep"))
+    back = load_episode(tmp_path / "ep")
+    assert back.forecasts is None and back.plans.path.shape == (ep.num_ticks, 0, 2)
+    assert_same(ep, back)

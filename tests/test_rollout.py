@@ -1,0 +1,158 @@
+"""The episode loop: bit-identical across processes for a scenario and seed; goal_seek arrives when kinematics
+say it should; episodes end on success or at the time limit; spawns wait for a free start and are counted."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from socnav.crowd import make_crowd
+from socnav.episode import Episode, Forecast, Observation, Outcome, PlanOutput, load_episode
+from socnav.planners import GoalSeek, Planner, make_planner, planner_names
+from socnav.rollout import Forecaster, run_episode
+from socnav.scenario import CrowdSpec, PedestrianSpec, RobotSpec, Scenario, Wall, WorldSpec, load_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+TIMINGS = {"plans.time_s", "crowd_time_s", "physics_time_s"}
+
+RUN_ONE = """
+import dataclasses, sys
+from socnav.crowd import make_crowd
+from socnav.episode import save_episode
+from socnav.planners import make_planner
+from socnav.rollout import run_episode
+from socnav.scenario import load_scenario
+s = load_scenario(sys.argv[1])
+s = dataclasses.replace(s, duration=12.0)
+ep = run_episode(s, make_planner("goal_seek"), make_crowd("social_force"), seed=5)
+save_episode(ep, sys.argv[2])
+"""
+
+
+def flat_arrays(ep: Episode) -> dict[str, np.ndarray]:
+    from socnav.episode import _flatten
+
+    arrays: dict[str, np.ndarray] = {}
+    meta: dict = {}
+    _flatten(ep, "", arrays, meta)
+    return arrays | {k: np.asarray(v) for k, v in meta.items() if v is not None and not isinstance(v, dict)}
+
+
+def test_same_scenario_and_seed_give_bit_identical_episodes_in_two_processes(tmp_path: Path) -> None:
+    paths = []
+    for run in ("a", "b"):
+        out = tmp_path / run
+        subprocess.run([sys.executable, "-c", RUN_ONE, str(REPO / "scenarios" / "intersection_wes.toml"), str(out)],
+                       check=True, cwd=REPO, timeout=120)
+        paths.append(out)
+    a, b = (flat_arrays(load_episode(p)) for p in paths)
+    assert a.keys() == b.keys()
+    assert load_episode(paths[0]).contacts.count >= 0 and a["ped_states"].shape[1] > 10
+    for key in sorted(a.keys() - TIMINGS):
+        assert np.array_equal(a[key], b[key]), key
+    # and a different seed gives a different crowd
+    s = dataclasses.replace(load_scenario(REPO / "scenarios" / "intersection_wes.toml"), duration=2.0)
+    other = run_episode(s, make_planner("goal_seek"), make_crowd("social_force"), seed=6)
+    assert other.ped_states.shape[1] != a["ped_states"].shape[1] or not np.array_equal(
+        other.ped_states, a["ped_states"][: other.ped_states.shape[0]])
+
+
+def empty_world(distance: float = 10.0, speed: float = 1.2, accel: float = 1.0, tol: float = 0.3,
+                walls: tuple[Wall, ...] = (), duration: float = 30.0) -> Scenario:
+    return Scenario(robot=RobotSpec(start=(0.0, 0.0), goal=(distance, 0.0), preferred_speed=speed, max_speed=1.5,
+                                    max_accel=accel, goal_tolerance=tol),
+                    world=WorldSpec(bounds=(-5.0, 20.0, -5.0, 5.0), walls=walls), duration=duration)
+
+
+@pytest.mark.parametrize(("distance", "speed", "accel"), [(10.0, 1.2, 1.0), (6.0, 1.0, 0.5), (15.0, 1.4, 2.0)])
+def test_goal_seek_reaches_its_goal_in_an_empty_world_in_the_kinematic_time(distance: float, speed: float,
+                                                                             accel: float) -> None:
+    s = empty_world(distance, speed, accel)
+    ep = run_episode(s, GoalSeek(), make_crowd("social_force"), seed=0)
+    assert ep.outcome is Outcome.SUCCESS
+    # ramp to v at a, then cruise: t = (d - tol) / v + v / (2 a), to within the tick discretization
+    expected = (distance - s.robot.goal_tolerance) / speed + speed / (2 * accel)
+    assert ep.duration_s == pytest.approx(expected, abs=2 * s.dt)
+    assert np.abs(ep.robot_states[:, 1]).max() == 0.0  # straight line
+    speeds = np.linalg.norm(ep.robot_commands, axis=1)
+    assert speeds.max() == pytest.approx(speed)
+    assert np.all(np.diff(speeds) <= accel * s.dt + 1e-12)  # acceleration limited
+
+
+def test_an_unreachable_goal_ends_at_the_time_limit() -> None:
+    fence = Wall(name="fence", points=((5.0, -4.0), (5.0, 4.0)), closed=False)
+    s = empty_world(walls=(fence,), duration=12.0)
+    ep = run_episode(s, GoalSeek(), make_crowd("social_force"), seed=0)
+    assert ep.outcome is Outcome.TIMEOUT
+    assert ep.num_ticks == s.num_ticks == 120 and ep.time[-1] == pytest.approx(12.0)
+    assert ep.robot_states[:, 0].max() < 5.0 - 0.05 - 0.3 + 0.03  # pressed against the fence, not through it
+    assert np.count_nonzero(ep.contacts.a == -1) == 1  # one robot-wall touch
+
+
+def test_a_spawn_onto_an_occupied_start_is_delayed_not_dropped_and_counted() -> None:
+    first = PedestrianSpec(start=(0.0, 3.0), goal=(0.0, -3.0), preferred_speed=1.0)
+    second = PedestrianSpec(start=(0.0, 3.0), goal=(0.0, -3.0), preferred_speed=1.0, spawn_time=0.1)
+    s = dataclasses.replace(empty_world(), pedestrians=(first, second), duration=12.0,
+                            robot=RobotSpec(start=(3.0, 0.0), goal=(15.0, 0.0)), crowd=CrowdSpec())
+    ep = run_episode(s, Parked(), make_crowd("cv"), seed=0)
+    assert ep.outcome is Outcome.TIMEOUT
+    assert ep.spawn_delayed == 1
+    assert ep.ped_spawn_tick[0] == 0 and ep.ped_spawn_tick[1] > 1  # waited until the first walked off its start
+    both = ep.ped_active.all(axis=1)
+    gap = np.linalg.norm(ep.ped_states[both, 0, :2] - ep.ped_states[both, 1, :2], axis=1) - 0.5
+    assert gap.min() >= s.physics.spawn_clearance - 1e-9
+    assert not ep.ped_active[-1].any()  # both arrived
+
+
+class Parked:
+    def reset(self, scenario: Scenario, seed: int) -> None:
+        pass
+
+    def plan(self, observation: Observation) -> PlanOutput:
+        return PlanOutput(velocity=np.zeros(2))
+
+
+class ConstantVelocityForecaster:
+    """Straight-line forecasts with a growing isotropic covariance, for the test."""
+
+    def reset(self, scenario: Scenario, seed: int) -> None:
+        self.calls = 0
+
+    def forecast(self, observation: Observation) -> Forecast:
+        self.calls += 1
+        ws, h = observation.pedestrians, np.arange(1, 9)
+        mean = ws.position[:, None, :] + ws.velocity[:, None, :] * (h[None, :, None] * 0.4)
+        cov = np.broadcast_to(np.eye(2) * (0.1 * h)[:, None, None], (ws.position.shape[0], 8, 2, 2)).copy()
+        return Forecast(mean=mean, cov=cov, dt=0.4)
+
+
+def test_forecasts_reach_the_planner_and_are_recorded_each_tick() -> None:
+    s = dataclasses.replace(load_scenario(REPO / "scenarios" / "crossing_medium.toml"), duration=3.0)
+    seen: list[int] = []
+
+    class Checking(GoalSeek):
+        def plan(self, observation: Observation):
+            assert observation.forecast is not None
+            seen.append(observation.forecast.mean.shape[1])
+            return super().plan(observation)
+
+    fc = ConstantVelocityForecaster()
+    assert isinstance(fc, Forecaster) and isinstance(Checking(), Planner)
+    ep = run_episode(s, Checking(), make_crowd("social_force"), seed=1, predictor=fc)
+    assert fc.calls == ep.num_ticks == len(seen) and set(seen) == {8}
+    assert ep.forecasts is not None
+    assert ep.forecasts.mean.shape == (ep.num_ticks, ep.num_pedestrians, 8, 2)
+    assert ep.forecasts.cov.shape == (ep.num_ticks, ep.num_pedestrians, 8, 2, 2)
+    assert np.all(ep.plans.time_s > 0.0)
+
+
+def test_planner_registry_has_goal_seek_and_rejects_unknown_names() -> None:
+    assert "goal_seek" in planner_names()
+    assert isinstance(make_planner("goal_seek"), GoalSeek)
+    with pytest.raises(ValueError, match="unknown planner 'mpc9' .*goal_seek"):
+        make_planner("mpc9")
