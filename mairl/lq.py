@@ -241,3 +241,96 @@ def _backward_pass(A, B, Q, l, R, r, temperature: float, repair: Repair, repair_
     Sigma = temperature * _inv_spd(Sdiag.reshape(T * N, d, d)).reshape(T, N, d, d)
     return LQGameSolution(P=P, alpha=alpha, Sigma=Sigma, Z=Z, zeta=zeta, repaired=repaired, entropy_change=dh)
 
+
+
+@dataclass(frozen=True, eq=False)
+class LQPolicyBatch:
+    """Policies of D same-shaped LQ games solved together (no value functions kept).
+
+    P: (D, T, N, d, n) gains; alpha: (D, T, N, d) feedforward; Sigma: (D, T, N, d, d) covariances;
+    ok: (D,) False where the game's S was singular (its entries are then NaN).
+    """
+
+    P: np.ndarray
+    alpha: np.ndarray
+    Sigma: np.ndarray
+    ok: np.ndarray
+
+
+def solve_lq_games_batched(A, B, Q, l, R, r, temperature: float = 1.0, repair: Repair | str = Repair.EIG_CLIP,
+                           repair_shift: float = 1e-3) -> LQPolicyBatch:
+    """The backward pass of :func:`solve_lq_game` for D games sharing A (T, n, n) and B (T, N, n, d).
+
+    Q (D, N, T+1, n, n), l (D, N, T+1, n), R (D, N, T, N, d, d), r (D, N, T, N, d). The recursion is the same;
+    the batch axis is carried through every product, which amortizes numpy's per-call cost when many small
+    games are solved at once (inverse RL evaluates hundreds of them). Non-positive-definite blocks S_ii are
+    repaired as in :func:`solve_lq_game` (``repair="none"`` marks the game not ok instead of raising).
+    """
+    repair = Repair(repair)
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    T, N, n, d = B.shape
+    D = Q.shape[0]
+    nd = N * d
+    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))
+    R = 0.5 * (R + np.swapaxes(R, -1, -2))
+    idx = np.arange(N)
+    BT = np.swapaxes(B, -1, -2)  # (T, N, d, n)
+    Bcat = B.transpose(0, 2, 1, 3).reshape(T, n, nd)
+    Rbd = np.zeros((D, N, T, N, d, N, d))
+    Rbd[:, :, :, idx, :, idx, :] = np.moveaxis(R, 3, 0)  # (N_j, D, N_i, T, d, d)
+    Rbd = Rbd.reshape(D, N, T, nd, nd)
+    Rii = R[:, idx, :, idx]  # (N, D, T, d, d)
+    Sbd = np.zeros((D, T, N, d, N, d))
+    Sbd[:, :, idx, :, idx, :] = Rii  # (N, D, T, d, d)
+    Sbd = Sbd.reshape(D, T, nd, nd)
+    rii = np.moveaxis(r[:, idx, :, idx], 0, 1)  # (D, N, T, d)
+    rcat = r.reshape(D, N, T, nd)
+    P = np.empty((D, T, N, d, n))
+    alpha = np.empty((D, T, N, d))
+    Sdiag = np.empty((D, T, N, d, d))
+    ok = np.ones(D, dtype=bool)
+    Zt, zt = Q[:, :, T], l[:, :, T]  # (D, N, n, n), (D, N, n)
+    for t in range(T - 1, -1, -1):
+        BtZ = BT[t] @ Zt  # (D, N, d, n)
+        S = (BtZ @ Bcat[t]).reshape(D, nd, nd) + Sbd[:, t]
+        S4 = S.reshape(D, N, d, N, d)
+        blocks = np.moveaxis(S4[:, idx, :, idx, :], 0, 1)  # (D, N, d, d)
+        bad = _not_positive_definite(blocks.reshape(D * N, d, d)).reshape(D, N)
+        if bad.any():
+            if repair is Repair.NONE:
+                ok &= ~bad.any(axis=1)
+            else:
+                fixed, _ = _repair_blocks(blocks.reshape(D * N, d, d), bad.reshape(-1),
+                                          np.moveaxis(Rii[:, :, t], 0, 1).reshape(D * N, d, d), repair, repair_shift)
+                blocks = fixed.reshape(D, N, d, d)
+                S4[:, idx, :, idx, :] = np.moveaxis(blocks, 1, 0)
+        Sdiag[:, t] = blocks
+        rhs = np.empty((D, N, d, n + 1))
+        rhs[..., :n] = BtZ @ A[t]
+        rhs[..., n] = (BT[t] @ zt[..., None])[..., 0] + rii[:, :, t]
+        try:
+            sol = np.linalg.solve(S, rhs.reshape(D, nd, n + 1))
+        except np.linalg.LinAlgError:  # some game is singular: solve one by one to find it
+            sol = np.full((D, nd, n + 1), np.nan)
+            for k in range(D):
+                try:
+                    sol[k] = np.linalg.solve(S[k], rhs[k].reshape(nd, n + 1))
+                except np.linalg.LinAlgError:
+                    ok[k] = False
+        Pcat, acat = sol[..., :n], sol[..., n]  # (D, nd, n), (D, nd)
+        P[:, t] = Pcat.reshape(D, N, d, n)
+        alpha[:, t] = acat.reshape(D, N, d)
+        F = A[t] - Bcat[t] @ Pcat  # (D, n, n)
+        beta = -(Bcat[t] @ acat[..., None])[..., 0]  # (D, n)
+        RbP = Rbd[:, :, t] @ Pcat[:, None]  # (D, N, nd, n)
+        Fb = F[:, None]
+        Znew = np.swapaxes(Fb, -1, -2) @ (Zt @ Fb) + Q[:, :, t] + np.swapaxes(Pcat, -1, -2)[:, None] @ RbP
+        PRa = ((Rbd[:, :, t] @ acat[:, None, :, None])[..., 0] - rcat[:, :, t])[..., None, :] @ Pcat[:, None]
+        zt = ((zt + (Zt @ beta[:, None, :, None])[..., 0])[..., None, :] @ Fb)[..., 0, :] + l[:, :, t] \
+            + PRa[..., 0, :]
+        Zt = Znew
+    ok &= np.all(np.isfinite(P.reshape(D, -1)), axis=1) & np.all(np.isfinite(alpha.reshape(D, -1)), axis=1)
+    Sd = np.where(ok[:, None, None, None, None], Sdiag, np.eye(d))
+    Sigma = temperature * _inv_spd(Sd.reshape(-1, d, d)).reshape(D, T, N, d, d)
+    return LQPolicyBatch(P=P, alpha=alpha, Sigma=Sigma, ok=ok)

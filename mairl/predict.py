@@ -143,3 +143,10 @@ class ConstantVelocity:
 
 
 register_predictor(ConstantVelocity.name, ConstantVelocity)
+
+# The game-theoretic predictors live in their own module; registering them here keeps one place that lists
+# the built-in predictors.
+from mairl.predict_game import MAIRLPredictor, MaxEntPredictor  # noqa: E402
+
+register_predictor(MaxEntPredictor.name, MaxEntPredictor)
+register_predictor(MAIRLPredictor.name, MAIRLPredictor)

@@ -5,7 +5,7 @@ import pytest
 from scipy.linalg import solve_discrete_are
 
 from mairl.dynamics import DoubleIntegrator
-from mairl.lq import solve_lq_game
+from mairl.lq import solve_lq_game, solve_lq_games_batched
 
 
 def random_lq_game(rng, num_players=2, n=5, d=2, horizon=6, cross=True):
@@ -168,3 +168,17 @@ def test_singular_s_names_the_time_step():
     R[0, 0, 0] = R[1, 0, 1] = 1.0
     with pytest.raises(ValueError, match="S is singular at t=0"):
         solve_lq_game(A, B, Q, np.zeros((2, 2, 1)), R, np.zeros((2, 1, 2, 1)))
+
+
+def test_batched_backward_pass_equals_one_game_at_a_time():
+    rng = np.random.default_rng(12)
+    A, B, _, _, _, _ = random_lq_game(rng, num_players=3, horizon=5)
+    games = [random_lq_game(np.random.default_rng(100 + k), num_players=3, horizon=5)[2:] for k in range(4)]
+    Q, l, R, r = (np.stack([g[k] for g in games]) for k in range(4))
+    batch = solve_lq_games_batched(A, B, Q, l, R, r, temperature=0.5)
+    assert batch.ok.all()
+    for k in range(4):
+        one = solve_lq_game(A, B, Q[k], l[k], R[k], r[k], temperature=0.5)
+        np.testing.assert_allclose(batch.P[k], one.P, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(batch.alpha[k], one.alpha, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(batch.Sigma[k], one.Sigma, rtol=1e-10, atol=1e-12)

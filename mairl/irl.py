@@ -1,0 +1,544 @@
+"""Learning cost weights from demonstrations: MAIRL and the single-agent MaxEnt IRL baseline.
+
+Model (DESIGN.md section 2): p(trajectory) ∝ exp(-sum_i theta_i . Phi_i), each agent i a player of the max-ent
+feedback-Nash game with its own weights. Two objectives are offered:
+
+- ``feature_matching``: d(-log L)/d theta_i = Phi_i(demo) - E_pi(theta)[Phi_i]. The expectation comes from one
+  game solve per demonstration around its start, closed form for quadratic features (E phi = phi(mu) +
+  1/2 tr(H C)) and M sampled rollouts with common random numbers (the same noise every iteration) for the others.
+  Gaps are normalized by the demonstrated features (floored), and the step is exponentiated,
+  theta_i <- max(eps, theta_i exp(-beta g_i)): a preconditioned form of theta_i - beta (Phi_D - E Phi) that keeps
+  the step scale free. A pairwise feature shared by two agents only constrains the sum of their weights here.
+- ``likelihood``: the demonstrated-action log-likelihood sum_t log N(u_D,t | policy mean at x_D,t, Sigma_t). Per
+  block, the game is solved at the current weights and its per-feature quadratization around the nominal is kept;
+  the block's weights are then optimized (L-BFGS-B on log theta) with the LQ policy of that fixed quadratization,
+  whose feedforward term carries the first-order change of the nominal. Re-solving between blocks closes the loop.
+
+Both run block coordinate descent over agents (roles): update the weights of one role, re-solve the games, go on
+to the next role.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
+
+import numpy as np
+from scipy.optimize import minimize
+
+from mairl.dynamics import CONTROL_DIM, STATE_DIM
+from mairl.features import DEFAULT_FEATURES, FeatureParams, get_feature
+from mairl.lq import solve_lq_games_batched
+from mairl.policy import propagate_moments, sample_rollouts
+from mairl.solver import Game, GameSolution, GameSolverConfig, feature_counts, quadratize, solve_game
+
+LOG_2PI = float(np.log(2 * np.pi))
+
+
+class Objective(StrEnum):
+    """What IRL maximizes."""
+
+    FEATURE_MATCHING = "feature_matching"
+    """Match expected to demonstrated feature counts (the max-ent likelihood gradient)."""
+    LIKELIHOOD = "likelihood"
+    """Maximize the log-likelihood of the demonstrated actions under the Gaussian policies."""
+
+
+@dataclass(frozen=True, eq=False)
+class Demonstration:
+    """One demonstrated scene: the game it was played in and what its N agents did.
+
+    game: the game (dt, horizon T, goals, preferred speeds, radii, features).
+    states: (T+1, N, 4) demonstrated states [m, m/s].
+    controls: (T, N, 2) demonstrated controls [m/s^2].
+    roles: (N,) index of the weight vector (row of theta) each agent plays with.
+    """
+
+    game: Game
+    states: np.ndarray
+    controls: np.ndarray
+    roles: np.ndarray
+
+    def __post_init__(self) -> None:
+        T, N = self.game.horizon, self.game.num_agents
+        states = np.asarray(self.states, dtype=float)
+        controls = np.asarray(self.controls, dtype=float)
+        roles = np.asarray(self.roles, dtype=int)
+        if states.shape != (T + 1, N, STATE_DIM):
+            raise ValueError(f"Demonstration: states must have shape {(T + 1, N, STATE_DIM)}, got {states.shape}")
+        if controls.shape != (T, N, CONTROL_DIM):
+            raise ValueError(f"Demonstration: controls must have shape {(T, N, CONTROL_DIM)}, got {controls.shape}")
+        if roles.shape != (N,) or np.any(roles < 0):
+            raise ValueError(f"Demonstration: roles must be {N} non-negative indices, got {roles}")
+        if not (np.all(np.isfinite(states)) and np.all(np.isfinite(controls))):
+            raise ValueError("Demonstration: states or controls contain NaN or inf")
+        object.__setattr__(self, "states", states)
+        object.__setattr__(self, "controls", controls)
+        object.__setattr__(self, "roles", roles)
+
+    @property
+    def x0(self) -> np.ndarray:
+        """(n,) initial joint state."""
+        return self.states[0].reshape(-1)
+
+
+def demonstration_from_positions(
+    xy: np.ndarray,
+    dt: float,
+    roles: np.ndarray | None = None,
+    goals: np.ndarray | None = None,
+    v_pref: np.ndarray | float | None = None,
+    radii: np.ndarray | float = 0.3,
+    features: tuple[str, ...] = DEFAULT_FEATURES,
+    terminal_goal_scale: float = 10.0,
+) -> Demonstration:
+    """A demonstration from observed positions xy (N, T+1, 2) [m] sampled every dt [s].
+
+    Velocities are backward differences (the first copies the second); controls are velocity differences,
+    u_t = (v_{t+1} - v_t) / dt. Goals default to the last positions and preferred speeds to each agent's mean speed:
+    both use the whole demonstrated track, which is fine for training demonstrations, never for prediction inputs.
+    """
+    xy = np.asarray(xy, dtype=float)
+    if xy.ndim != 3 or xy.shape[2] != 2 or xy.shape[1] < 3:
+        raise ValueError(f"demonstration_from_positions: xy must have shape (N, T+1 >= 3, 2), got {xy.shape}")
+    n, t1, _ = xy.shape
+    v = np.diff(xy, axis=1) / dt  # (N, T, 2)
+    v = np.concatenate([v[:, :1], v], axis=1)  # (N, T+1, 2)
+    u = np.diff(v, axis=1) / dt  # (N, T, 2)
+    states = np.concatenate([xy, v], axis=-1).transpose(1, 0, 2)
+    if goals is None:
+        goals = xy[:, -1]
+    if v_pref is None:
+        v_pref = np.maximum(np.linalg.norm(v[:, 1:], axis=-1).mean(axis=1), 0.1)
+    game = Game.create(dt, t1 - 1, goals, v_pref, radii, features=features, terminal_goal_scale=terminal_goal_scale)
+    roles = np.arange(n) if roles is None else roles
+    return Demonstration(game=game, states=states, controls=u.transpose(1, 0, 2), roles=roles)
+
+
+@dataclass(frozen=True)
+class IRLConfig:
+    """Settings of :func:`fit_mairl` and :func:`fit_maxent_irl`."""
+
+    objective: Objective | str = Objective.LIKELIHOOD
+    """"likelihood" or "feature_matching"."""
+    max_iterations: int = 30
+    """Maximum number of block-coordinate sweeps over all roles."""
+    tol: float = 1e-3
+    """Converged when a sweep changes no log-weight by more than this (likelihood) or every normalized feature
+    gap is below 10 x tol (feature matching)."""
+    step_size: float = 0.5
+    """Feature matching: beta of the exponentiated step theta <- theta exp(-beta g)."""
+    block_iterations: int = 8
+    """Likelihood: L-BFGS-B iterations per block update."""
+    block_trust: float = 0.7
+    """Likelihood: a block update changes no log-weight by more than this (a factor e^0.7 ~ 2)."""
+    exact_sweeps: int = 2
+    """Likelihood: final sweeps on the exact likelihood (games re-solved at every evaluation); the fast sweeps
+    before them keep each block's quadratization fixed, which biases the weights of non-quadratic features."""
+    fd_step: float = 0.02
+    """Likelihood, exact sweeps: central-difference step in log-weight."""
+    warm_start_sweeps: int = 8
+    """Likelihood without init_weights: feature-matching sweeps that find the starting point."""
+    num_samples: int = 64
+    """Feature matching: rollouts M per demonstration for the non-quadratic features."""
+    seed: int = 0
+    """Seed of the common random numbers of the sampled rollouts."""
+    min_weight: float = 1e-4
+    """eps: every weight stays >= eps."""
+    max_weight: float = 1e4
+    """Upper bound of every weight."""
+    feature_floor: float = 1e-2
+    """Floor of |Phi_D| in the normalization of the feature gaps."""
+    solver: GameSolverConfig = field(default_factory=lambda: GameSolverConfig(tol=1e-4, max_iterations=100))
+    """Game solver settings (the temperature is the max-ent lambda of the model)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "objective", Objective(self.objective))
+        if self.max_iterations < 1 or self.block_iterations < 1 or self.num_samples < 1:
+            raise ValueError("IRLConfig: max_iterations, block_iterations and num_samples must be >= 1")
+        if not 0 < self.min_weight < self.max_weight:
+            raise ValueError("IRLConfig: need 0 < min_weight < max_weight")
+
+
+@dataclass(frozen=True, eq=False)
+class IRLResult:
+    """Learned weights and the learning history.
+
+    weights: (K, F) weights per role, columns in the order of ``features``.
+    features: feature names.
+    objective_name: which objective was optimized.
+    objective: (I+1,) per sweep (0 = initial): mean negative log-likelihood per demonstrated action [nats]
+        (likelihood) or the RMS normalized feature gap (feature matching).
+    feature_gaps: (I+1, K, F) normalized feature gaps (Phi_D - E Phi) / max(|Phi_D|, floor) after each sweep.
+    converged: the convergence test of :class:`IRLConfig` passed.
+    iterations: sweeps done.
+    """
+
+    weights: np.ndarray
+    features: tuple[str, ...]
+    objective_name: str
+    objective: np.ndarray
+    feature_gaps: np.ndarray
+    converged: bool
+    iterations: int
+
+    @property
+    def gap_reduction(self) -> float:
+        """1 - |final gap| / |initial gap| (Euclidean norm over roles and features)."""
+        g0 = np.linalg.norm(self.feature_gaps[0])
+        return float(1.0 - np.linalg.norm(self.feature_gaps[-1]) / g0) if g0 > 0 else 0.0
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Expectations and likelihoods of one demonstration
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def expected_feature_counts(game: Game, sol: GameSolution, x0: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """E_pi[Phi] (N, F) under the solution's Gaussian policy from x0.
+
+    Quadratic features in closed form, E phi(x) = phi(mu) + 1/2 tr(H C) with the propagated state (and control)
+    moments; the others as the mean over the rollouts driven by ``noise`` (M, T, N, 2) standard normals.
+    """
+    policy = sol.policy()
+    T, N, n = game.horizon, game.num_agents, game.state_dim
+    need_samples = any(not get_feature(f).quadratic for f in game.features)
+    samples = sample_rollouts(policy, x0, noise.shape[0], noise=noise) if need_samples else None
+    mom = propagate_moments(policy, x0)
+    mean_states = mom.mean.reshape(T + 1, N, STATE_DIM)
+    out = np.empty((N, game.num_features))
+    for k, name in enumerate(game.features):
+        feat = get_feature(name)
+        w = game.time_weights(name)
+        if not feat.quadratic:
+            counts = feature_counts(Game(game.dynamics, T, game.params, (name,), game.terminal_goal_scale),
+                                    samples.states, samples.controls)  # (M, N, 1)
+            out[:, k] = counts[..., 0].mean(axis=0)
+            continue
+        if feat.kind == "state":
+            terms = feat(mean_states, None, game.params)
+            hess = terms.hess_x.reshape(T + 1, N, n, n)
+            val = terms.value + 0.5 * np.einsum("tiab,tba->ti", hess, mom.cov)  # (T+1, N)
+        else:
+            terms = feat(mean_states[:-1], mom.control_mean, game.params)
+            K = policy.K  # (T, N, d, n)
+            cov_u = np.einsum("tjdn,tnm,tjem->tjde", K, mom.cov[:-1], K) + policy.Sigma  # (T, N, d, d)
+            val = terms.value + 0.5 * np.einsum("tijab,tjba->ti", terms.hess_u, cov_u)
+        out[:, k] = val.T @ w
+    return out
+
+
+def action_log_likelihood(sol: GameSolution, demo: Demonstration) -> np.ndarray:
+    """(N,) sum over t of log N(u_D,t,i | k_t,i - K_t,i x_D,t, Sigma_t,i) [nats] under the solution's policy."""
+    policy = sol.policy()
+    T = demo.game.horizon
+    x = demo.states[:-1].reshape(T, -1)  # (T, n)
+    mean = policy.k - np.einsum("tidn,tn->tid", policy.K, x)  # (T, N, d)
+    return _gaussian_loglik(demo.controls - mean, policy.Sigma).sum(axis=0)
+
+
+def _gaussian_loglik(resid: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """log N(resid | 0, cov) for (..., d) residuals and (..., d, d) covariances -> (...)."""
+    chol = np.linalg.cholesky(cov)
+    z = np.linalg.solve(chol, resid[..., None])[..., 0]
+    logdet = 2 * np.sum(np.log(np.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
+    d = resid.shape[-1]
+    return -0.5 * (np.sum(z**2, axis=-1) + logdet + d * LOG_2PI)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Block coordinate descent
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _DemoCache:
+    """Per-demonstration working state of a fit (mutable, private to the fit)."""
+
+    demo: Demonstration
+    noise: np.ndarray
+    warm: np.ndarray | None = None
+
+
+def _solve(cache: _DemoCache, weights: np.ndarray, config: IRLConfig) -> GameSolution:
+    theta = weights[cache.demo.roles]
+    sol = solve_game(cache.demo.game, cache.demo.x0, theta, config.solver, initial_controls=cache.warm)
+    cache.warm = sol.controls
+    return sol
+
+
+def _normalized_gaps(phi_d: np.ndarray, phi_e: np.ndarray, floor: float) -> np.ndarray:
+    return (phi_d - phi_e) / np.maximum(np.abs(phi_d), floor)
+
+
+def _role_sums(values: Sequence[np.ndarray], demos: Sequence[Demonstration], num_roles: int) -> np.ndarray:
+    """Sum per-agent rows (N, F) of every demonstration into per-role rows (K, F)."""
+    out = np.zeros((num_roles, values[0].shape[-1]))
+    for v, d in zip(values, demos, strict=True):
+        np.add.at(out, d.roles, v)
+    return out
+
+
+def _resolve(caches, weights, config) -> list[GameSolution]:
+    return [_solve(c, weights, config) for c in caches]
+
+
+def _expectations(caches, sols, num_roles) -> np.ndarray:
+    per_demo = [expected_feature_counts(c.demo.game, s, c.demo.x0, c.noise) for c, s in zip(caches, sols, strict=True)]
+    return _role_sums(per_demo, [c.demo for c in caches], num_roles)
+
+
+def _per_feature_quadratization(demo: Demonstration, sol: GameSolution, config: IRLConfig):
+    """Unit-weight quadratizations around the solution's linearization point, stacked over features:
+    Q (F, N, T+1, n, n), l (F, N, T+1, n), R (F, N, T, N, d, d), r (F, N, T, N, d)."""
+    game = demo.game
+    xs = sol.lin_states.reshape(game.horizon + 1, game.num_agents, STATE_DIM)
+    out = [[], [], [], []]
+    for k in range(game.num_features):
+        unit = np.zeros((game.num_agents, game.num_features))
+        unit[:, k] = 1.0
+        for slot, arr in zip(out, quadratize(game, unit, xs, sol.lin_controls, config.solver.exact_hessian),
+                             strict=True):
+            slot.append(arr)
+    return tuple(np.stack(slot) for slot in out)
+
+
+@dataclass(frozen=True, eq=False)
+class _LikelihoodGroup:
+    """Same-shaped demonstrations whose LQ policies are evaluated in one batched backward pass.
+
+    A (T, n, n), B (T, N, n, d); Q..r: per-feature quadratizations stacked (D, F, ...); roles (D, N);
+    dx (D, T, n) demo state minus linearization state; lin_u (D, T, N, d); u_demo (D, T, N, d).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    l: np.ndarray
+    R: np.ndarray
+    r: np.ndarray
+    roles: np.ndarray
+    dx: np.ndarray
+    lin_u: np.ndarray
+    u_demo: np.ndarray
+
+    def loglik(self, weights: np.ndarray, config: IRLConfig) -> float:
+        theta = weights[self.roles]  # (D, N, F)
+        Q = np.einsum("dif,dfitab->ditab", theta, self.Q)
+        l = np.einsum("dif,dfita->dita", theta, self.l)
+        R = np.einsum("dif,dfitjab->ditjab", theta, self.R)
+        r = np.einsum("dif,dfitja->ditja", theta, self.r)
+        pol = solve_lq_games_batched(self.A, self.B, Q, l, R, r, config.solver.temperature,
+                                     config.solver.rationality_repair, config.solver.repair_shift)
+        if not pol.ok.all():
+            return -np.inf
+        mean = self.lin_u - np.einsum("btiun,btn->btiu", pol.P, self.dx) - pol.alpha
+        return float(_gaussian_loglik(self.u_demo - mean, pol.Sigma).sum())
+
+
+def _likelihood_groups(caches, sols, role: int, config: IRLConfig) -> list[_LikelihoodGroup]:
+    """Group the demonstrations that contain ``role`` by (agents, horizon, dt) and stack their data."""
+    groups: dict[tuple, list] = {}
+    for c, s in zip(caches, sols, strict=True):
+        if np.any(c.demo.roles == role):
+            g = c.demo.game
+            groups.setdefault((g.num_agents, g.horizon, g.dynamics.dt), []).append((c.demo, s))
+    out = []
+    for members in groups.values():
+        game = members[0][0].game
+        A, B = game.matrices()
+        terms = [_per_feature_quadratization(d, s, config) for d, s in members]
+        T = game.horizon
+        out.append(_LikelihoodGroup(
+            A=A, B=B, Q=np.stack([t[0] for t in terms]), l=np.stack([t[1] for t in terms]),
+            R=np.stack([t[2] for t in terms]), r=np.stack([t[3] for t in terms]),
+            roles=np.stack([d.roles for d, _ in members]),
+            dx=np.stack([d.states[:-1].reshape(T, -1) - s.lin_states[:-1] for d, s in members]),
+            lin_u=np.stack([s.lin_controls for _, s in members]),
+            u_demo=np.stack([d.controls for d, _ in members]),
+        ))
+    return out
+
+
+def _likelihood_block(caches, sols, weights, role, config: IRLConfig) -> np.ndarray:
+    """Maximize the demonstrated-action log-likelihood over log theta_role with the quadratizations fixed."""
+    groups = _likelihood_groups(caches, sols, role, config)
+    lo, hi = np.log(config.min_weight), np.log(config.max_weight)
+
+    def negloglik(psi):
+        w = weights.copy()
+        w[role] = np.exp(psi)
+        total = sum(g.loglik(w, config) for g in groups)
+        return -total if np.isfinite(total) else 1e30
+
+    psi0 = np.log(weights[role])
+    # A trust region in log-weight keeps the step where the fixed quadratization is accurate.
+    bounds = [(max(lo, p - config.block_trust), min(hi, p + config.block_trust)) for p in psi0]
+    res = minimize(negloglik, psi0, method="L-BFGS-B", bounds=bounds, options={"maxiter": config.block_iterations})
+    return np.exp(res.x)
+
+
+def _exact_block(caches, weights, role, config: IRLConfig) -> np.ndarray:
+    """Refine log theta_role on the exact demonstrated-action likelihood (games re-solved at every evaluation,
+    warm-started; gradient by central differences of step ``config.fd_step`` in log-weight)."""
+    involved = [c for c in caches if np.any(c.demo.roles == role)]
+    n = weights.shape[1]
+    lo, hi = np.log(config.min_weight), np.log(config.max_weight)
+    base_warm = [c.warm for c in involved]
+
+    def nll(psi) -> float:
+        w = weights.copy()
+        w[role] = np.exp(psi)
+        total = 0.0
+        for c, warm in zip(involved, base_warm, strict=True):
+            sol = solve_game(c.demo.game, c.demo.x0, w[c.demo.roles], config.solver, initial_controls=warm)
+            total += float(action_log_likelihood(sol, c.demo).sum())
+        return -total
+
+    def fun(psi):
+        f0 = nll(psi)
+        g = np.empty(n)
+        for k in range(n):
+            e = np.zeros(n)
+            e[k] = config.fd_step
+            g[k] = (nll(psi + e) - nll(psi - e)) / (2 * config.fd_step)
+        return f0, g
+
+    psi0 = np.log(weights[role])
+    bounds = [(max(lo, p - config.block_trust), min(hi, p + config.block_trust)) for p in psi0]
+    res = minimize(fun, psi0, jac=True, method="L-BFGS-B", bounds=bounds,
+                   options={"maxiter": config.block_iterations})
+    return np.exp(res.x)
+
+
+def fit_mairl(
+    demos: Sequence[Demonstration],
+    num_roles: int | None = None,
+    init_weights: np.ndarray | None = None,
+    config: IRLConfig = IRLConfig(),
+    fixed_roles: Sequence[int] = (),
+) -> IRLResult:
+    """Learn per-role weights theta (K, F) from demonstrations by block coordinate descent over roles.
+
+    Args:
+        demos: demonstrations; every demo's agents name their role (row of theta) in ``roles``; all demos share
+            the feature list.
+        num_roles: K (default: 1 + the largest role index).
+        init_weights: (K, F) starting weights. Default: 1 for every feature, followed for the likelihood
+            objective by ``config.warm_start_sweeps`` feature-matching sweeps (the likelihood is flat where a
+            weight has collapsed, so it needs a start inside the right basin).
+        config: objective and settings.
+        fixed_roles: roles whose weights stay at ``init_weights`` (e.g. the population while one agent's own
+            weights are estimated).
+    """
+    if not demos:
+        raise ValueError("fit_mairl: no demonstrations")
+    features = demos[0].game.features
+    for d in demos:
+        if d.game.features != features:
+            raise ValueError(f"fit_mairl: every demonstration needs the features {features}, got {d.game.features}")
+    K = int(num_roles if num_roles is not None else 1 + max(int(d.roles.max()) for d in demos))
+    F = len(features)
+    if init_weights is None and config.objective is Objective.LIKELIHOOD and config.warm_start_sweeps > 0:
+        warm = fit_mairl(demos, K, None, replace(config, objective=Objective.FEATURE_MATCHING,
+                                                 max_iterations=config.warm_start_sweeps), fixed_roles)
+        init_weights = warm.weights
+    weights = np.ones((K, F)) if init_weights is None else np.array(init_weights, dtype=float)
+    if weights.shape != (K, F):
+        raise ValueError(f"fit_mairl: init_weights must have shape {(K, F)}, got {weights.shape}")
+    weights = np.clip(weights, config.min_weight, config.max_weight)
+    rng = np.random.default_rng(config.seed)
+    caches = [_DemoCache(d, rng.standard_normal((config.num_samples, d.game.horizon, d.game.num_agents,
+                                                   CONTROL_DIM))) for d in demos]
+    phi_d = _role_sums([feature_counts(d.game, d.states, d.controls) for d in demos], demos, K)
+    present = np.zeros(K, bool)
+    for d in demos:
+        present[d.roles] = True
+    present[list(fixed_roles)] = False
+    n_actions = sum(d.game.horizon * d.game.num_agents for d in demos)
+    likelihood = config.objective is Objective.LIKELIHOOD
+
+    def mean_nll(sols):
+        total = sum(float(action_log_likelihood(s, c.demo).sum()) for c, s in zip(caches, sols, strict=True))
+        return -total / n_actions
+
+    sols = _resolve(caches, weights, config)
+    phi_e = _expectations(caches, sols, K)
+    gaps = [_normalized_gaps(phi_d, phi_e, config.feature_floor)]
+    objective = [mean_nll(sols) if likelihood else float(np.sqrt(np.mean(gaps[0][present] ** 2)))]
+    converged = False
+    sweeps = 0
+    for _ in range(config.max_iterations):
+        old = weights.copy()
+        for i in np.flatnonzero(present):
+            if likelihood:
+                weights[i] = _likelihood_block(caches, sols, weights, i, config)
+                sols = _resolve(caches, weights, config)
+            else:
+                g = _normalized_gaps(phi_d[i], phi_e[i], config.feature_floor)
+                weights[i] = np.clip(weights[i] * np.exp(-config.step_size * np.clip(g, -2, 2)),
+                                     config.min_weight, config.max_weight)
+                sols = _resolve(caches, weights, config)
+                phi_e = _expectations(caches, sols, K)
+        sweeps += 1
+        if likelihood:
+            phi_e = _expectations(caches, sols, K)
+        gap = _normalized_gaps(phi_d, phi_e, config.feature_floor)
+        gaps.append(gap)
+        if likelihood:
+            objective.append(mean_nll(sols))
+            if np.max(np.abs(np.log(weights) - np.log(old))) < config.tol:
+                converged = True
+                break
+        else:
+            objective.append(float(np.sqrt(np.mean(gap[present] ** 2))))
+            if np.max(np.abs(gap[present])) < 10 * config.tol:
+                converged = True
+                break
+    if likelihood and config.exact_sweeps > 0:
+        for _ in range(config.exact_sweeps):
+            old = weights.copy()
+            for i in np.flatnonzero(present):
+                weights[i] = _exact_block(caches, weights, i, config)
+                sols = _resolve(caches, weights, config)
+            sweeps += 1
+            phi_e = _expectations(caches, sols, K)
+            gaps.append(_normalized_gaps(phi_d, phi_e, config.feature_floor))
+            objective.append(mean_nll(sols))
+            converged = bool(np.max(np.abs(np.log(weights) - np.log(old))) < config.tol)
+            if converged:
+                break
+    return IRLResult(weights=weights, features=features, objective_name=str(config.objective),
+                     objective=np.asarray(objective), feature_gaps=np.asarray(gaps), converged=converged,
+                     iterations=sweeps)
+
+
+def fit_maxent_irl(
+    demos: Sequence[Demonstration],
+    init_weights: np.ndarray | None = None,
+    config: IRLConfig = IRLConfig(),
+) -> IRLResult:
+    """Single-agent MaxEnt IRL: one theta (1, F) shared by every agent, each agent planning alone against the
+    others' constant-velocity futures (Ziebart et al. 2008; Gonon & Billard 2023).
+
+    Every agent of every demonstration becomes a one-player demonstration whose game has the other agents as
+    non-reactive obstacles moving at their initial velocities; all share role 0.
+    """
+    singles = [single_agent_demo(d, i) for d in demos for i in range(d.game.num_agents)]
+    return fit_mairl(singles, num_roles=1, init_weights=None if init_weights is None else
+                     np.asarray(init_weights, dtype=float).reshape(1, -1), config=config)
+
+
+def single_agent_demo(demo: Demonstration, i: int) -> Demonstration:
+    """Agent i of ``demo`` alone, the others replaced by their constant-velocity futures (obstacles)."""
+    game = demo.game
+    others = [j for j in range(game.num_agents) if j != i]
+    x0 = demo.states[0]
+    cv = game.dynamics.constant_velocity(x0[others], game.horizon)[:, :, :2]  # (T+1, N-1, 2)
+    p = game.params
+    params = FeatureParams.create(p.goals[i:i + 1], p.v_pref[i:i + 1], p.radii[i:i + 1],
+                                  obstacles=cv if others else None,
+                                  obstacle_radii=p.radii[others] if others else 0.3)
+    single = Game(game.dynamics, game.horizon, params, game.features, game.terminal_goal_scale)
+    return Demonstration(single, demo.states[:, i:i + 1], demo.controls[:, i:i + 1], np.zeros(1, int))

@@ -1,0 +1,123 @@
+"""The population of pedestrian cost weights: a log-normal distribution fitted to per-agent weights.
+
+Used as the prior for agents never seen in training (prediction) and to draw the weights of simulated pedestrians.
+Weights are positive, so the model is Gaussian in log theta: log theta ~ N(log_mean, log_cov).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mairl.features import DEFAULT_FEATURES
+from mairl.scenes import DEFAULT_THETA
+
+
+@dataclass(frozen=True, eq=False)
+class WeightPopulation:
+    """Log-normal distribution of per-agent weight vectors.
+
+    features: names of the F features (column order).
+    log_mean: (F,) mean of log theta.
+    log_cov: (F, F) covariance of log theta (symmetric positive semi-definite).
+    num_agents: how many per-agent weight vectors it was fitted to (0 for a hand-set prior).
+    provenance: free-form record of where it came from (data files, command, version, date).
+    """
+
+    features: tuple[str, ...]
+    log_mean: np.ndarray
+    log_cov: np.ndarray
+    num_agents: int = 0
+    provenance: dict | None = None
+
+    def __post_init__(self) -> None:
+        F = len(self.features)
+        mean = np.asarray(self.log_mean, dtype=float)
+        cov = np.asarray(self.log_cov, dtype=float)
+        if mean.shape != (F,) or cov.shape != (F, F):
+            raise ValueError(f"WeightPopulation: log_mean must be ({F},) and log_cov ({F}, {F}), got "
+                             f"{mean.shape} and {cov.shape}")
+        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+            raise ValueError("WeightPopulation: log_mean and log_cov must be finite")
+        if np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() < -1e-9:
+            raise ValueError("WeightPopulation: log_cov must be positive semi-definite")
+        object.__setattr__(self, "log_mean", mean)
+        object.__setattr__(self, "log_cov", 0.5 * (cov + cov.T))
+
+    @staticmethod
+    def fit(weights: np.ndarray, features: tuple[str, ...], shrinkage: float = 1e-3,
+            provenance: dict | None = None) -> WeightPopulation:
+        """Fit to per-agent weights (K, F) > 0: the sample mean and covariance of log theta (+ shrinkage I)."""
+        w = np.asarray(weights, dtype=float)
+        if w.ndim != 2 or w.shape[1] != len(features) or w.shape[0] < 1:
+            raise ValueError(f"WeightPopulation.fit: weights must be (K >= 1, {len(features)}), got {w.shape}")
+        if np.any(w <= 0) or not np.all(np.isfinite(w)):
+            raise ValueError("WeightPopulation.fit: weights must be positive and finite")
+        logs = np.log(w)
+        cov = np.cov(logs.T, ddof=1) if w.shape[0] > 1 else np.zeros((w.shape[1], w.shape[1]))
+        cov = np.atleast_2d(cov) + shrinkage * np.eye(w.shape[1])
+        return WeightPopulation(tuple(features), logs.mean(axis=0), cov, int(w.shape[0]), provenance)
+
+    @staticmethod
+    def default() -> WeightPopulation:
+        """A hand-set prior (the demo weights, 20% log-spread) for use when no learned weights are available."""
+        mean = np.log([DEFAULT_THETA[f] for f in DEFAULT_FEATURES])
+        return WeightPopulation(DEFAULT_FEATURES, mean, 0.2**2 * np.eye(len(DEFAULT_FEATURES)), 0,
+                                {"source": "hand-set default (mairl.scenes.DEFAULT_THETA), not learned"})
+
+    @property
+    def median(self) -> np.ndarray:
+        """(F,) the median weights exp(log_mean)."""
+        return np.exp(self.log_mean)
+
+    def sample(self, num: int, rng: np.random.Generator) -> np.ndarray:
+        """(num, F) weight vectors drawn from the population with an explicit generator."""
+        return np.exp(rng.multivariate_normal(self.log_mean, self.log_cov, size=num, method="eigh"))
+
+    def log_density(self, weights: np.ndarray) -> np.ndarray:
+        """log N(log theta | log_mean, log_cov) of weights (..., F) (density of log theta, not of theta)."""
+        z = np.log(np.asarray(weights, dtype=float)) - self.log_mean
+        cov = self.log_cov + 1e-12 * np.eye(len(self.features))
+        sol = np.linalg.solve(cov, z[..., None])[..., 0]
+        _, logdet = np.linalg.slogdet(cov)
+        return -0.5 * (np.sum(z * sol, axis=-1) + logdet + len(self.features) * np.log(2 * np.pi))
+
+    def to_dict(self) -> dict:
+        return {"features": list(self.features), "log_mean": self.log_mean.tolist(),
+                "log_cov": self.log_cov.tolist(), "median": self.median.tolist(), "num_agents": self.num_agents,
+                "provenance": self.provenance or {}}
+
+    @staticmethod
+    def from_dict(d: dict, source: str = "<dict>") -> WeightPopulation:
+        try:
+            return WeightPopulation(tuple(d["features"]), np.asarray(d["log_mean"], dtype=float),
+                                    np.asarray(d["log_cov"], dtype=float), int(d.get("num_agents", 0)),
+                                    d.get("provenance"))
+        except KeyError as err:
+            raise ValueError(f"{source}: missing field {err.args[0]!r} of a weight population") from None
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @staticmethod
+    def load(path: str | Path) -> WeightPopulation:
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path}: not valid JSON ({err})") from None
+        return WeightPopulation.from_dict(data.get("population", data), source=str(path))
+
+
+def shipped_weights_path() -> Path:
+    """Where the package's default learned weights live (mairl/weights/speedway_dense.json)."""
+    return Path(__file__).with_name("weights") / "speedway_dense.json"
+
+
+def load_default_population() -> WeightPopulation:
+    """The shipped learned population if present, else the hand-set :meth:`WeightPopulation.default`."""
+    path = shipped_weights_path()
+    return WeightPopulation.load(path) if path.exists() else WeightPopulation.default()

@@ -1,0 +1,291 @@
+"""Game-theoretic predictors: ``mairl`` (the joint max-ent game over the agents of a scene) and ``maxent``
+(single-agent MaxEnt IRL: each agent plans alone against the others' constant-velocity futures).
+
+Both see only the observed past (:class:`mairl.forecast.Observation`):
+
+- start state: the last observed position and its backward-difference velocity;
+- goal: the constant-velocity extrapolation of the heading, p_T + H dt v_head, with v_head the mean of the last
+  ``heading_steps`` backward-difference velocities (an oracle goal is never used);
+- preferred speed: |v_head| (at least ``min_speed``).
+
+Training (``fit``) uses the training windows only: each window's 12-step future, started from the same state and
+goal the predictor would infer from its past, is a demonstration. ``mairl`` learns the weights with the
+demonstrated-action likelihood (:func:`mairl.irl.fit_mairl`): one shared weight vector, then per-agent weights for a
+sample of training agents, which give the population (a log-normal, :class:`mairl.population.WeightPopulation`)
+whose median drives prediction. ``maxent`` learns one shared vector with single-agent games. The forecast mean is
+the game's nominal trajectory; its covariance is the propagated max-ent state covariance, scaled per lead time by
+factors fitted on the training windows (maximum likelihood).
+
+Scenes with many agents are split into games of at most ``max_game_size`` agents: agents closer than
+``group_radius`` are linked, and connected groups are cut greedily, nearest first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+
+from mairl.features import DEFAULT_FEATURES, FeatureParams
+from mairl.forecast import GaussianForecast, Observation
+from mairl.irl import Demonstration, IRLConfig, fit_mairl, single_agent_demo
+from mairl.policy import propagate_moments
+from mairl.population import WeightPopulation, load_default_population
+from mairl.solver import Game, GameSolverConfig, solve_game
+
+if TYPE_CHECKING:
+    from mairl.data.windows import Window
+
+__all__ = ["GamePredictor", "GamePredictorConfig", "group_agents", "infer_start"]
+
+
+@dataclass(frozen=True)
+class GamePredictorConfig:
+    """Settings of the game predictors."""
+
+    heading_steps: int = 4
+    """Goal heading: mean of the last this many backward-difference velocities."""
+    min_speed: float = 0.1
+    """Floor of the preferred speed [m/s]."""
+    radius: float = 0.25
+    """Pedestrian disc radius [m]."""
+    terminal_goal_scale: float = 5.0
+    """Weight of the goal feature at the end of the horizon, in stage steps."""
+    max_game_size: int = 5
+    """At most this many agents share one game."""
+    group_radius: float = 4.0
+    """Agents closer than this [m] at the present are linked into one game (maxent: obstacles considered)."""
+    solver: GameSolverConfig = field(default_factory=lambda: GameSolverConfig(tol=1e-2, max_iterations=30))
+    """Game solver settings for prediction."""
+    fit_windows: int = 200
+    """Training windows (a seeded subsample) used to learn the shared weights."""
+    fit_agents: int = 40
+    """Training agents whose own weights are estimated for the population (mairl only)."""
+    calibration_windows: int = 200
+    """Training windows used to fit the per-lead-time covariance scales."""
+    seed: int = 0
+    """Seed of the training subsamples."""
+    irl: IRLConfig = field(default_factory=lambda: IRLConfig(objective="likelihood", max_iterations=6,
+                                                             exact_sweeps=0, warm_start_sweeps=6, num_samples=16))
+    """Inverse RL settings used by fit."""
+
+
+def infer_start(obs: Observation, horizon: int, cfg: GamePredictorConfig):
+    """x0 (N, 4), goals (N, 2) and preferred speeds (N,) from the observed past only."""
+    vel = obs.velocity  # (N, T_obs, 2), backward differences
+    k = max(1, min(cfg.heading_steps, obs.n_steps - 1))
+    head = vel[:, -k:].mean(axis=1)  # (N, 2)
+    speed = np.linalg.norm(head, axis=-1)
+    x0 = np.concatenate([obs.position, obs.last_velocity], axis=-1)
+    goals = obs.position + horizon * obs.dt * head
+    return x0, goals, np.maximum(speed, cfg.min_speed)
+
+
+def group_agents(positions: np.ndarray, radius: float, max_size: int) -> list[np.ndarray]:
+    """Split agents (positions (N, 2)) into groups of at most max_size: within-radius links, connected groups
+    cut greedily from their first member by distance. Returns index arrays covering every agent once."""
+    n = positions.shape[0]
+    dist = np.linalg.norm(positions[:, None] - positions[None], axis=-1)  # (N, N)
+    unassigned = np.ones(n, bool)
+    groups = []
+    for seed in range(n):
+        if not unassigned[seed]:
+            continue
+        # the connected component of seed among unassigned agents
+        comp = np.zeros(n, bool)
+        comp[seed] = True
+        frontier = [seed]
+        while frontier:
+            i = frontier.pop()
+            new = unassigned & ~comp & (dist[i] < radius)
+            comp |= new
+            frontier.extend(np.flatnonzero(new))
+        members = np.flatnonzero(comp)
+        while members.size:
+            order = members[np.argsort(dist[members[0], members], kind="stable")]
+            take = order[:max_size]
+            groups.append(np.sort(take))
+            unassigned[take] = False
+            members = np.setdiff1d(members, take)
+    return groups
+
+
+@dataclass(frozen=True, eq=False)
+class GamePredictor:
+    """The ``mairl`` (joint=True) or ``maxent`` (joint=False) predictor; see the module docstring.
+
+    weights: (F,) weights used for every agent (the population median for mairl); None until fitted.
+    population: mairl's fitted weight population (None for maxent).
+    cov_scale: (H_fit,) per-lead-time scale of the forecast covariance; None until fitted.
+    """
+
+    joint: bool = True
+    config: GamePredictorConfig = field(default_factory=GamePredictorConfig)
+    weights: np.ndarray | None = None
+    population: WeightPopulation | None = None
+    cov_scale: np.ndarray | None = None
+    name: ClassVar[str] = "game"
+
+    @property
+    def fitted(self) -> bool:
+        return self.weights is not None and self.cov_scale is not None
+
+    # -- the games of one scene ---------------------------------------------------------------------------
+    def _games(self, obs: Observation, horizon: int, weights: np.ndarray):
+        """[(agent indices, Game, x0 (n,), theta (k, F))] covering every agent once."""
+        cfg = self.config
+        x0, goals, vpref = infer_start(obs, horizon, cfg)
+        out = []
+        if self.joint:
+            for g in group_agents(obs.position, cfg.group_radius, cfg.max_game_size):
+                game = Game.create(obs.dt, horizon, goals[g], vpref[g], cfg.radius,
+                                   terminal_goal_scale=cfg.terminal_goal_scale)
+                out.append((g, game, x0[g].reshape(-1), np.tile(weights, (len(g), 1))))
+            return out
+        steps = np.arange(horizon + 1) * obs.dt
+        cv = obs.position[None] + steps[:, None, None] * x0[None, :, 2:]  # (H+1, N, 2)
+        for i in range(obs.n_agents):
+            near = np.flatnonzero((np.linalg.norm(obs.position - obs.position[i], axis=-1) < 2 * cfg.group_radius)
+                                  & (np.arange(obs.n_agents) != i))
+            params = FeatureParams.create(goals[i:i + 1], vpref[i:i + 1], cfg.radius,
+                                          obstacles=cv[:, near] if near.size else None, obstacle_radii=cfg.radius)
+            game = Game(Game.create(obs.dt, horizon, goals[i:i + 1], vpref[i:i + 1], cfg.radius).dynamics, horizon,
+                        params, DEFAULT_FEATURES, cfg.terminal_goal_scale)
+            out.append((np.array([i]), game, x0[i], weights[None]))
+        return out
+
+    def _raw_forecast(self, obs: Observation, horizon: int, weights: np.ndarray):
+        """Mean (N, H, 2) and unscaled covariance (N, H, 2, 2) of the games' policies."""
+        n = obs.n_agents
+        mean = np.empty((n, horizon, 2))
+        cov = np.empty((n, horizon, 2, 2))
+        for idx, game, x0, theta in self._games(obs, horizon, weights):
+            sol = solve_game(game, x0, theta, self.config.solver)
+            mom = propagate_moments(sol.policy(), x0)
+            k = len(idx)
+            states = mom.mean[1:].reshape(horizon, k, 4)
+            mean[idx] = states[:, :, :2].transpose(1, 0, 2)
+            c = mom.cov[1:].reshape(horizon, k, 4, k, 4)
+            blocks = c[:, np.arange(k), :2, np.arange(k), :2]  # (k, H, 2, 2): non-adjacent indices go first
+            cov[idx] = blocks
+        return mean, cov
+
+    # -- the Predictor protocol --------------------------------------------------------------------------
+    def fit(self, train: Sequence[Window]) -> GamePredictor:
+        """Learn weights (and for mairl the population) and the covariance scales on training windows only."""
+        if not train:
+            raise ValueError(f"{self.name}.fit: no training windows")
+        cfg = self.config
+        rng = np.random.default_rng(cfg.seed)
+        pick = np.sort(rng.choice(len(train), size=min(cfg.fit_windows, len(train)), replace=False))
+        windows = [train[int(i)] for i in pick]
+        demos = [d for w in windows for d in self._demos(w)]
+        shared = fit_mairl(demos, num_roles=1, config=cfg.irl).weights[0]
+        population = None
+        weights = shared
+        if self.joint and cfg.fit_agents > 0:
+            per_agent = self._per_agent_weights(train, shared, rng)
+            population = WeightPopulation.fit(np.vstack([shared[None], per_agent]), DEFAULT_FEATURES,
+                                              provenance={"fitted_on": "training windows", "agents":
+                                                          int(per_agent.shape[0])})
+            weights = population.median
+        fitted = replace(self, weights=weights, population=population, cov_scale=np.ones(1))
+        return replace(fitted, cov_scale=fitted._fit_cov_scale(train, rng))
+
+    def _demos(self, w: Window) -> list[Demonstration]:
+        """Demonstrations of a training window's future, started as prediction would start."""
+        obs = w.observation
+        horizon = w.n_pred
+        demos = []
+        full = np.concatenate([obs.position[:, None], w.future], axis=1)  # (N, H+1, 2)
+        vel = np.diff(full, axis=1) / w.dt  # (N, H, 2)
+        x0, _, _ = infer_start(obs, horizon, self.config)
+        vel = np.concatenate([x0[:, None, 2:], vel], axis=1)  # (N, H+1, 2): v_0 observed
+        states = np.concatenate([full, vel], axis=-1).transpose(1, 0, 2)  # (H+1, N, 4)
+        controls = np.diff(vel, axis=1).transpose(1, 0, 2) / w.dt  # (H, N, 2)
+        joint = replace(self, joint=True)
+        for idx, game, _, _ in joint._games(obs, horizon, np.ones(len(DEFAULT_FEATURES))):
+            demo = Demonstration(game, states[:, idx], controls[:, idx], np.zeros(len(idx), int))
+            if self.joint:
+                demos.append(demo)
+            else:
+                demos.extend(single_agent_demo(demo, i) for i in range(len(idx)))
+        return demos
+
+    def _per_agent_weights(self, train: Sequence[Window], shared: np.ndarray, rng) -> np.ndarray:
+        """Weights of a sample of individual training agents (role 1), the others held at ``shared``."""
+        by_agent: dict[tuple, list[int]] = {}
+        for k, w in enumerate(train):
+            for a in w.agent:
+                by_agent.setdefault((w.source, int(a)), []).append(k)
+        keys = sorted(by_agent)
+        chosen = rng.choice(len(keys), size=min(self.config.fit_agents, len(keys)), replace=False)
+        cfg = replace(self.config.irl, max_iterations=3, warm_start_sweeps=0)
+        out = []
+        for c in np.sort(chosen):
+            _, agent = keys[int(c)]
+            ks = by_agent[keys[int(c)]]
+            ks = [ks[j] for j in np.linspace(0, len(ks) - 1, min(4, len(ks))).astype(int)]
+            own = []
+            for k in ks:
+                w = train[k]
+                groups = group_agents(w.observation.position, self.config.group_radius, self.config.max_game_size)
+                i = int(np.flatnonzero(w.agent == agent)[0])
+                for g, d in zip(groups, replace(self, joint=True)._demos(w), strict=True):
+                    if i in g:
+                        own.append(Demonstration(d.game, d.states, d.controls, (g == i).astype(int)))
+            res = fit_mairl(own, num_roles=2, init_weights=np.vstack([shared, shared]), config=cfg,
+                            fixed_roles=(0,))
+            out.append(res.weights[1])
+        return np.array(out)
+
+    def _fit_cov_scale(self, train: Sequence[Window], rng) -> np.ndarray:
+        """Per-lead-time ML scale s_h of the covariance: s_h = mean over agents of r^T C^-1 r / 2."""
+        pick = np.sort(rng.choice(len(train), size=min(self.config.calibration_windows, len(train)),
+                                  replace=False))
+        acc, count = None, 0
+        for k in pick:
+            w = train[int(k)]
+            mean, cov = self._raw_forecast(w.observation, w.n_pred, self.weights)
+            r = w.future - mean  # (N, H, 2)
+            cov = cov + 1e-6 * np.eye(2)
+            m = np.einsum("nhi,nhij,nhj->nh", r, np.linalg.inv(cov), r) / 2.0
+            acc = m.sum(axis=0) if acc is None else acc + m.sum(axis=0)
+            count += m.shape[0]
+        return acc / count
+
+    def predict(self, observation: Observation, horizon: int, rng: np.random.Generator) -> GaussianForecast:
+        """Forecast every agent of the scene for ``horizon`` steps (deterministic; rng unused)."""
+        del rng
+        if not self.fitted:
+            raise RuntimeError(f"{self.name}.predict: call fit(train_windows) first")
+        mean, cov = self._raw_forecast(observation, horizon, self.weights)
+        scale = self.cov_scale
+        if scale.shape[0] < horizon:  # beyond the fitted lead times keep the last scale
+            scale = np.concatenate([scale, np.full(horizon - scale.shape[0], scale[-1])])
+        cov = cov * scale[None, :horizon, None, None] + 1e-4 * np.eye(2)
+        return GaussianForecast(mean=mean, cov=cov, dt=observation.dt)
+
+    @staticmethod
+    def with_default_weights(joint: bool = True, config: GamePredictorConfig | None = None) -> GamePredictor:
+        """A predictor using the package's shipped population (no fitting) and unit covariance scales."""
+        pop = load_default_population()
+        return GamePredictor(joint=joint, config=config or GamePredictorConfig(), weights=pop.median,
+                             population=pop if joint else None, cov_scale=np.ones(1))
+
+
+@dataclass(frozen=True, eq=False)
+class MAIRLPredictor(GamePredictor):
+    """The joint max-ent game over the agents of the scene (MAIRL weights)."""
+
+    name: ClassVar[str] = "mairl"
+
+
+@dataclass(frozen=True, eq=False)
+class MaxEntPredictor(GamePredictor):
+    """Single-agent MaxEnt IRL: every agent alone against the others' constant-velocity futures."""
+
+    joint: bool = False
+    name: ClassVar[str] = "maxent"
