@@ -6,7 +6,10 @@ import argparse
 import os
 import shlex
 import sys
+from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
 
 from mairl import __version__
 
@@ -21,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     _add_solve(sub)
     _add_evaluate(sub)
+    _add_fit(sub)
     return parser
 
 
@@ -119,7 +123,6 @@ def _sgan_scene_name(path: Path) -> str:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from mairl.data import DataFormatError, ethucy_splits, speedway_splits, standard_split
     from mairl.evaluate_report import evaluate_with_progress, write_report
 
     parser: argparse.ArgumentParser = args._parser
@@ -138,6 +141,27 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             args.data_dir = Path(root) / args.dataset
     if args.scenes and args.dataset != "ethucy":
         parser.error("--scenes is for --dataset ethucy")
+    splits = _load_splits(args, parser)
+    if splits is None:
+        return 1
+    evaluation = evaluate_with_progress(
+        args.predictors, splits, seed=args.seed, k=args.k, show=not args.no_progress
+    )
+    command = _evaluate_command(args)
+    paths = write_report(evaluation, args.out, dataset=args.dataset, command=command, figures=not args.no_figures)
+    results = evaluation.results()
+    for pred in evaluation.predictors:
+        for scene, row in results[pred].items():
+            print(f"{pred:>8s} {scene:>8s}  ADE {row['ade']:.3f}  FDE {row['fde']:.3f}  "
+                  f"windows {row['n_windows']}  agent-windows {row['n_agent_windows']}")
+    print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    return 0
+
+
+def _load_splits(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    """The scene splits named by --dataset/--data-dir/--train/--test/--scenes, or None after printing an error."""
+    from mairl.data import DataFormatError, ethucy_splits, speedway_splits, standard_split
+
     try:
         if args.dataset == "ethucy":
             from mairl.data import ETHUCY_SCENES
@@ -153,19 +177,114 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             name = args.name or _sgan_scene_name(args.test[0])
             splits = (standard_split(name, args.train, args.test, frame_step=args.frame_step, dt=args.dt),)
     except (DataFormatError, FileNotFoundError) as exc:
-        print(f"mairl evaluate: error: {exc}", file=sys.stderr)
-        return 1
-    evaluation = evaluate_with_progress(
-        args.predictors, splits, seed=args.seed, k=args.k, show=not args.no_progress
+        print(f"mairl {args.command}: error: {exc}", file=sys.stderr)
+        return None
+    if args.command == "fit" and args.scenes:
+        wanted = [s.strip() for s in args.scenes.split(",")]
+        known = [sp.name for sp in splits]
+        bad = [w for w in wanted if w not in known]
+        if bad:
+            parser.error(f"unknown scene(s) {', '.join(bad)}; choose from {', '.join(known)}")
+        splits = tuple(sp for sp in splits if sp.name in wanted)
+    return splits
+
+
+def _add_fit(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "fit",
+        help="learn pedestrian cost weights (mairl or maxent) on the training split of a dataset",
+        description="Fit a game predictor on the TRAINING windows of the chosen scenes and write its weights "
+        "(the population of per-agent weights, the covariance scales) with provenance to a JSON file.",
     )
-    command = _evaluate_command(args)
-    paths = write_report(evaluation, args.out, dataset=args.dataset, command=command, figures=not args.no_figures)
-    results = evaluation.results()
-    for pred in evaluation.predictors:
-        for scene, row in results[pred].items():
-            print(f"{pred:>8s} {scene:>8s}  ADE {row['ade']:.3f}  FDE {row['fde']:.3f}  "
-                  f"windows {row['n_windows']}  agent-windows {row['n_agent_windows']}")
-    print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    p.add_argument("--dataset", choices=["ethucy", "speedway", "sgan"], required=True)
+    p.add_argument("--data-dir", type=Path, default=None, help="dataset directory (ethucy or speedway)")
+    p.add_argument("--train", type=Path, nargs="+", default=None, metavar="PATH", help="sgan: training files")
+    p.add_argument("--test", type=Path, nargs="+", default=None, metavar="PATH",
+                   help="sgan: test files (only to build the split; never used for fitting)")
+    p.add_argument("--name", default=None)
+    p.add_argument("--frame-step", type=int, default=10)
+    p.add_argument("--dt", type=float, default=0.4)
+    p.add_argument("--scenes", default=None, help="comma-separated scenes whose training windows are used "
+                   "(ethucy: eth,hotel,univ,zara1,zara2; speedway: dense,small); default all")
+    p.add_argument("--predictor", choices=["mairl", "maxent"], default="mairl")
+    p.add_argument("--goals", choices=["heading", "endpoint"], default="heading",
+                   help="training goals: inferred from the past as in prediction (heading), or each window's last "
+                   "position (endpoint: the real destinations, for weights that drive simulated pedestrians)")
+    p.add_argument("--out", type=Path, required=True, help="weights JSON to write")
+    p.set_defaults(func=_cmd_fit, _parser=p)
+
+
+def _fit_command(args: argparse.Namespace) -> str:
+    parts = ["mairl", "fit", "--dataset", args.dataset]
+    if args.dataset == "sgan":
+        parts += ["--train", *map(str, args.train), "--test", *map(str, args.test)]
+    else:
+        parts += ["--data-dir", str(args.data_dir)]
+    if args.scenes:
+        parts += ["--scenes", args.scenes]
+    return shlex.join(parts + ["--predictor", args.predictor, "--goals", args.goals, "--out", str(args.out)])
+
+
+def _md5(path: Path) -> str:
+    import hashlib
+
+    return hashlib.md5(Path(path).read_bytes()).hexdigest()
+
+
+def _cmd_fit(args: argparse.Namespace) -> int:
+    import datetime
+    import time
+
+    from mairl.forecast import get_predictor
+
+    parser: argparse.ArgumentParser = args._parser
+    if args.dataset != "sgan" and args.data_dir is None:
+        root = os.environ.get("SOCNAV_DATA")
+        if not root:
+            parser.error(f"--dataset {args.dataset} needs --data-dir (or $SOCNAV_DATA)")
+        args.data_dir = Path(root) / args.dataset
+    splits = _load_splits(args, parser)
+    if splits is None:
+        return 1
+    train = [w for sp in splits for w in sp.train.windows]
+    if not train:
+        print("mairl fit: error: no training windows in the chosen scenes", file=sys.stderr)
+        return 1
+    t0 = time.perf_counter()
+    model = get_predictor(args.predictor)
+    model = replace(model, config=replace(model.config, train_goals=args.goals)).fit(train)
+    seconds = time.perf_counter() - t0
+    sources = sorted({w.source for w in train})
+    files = {}
+    for src in sources:
+        path = Path(src)
+        files[src] = _md5(path) if path.is_file() else None
+    from mairl.features import DEFAULT_FEATURES
+    from mairl.population import WeightPopulation
+
+    pop = model.population or WeightPopulation.fit(np.asarray(model.weights)[None], DEFAULT_FEATURES)
+    provenance = {
+        "predictor": args.predictor,
+        "train_goals": args.goals,
+        "command": _fit_command(args),
+        "code_version": __version__,
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "data_files_md5": files,
+        "scenes": [sp.name for sp in splits],
+        "train_windows": len(train),
+        "dt": float(train[0].dt),
+        "horizon": int(train[0].n_pred),
+        "cov_scale": np.asarray(model.cov_scale).tolist(),
+        "shared_weights": np.asarray(model.weights).tolist(),
+        "fit_seconds": round(seconds, 1),
+        "config": repr(model.config),
+    }
+    pop = WeightPopulation(pop.features, pop.log_mean, pop.log_cov, pop.num_agents, provenance)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    pop.save(args.out)
+    print(f"fitted {args.predictor} on {len(train)} training windows of {', '.join(provenance['scenes'])} "
+          f"in {seconds:.1f} s; median weights {np.round(pop.median, 4).tolist()} ({', '.join(pop.features)})")
+    print(f"wrote {args.out}")
     return 0
 
 

@@ -45,8 +45,9 @@ __all__ = ["GamePredictor", "GamePredictorConfig", "group_agents", "infer_start"
 class GamePredictorConfig:
     """Settings of the game predictors."""
 
-    heading_steps: int = 4
-    """Goal heading: mean of the last this many backward-difference velocities."""
+    heading_steps: int = 1
+    """Goal heading: mean of the last this many backward-difference velocities (1: the last one; on the ETH/UCY
+    training splits constant velocity from means of 2-4 steps was worse than from the last step)."""
     min_speed: float = 0.1
     """Floor of the preferred speed [m/s]."""
     radius: float = 0.25
@@ -59,16 +60,21 @@ class GamePredictorConfig:
     """Agents closer than this [m] at the present are linked into one game (maxent: obstacles considered)."""
     solver: GameSolverConfig = field(default_factory=lambda: GameSolverConfig(tol=1e-2, max_iterations=30))
     """Game solver settings for prediction."""
-    fit_windows: int = 200
+    fit_windows: int = 100
     """Training windows (a seeded subsample) used to learn the shared weights."""
-    fit_agents: int = 40
+    fit_agents: int = 20
     """Training agents whose own weights are estimated for the population (mairl only)."""
-    calibration_windows: int = 200
+    calibration_windows: int = 100
     """Training windows used to fit the per-lead-time covariance scales."""
     seed: int = 0
     """Seed of the training subsamples."""
-    irl: IRLConfig = field(default_factory=lambda: IRLConfig(objective="likelihood", max_iterations=6,
-                                                             exact_sweeps=0, warm_start_sweeps=6, num_samples=16))
+    train_goals: str = "heading"
+    """Goals of the training demonstrations: "heading" (inferred from the past exactly as in prediction) or
+    "endpoint" (each window's last position: the agents' real destinations, for weights that drive simulated
+    pedestrians toward given goals). Prediction always infers goals from the past."""
+    irl: IRLConfig = field(default_factory=lambda: IRLConfig(
+        objective="likelihood", max_iterations=4, exact_sweeps=0, warm_start_sweeps=4, num_samples=16,
+        block_iterations=4, solver=GameSolverConfig(tol=1e-3, max_iterations=50)))
     """Inverse RL settings used by fit."""
 
 
@@ -207,6 +213,10 @@ class GamePredictor:
         controls = np.diff(vel, axis=1).transpose(1, 0, 2) / w.dt  # (H, N, 2)
         joint = replace(self, joint=True)
         for idx, game, _, _ in joint._games(obs, horizon, np.ones(len(DEFAULT_FEATURES))):
+            if self.config.train_goals == "endpoint":
+                p = game.params
+                game = Game(game.dynamics, game.horizon, FeatureParams.create(
+                    w.future[idx, -1], p.v_pref, p.radii, p.pair_weights), game.features, game.terminal_goal_scale)
             demo = Demonstration(game, states[:, idx], controls[:, idx], np.zeros(len(idx), int))
             if self.joint:
                 demos.append(demo)
@@ -268,12 +278,13 @@ class GamePredictor:
         cov = cov * scale[None, :horizon, None, None] + 1e-4 * np.eye(2)
         return GaussianForecast(mean=mean, cov=cov, dt=observation.dt)
 
-    @staticmethod
-    def with_default_weights(joint: bool = True, config: GamePredictorConfig | None = None) -> GamePredictor:
-        """A predictor using the package's shipped population (no fitting) and unit covariance scales."""
+    @classmethod
+    def with_default_weights(cls, config: GamePredictorConfig | None = None) -> GamePredictor:
+        """A fitted predictor from the package's shipped weights (population median and covariance scales)."""
         pop = load_default_population()
-        return GamePredictor(joint=joint, config=config or GamePredictorConfig(), weights=pop.median,
-                             population=pop if joint else None, cov_scale=np.ones(1))
+        scale = np.asarray((pop.provenance or {}).get("cov_scale", [1.0]), dtype=float)
+        return cls(config=config or GamePredictorConfig(), weights=pop.median,
+                   population=pop if cls.joint else None, cov_scale=scale)
 
 
 @dataclass(frozen=True, eq=False)

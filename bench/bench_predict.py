@@ -1,0 +1,67 @@
+"""Benchmark of the learned predictors: one ETH/UCY leave-one-out fit, and prediction of a 10-agent window.
+
+    python bench/bench_predict.py --data-dir ../shared/data/ethucy [--scene eth] [--out results/bench/predict.md]
+
+Targets (issue 4): one leave-one-out fit < 5 min on 2 cores; prediction of one window for 10 agents < 50 ms.
+Prediction is timed as the median over test windows with at least 10 agents, each cut to its first 10 agents.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mairl.data import ethucy_splits
+from mairl.forecast import Observation, get_predictor
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data-dir", type=Path, default=Path("../shared/data/ethucy"))
+    ap.add_argument("--scene", default="eth")
+    ap.add_argument("--windows", type=int, default=30, help="10-agent windows to time")
+    ap.add_argument("--out", type=Path, default=Path("results/bench/predict.md"))
+    args = ap.parse_args(argv)
+    split = ethucy_splits(args.data_dir, [args.scene])[0]
+    rows = []
+    for name in ("maxent", "mairl"):
+        t0 = time.perf_counter()
+        model = get_predictor(name).fit(split.train.windows)
+        fit_s = time.perf_counter() - t0
+        dense = [w for w in list(split.test.windows) + list(split.train.windows) if w.n_agents >= 10][: args.windows]
+        times = []
+        rng = np.random.default_rng(0)
+        for w in dense:
+            obs = w.observation
+            obs10 = Observation(xy=obs.xy[:10], dt=obs.dt, agent=obs.agent[:10])
+            t1 = time.perf_counter()
+            model.predict(obs10, w.n_pred, rng)
+            times.append(time.perf_counter() - t1)
+        med = 1e3 * float(np.median(times)) if times else float("nan")
+        rows.append((name, fit_s, med, len(times)))
+        print(f"{name:7s} fit on {args.scene}/train {fit_s:6.1f} s   predict 10 agents: median {med:6.1f} ms "
+              f"over {len(times)} windows", flush=True)
+    lines = [
+        "# Learned-predictor benchmark",
+        "",
+        f"Command: `python bench/bench_predict.py --data-dir {args.data_dir} --scene {args.scene}` "
+        f"({platform.machine()}, Python {sys.version.split()[0]}, numpy {np.__version__}).",
+        "",
+        "| predictor | leave-one-out fit [s] | predict one 10-agent window, median [ms] | windows timed |",
+        "|---|---|---|---|",
+    ]
+    lines += [f"| {n} | {f:.1f} | {m:.1f} | {k} |" for n, f, m, k in rows]
+    lines += ["", "Targets: fit < 300 s on 2 cores; prediction < 50 ms for 10 agents.", ""]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
