@@ -53,6 +53,17 @@ def calibrated_scenario(base: Scenario, count: int, duration: float, seed: int) 
     return scaled_scenario(base, factor, duration)
 
 
+def _weights_note(base: Scenario) -> str:
+    """Where the mairl crowd's weights come from (the scenario's [crowd.mairl] weights, else the default)."""
+    from socnav.crowd import load_weight_population
+
+    pop = load_weight_population(base.crowd.mairl.weights, base.source)
+    prov = pop.provenance or {}
+    where = base.crowd.mairl.weights or "default population"
+    return (f"{where}: {prov.get('source') or prov.get('command') or '?'}; median "
+            f"{dict(zip(pop.features, (round(float(x), 4) for x in pop.median), strict=True))}")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--crowd", default="social_force", help=f"crowd model ({', '.join(crowd_names())})")
@@ -67,26 +78,32 @@ def main(argv: list[str] | None = None) -> int:
     counts = [int(c) for c in args.counts.split(",")]
     base = load_scenario(REPO / "scenarios" / "intersection_dense.toml")
 
-    header = ("| target N | present mean / max | total N | sim / wall (median) | min-max | crowd ms/tick | "
-              "physics ms/tick | planner ms/tick | ped-ped contacts |")
+    header = ("| target N | present mean / max | total N | sim / wall (median) | min-max | sim / CPU (median) | "
+              "crowd ms/tick | physics ms/tick | planner ms/tick | ped-ped contacts |")
     lines = [header, "|---" * (header.count("|") - 1) + "|"]
     print(header)
     print(lines[1])
+    load_before = os.getloadavg()
+    diagnostics = []
     for count in counts:
         s = calibrated_scenario(base, count, args.duration, args.seed)
-        ratios, eps = [], []
+        ratios, cpu_ratios, eps = [], [], []
         for _ in range(args.repeats):
             crowd, planner = make_crowd(args.crowd), make_planner("goal_seek")
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             ep = run_episode(s, planner, crowd, args.seed)
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             ratios.append(ep.duration_s / wall)
+            cpu_ratios.append(ep.duration_s / cpu)
             eps.append(ep)
+        if hasattr(crowd, "stats"):  # e.g. the mairl crowd's solver diagnostics (last repeat)
+            diagnostics.append(f"- {count}: {crowd.stats}")
         ep = eps[0]
         present = ep.ped_active.sum(axis=1)
         c = ep.contacts
         line = (f"| {count} | {present.mean():.1f} / {present.max()} | {ep.num_pedestrians} | "
                 f"{statistics.median(ratios):.0f}x | {min(ratios):.0f}-{max(ratios):.0f}x | "
+                f"{statistics.median(cpu_ratios):.0f}x | "
                 f"{1e3 * np.median([e.crowd_time_s.mean() for e in eps]):.2f} | "
                 f"{1e3 * np.median([e.physics_time_s.mean() for e in eps]):.2f} | "
                 f"{1e3 * np.median([e.plans.time_s.mean() for e in eps]):.3f} | "
@@ -105,11 +122,17 @@ def main(argv: list[str] | None = None) -> int:
         f"`{args.crowd}`, robot `goal_seek` (preferred speed lowered to 0.35 m/s so it is still crossing at the end),",
         "flow rates scaled so the mean number of pedestrians present equals the target (calibrated with social force;",
         "walkways pre-filled at t = 0). Ratio = simulated time / wall-clock time of `run_episode`, median of",
-        f"{args.repeats} repeats, one process, BLAS threads 1. Total N = pedestrians of the episode (the fixed agent",
+        f"{args.repeats} repeats, one process, BLAS threads 1; sim / CPU uses the process CPU time instead (robust to",
+        "other load on the machine). Total N = pedestrians of the episode (the fixed agent",
         "count with the active mask). Times per tick are means over the episode.",
         "",
         *lines,
         "",
+        f"Load average (1, 5, 15 min) before: {', '.join(f'{x:.2f}' for x in load_before)}; after: "
+        f"{', '.join(f'{x:.2f}' for x in os.getloadavg())} (on {os.cpu_count()} cores).",
+        "",
+        *(["Crowd diagnostics (last repeat):", "", *diagnostics, ""] if diagnostics else []),
+        *([f"mairl weights: {_weights_note(base)}", ""] if args.crowd == "mairl" else []),
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
         f"numpy {np.__version__}, pymunk {importlib.metadata.version('pymunk')}.",
         "",

@@ -7,8 +7,15 @@ __version__ = "0.1.0"
 
 # Public names are re-exported below, one block per module.
 
-# scenarios, world, crowd, episodes (issue 5)
-from socnav.crowd import CrowdModel, crowd_names, make_crowd, register_crowd  # noqa: E402
+# scenarios, world, crowd, episodes (issue 5); outcomes, predictors, metrics (issue 6)
+from socnav.crowd import (  # noqa: E402
+    CrowdModel,
+    MairlCrowd,
+    crowd_names,
+    group_neighbours,
+    make_crowd,
+    register_crowd,
+)
 from socnav.episode import (  # noqa: E402
     Episode,
     Forecast,
@@ -19,7 +26,13 @@ from socnav.episode import (  # noqa: E402
     WorldState,
     load_episode,
     save_episode,
+    validate_forecast,
+    validate_observation,
 )
+from socnav.metrics import MetricThresholds, compute_metrics, metric_names  # noqa: E402
 from socnav.planners import Planner, make_planner, planner_names, register_planner  # noqa: E402
-from socnav.rollout import Forecaster, run_episode  # noqa: E402
+from socnav.predictors import ForecastSetup, forecaster_names, make_forecaster, register_forecaster  # noqa: E402
+from socnav.realism import RealismMetrics, Tracks, compute_realism, evaluate_realism  # noqa: E402
+from socnav.rollout import Forecaster, run_counterfactual, run_episode, without_robot  # noqa: E402
 from socnav.scenario import Pedestrians, Scenario, ScenarioError, expand_pedestrians, load_scenario  # noqa: E402
+

@@ -19,6 +19,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demo(sub)
     _add_run(sub)
     _add_show(sub)
+    _add_realism(sub)
+    _add_compare(sub)
+    _add_check(sub)
     return parser
 
 
@@ -55,36 +58,51 @@ def _figure_path(text: str) -> str:
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("run", help="run episodes of scenarios; write DIR/episodes/*.npz and DIR/episodes.csv")
+    p = sub.add_parser("run", help="run a grid of episodes (scenarios x planners x predictors x crowds x seeds); write "
+                       "DIR/episodes/*.npz, DIR/episodes.csv (a column per metric), DIR/episodes.units.json (units, "
+                       "thresholds) and DIR/run.json (the job list); the same command again resumes where it stopped")
     p.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario TOML files or directories of them")
-    p.add_argument("--planner", default="goal_seek", help="robot planner (default: goal_seek)")
-    p.add_argument("--crowd", default=None, help="crowd model (default: the scenario's crowd.model)")
+    p.add_argument("--planner", default=None,
+                   help="robot planner: a registered name or a plug-in package.module:Class (default: goal_seek)")
+    p.add_argument("--planners", default=None, help="comma list of planners (registered names or package.module:Class)")
+    p.add_argument("--predictor", default=None,
+                   help="predictor the planner uses: none, cv, oracle, mairl, maxent or mairl:NAME (default: none)")
+    p.add_argument("--predictors", default=None, help="comma list of predictors (crossed with the planners)")
+    p.add_argument("--no-counterfactual", dest="counterfactual", action="store_false",
+                   help="skip the rerun without the robot (the ped_* metrics are then NaN)")
+    p.add_argument("--crowd", default=None,
+                   help="crowd model, or a comma list of them (default: the scenario's crowd.model)")
     p.add_argument("--seeds", type=_seeds, default=None, help="A:B, N or a,b,c (default: the scenario's seeds)")
     p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--jobs", type=int, default=1, help="parallel workers (default: 1)")
+    p.add_argument("--executor", choices=("serial", "process", "dask"), default=None,
+                   help="serial, process (a local process pool) or dask (default: serial for --jobs 1, else process; "
+                   "dask with --scheduler)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="Dask scheduler to connect to, e.g. tcp://host:8786 (default: start a LocalCluster of --jobs "
+                   "workers)")
+    p.add_argument("--episode-timeout", type=float, default=None, metavar="S",
+                   help="wall-clock limit per job [s]; a job over it is recorded as failure wall_clock (default: none)")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.add_argument("--data-dir", default=None, help="real-data directory (default: $SOCNAV_DATA or ../shared/data)")
     p.set_defaults(func=_cmd_run, parser=p)
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    import csv
+def _option_list(pairs: list[tuple[str, str | None]], default: str) -> list[tuple[str, str]]:
+    """(option, name) for every name of a singular option and its comma-list twin, in order, without repeats."""
+    out: dict[str, str] = {}
+    for option, text in pairs:
+        for name in (text or "").split(","):
+            if name.strip():
+                out.setdefault(name.strip(), option)
+    return [(o, n) for n, o in out.items()] or [(pairs[0][0], default)]
+
+
+def _scenario_files(parser: argparse.ArgumentParser, items: list[str]) -> list:
     from pathlib import Path
 
-    from tqdm import tqdm
-
-    from socnav.crowd import crowd_names, make_crowd
-    from socnav.episode import save_episode
-    from socnav.metrics import compute_min_clearance, count_robot_collisions
-    from socnav.planners import make_planner, planner_names
-    from socnav.rollout import run_episode
-    from socnav.scenario import ScenarioError, load_scenario
-
-    parser = args.parser
-    if args.planner not in planner_names():
-        parser.error(f"argument --planner: unknown planner '{args.planner}' (registered: {', '.join(planner_names())})")
-    if args.crowd is not None and args.crowd not in crowd_names():
-        parser.error(f"argument --crowd: unknown crowd model '{args.crowd}' (registered: {', '.join(crowd_names())})")
     files: list[Path] = []
-    for item in args.scenarios:
+    for item in items:
         path = Path(item)
         if path.is_dir():
             files.extend(sorted(path.glob("*.toml")))
@@ -94,37 +112,75 @@ def _cmd_run(args: argparse.Namespace) -> int:
             parser.error(f"argument SCENARIO: no such file or directory: '{item}'")
     if not files:
         parser.error("argument SCENARIO: no scenario files found")
+    return files
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    import shlex
+
+    from socnav.batch import expand_grid, run_batch
+    from socnav.crowd import crowd_names
+    from socnav.metrics import DEFAULT_THRESHOLDS
+    from socnav.planners import is_plugin, make_planner, planner_names
+    from socnav.predictors import make_forecaster
+    from socnav.scenario import ScenarioError
+    from socnav.store import RunBusyError
+
+    parser = args.parser
+    planners = _option_list([("--planner", args.planner), ("--planners", args.planners)], "goal_seek")
+    for option, name in planners:
+        if is_plugin(name):
+            try:
+                make_planner(name)  # import and build it once here: a bad module path fails before any episode
+            except ValueError as e:
+                parser.error(f"argument {option}: {e}")
+        elif name not in planner_names():
+            parser.error(f"argument {option}: unknown planner '{name}' (registered: {', '.join(planner_names())}; "
+                         "or a plug-in as package.module:Class)")
+    predictors = _option_list([("--predictor", args.predictor), ("--predictors", args.predictors)], "none")
+    for option, name in predictors:
+        if name != "oracle":  # build it once to fail early (the oracle needs a scenario and is built per job)
+            try:
+                make_forecaster(name)
+            except ValueError as e:
+                parser.error(f"argument {option}: {e}")
+    crowds = [c for _, c in _option_list([("--crowd", args.crowd)], "")]
+    for c in crowds:
+        if c and c not in crowd_names():
+            parser.error(f"argument --crowd: unknown crowd model '{c}' (registered: {', '.join(crowd_names())})")
+    if args.jobs < 1:
+        parser.error(f"argument --jobs: expected >= 1, got {args.jobs}")
+    if args.episode_timeout is not None and not args.episode_timeout > 0:
+        parser.error(f"argument --episode-timeout: expected a number of seconds > 0, got {args.episode_timeout}")
+    if args.scheduler and args.executor not in (None, "dask"):
+        parser.error(f"argument --scheduler: needs --executor dask, got --executor {args.executor}")
+    executor = args.executor or ("dask" if args.scheduler else "serial" if args.jobs == 1 else "process")
+    if executor == "dask":
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            parser.error("argument --executor: dask needs dask.distributed (pip install 'socnav[dask]')")
+    files = _scenario_files(parser, args.scenarios)
     try:
-        scenarios = [load_scenario(f) for f in files]
+        specs = expand_grid(files, [n for _, n in planners], [n for _, n in predictors], crowds, args.seeds,
+                            args.counterfactual)
     except ScenarioError as e:
         parser.error(str(e))
-    for s in scenarios:
-        if args.crowd is None and s.crowd.model not in crowd_names():
-            parser.error(f"{s.source}: crowd.model: unknown crowd model '{s.crowd.model}' "
+    except ValueError as e:
+        parser.error(f"argument SCENARIO: {e}")
+    for s in specs:
+        if s.crowd not in crowd_names():
+            parser.error(f"{s.scenario_path}: crowd.model: unknown crowd model '{s.crowd}' "
                          f"(registered: {', '.join(crowd_names())})")
-    jobs = [(s, seed) for s in scenarios for seed in (args.seeds if args.seeds is not None else s.seeds)]
-    out = Path(args.out)
-    (out / "episodes").mkdir(parents=True, exist_ok=True)
-    columns = ["scenario", "seed", "planner", "crowd", "outcome", "duration_s", "min_clearance_m", "collisions",
-               "spawn_delayed", "num_pedestrians", "episode"]
-    rows = []
-    bar = tqdm(jobs, desc="episodes", unit="ep")
-    for scenario, seed in bar:
-        crowd = args.crowd or scenario.crowd.model
-        bar.set_postfix_str(f"{scenario.name} seed {seed}")
-        ep = run_episode(scenario, make_planner(args.planner), make_crowd(crowd), seed, data_dir=args.data_dir,
-                         planner_name=args.planner, crowd_name=crowd)
-        stem = f"{scenario.name}__{args.planner}__{crowd}__seed{seed:04d}"
-        save_episode(ep, out / "episodes" / stem)
-        rows.append({"scenario": scenario.name, "seed": seed, "planner": args.planner, "crowd": crowd,
-                     "outcome": ep.outcome.value, "duration_s": f"{ep.duration_s:.3f}",
-                     "min_clearance_m": f"{compute_min_clearance(ep):.4f}", "collisions": count_robot_collisions(ep),
-                     "spawn_delayed": ep.spawn_delayed, "num_pedestrians": ep.num_pedestrians,
-                     "episode": f"episodes/{stem}.npz"})
-    with (out / "episodes.csv").open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=columns)
-        writer.writeheader()
-        writer.writerows(rows)
+    command = "socnav " + " ".join(shlex.quote(a) for a in getattr(args, "argv", sys.argv[1:]))
+    try:
+        summary = run_batch(specs, args.out, executor=executor, jobs=args.jobs, scheduler=args.scheduler,
+                            timeout=args.episode_timeout, data_dir=args.data_dir, thresholds=DEFAULT_THRESHOLDS,
+                            progress=args.progress, command=command)
+    except RunBusyError as e:
+        parser.error(f"argument --out: {e}")
+    print(f"{summary.total} jobs: {summary.skipped} already done, {summary.ran} run, {summary.failed} failed; "
+          f"table: {summary.table}")
     return 0
 
 
@@ -153,9 +209,140 @@ def _cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_realism(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("realism", help="simulate real Speedway tracks with crowd models; compare ADE/FDE and W1 of "
+                       "speed and nearest-neighbour distance; write metrics.json, table.md and a figure")
+    p.add_argument("--data-dir", required=True, help="directory of the Speedway CSVs (e.g. ../shared/data/speedway)")
+    p.add_argument("--crowd", default="mairl,social_force,cv", help="comma list of crowd models")
+    p.add_argument("--out", default="results/realism", help="output directory (default: results/realism)")
+    p.add_argument("--weights", default="", help="weights JSON of the mairl crowd (default: the default population)")
+    p.add_argument("--seeds", type=_seeds, default=[0, 1, 2], help="A:B, N or a,b,c (default: 0,1,2)")
+    p.add_argument("--recordings", default=None,
+                   help="comma list of CSV names in --data-dir (default: the dense and the small recording)")
+    p.add_argument("--min-frames", type=int, default=20, help="shortest track piece kept [frames] (default: 20)")
+    p.set_defaults(func=_cmd_realism, parser=p)
+
+
+def _cmd_realism(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from socnav.crowd import crowd_names, load_weight_population
+    from socnav.realism import REALISM_RECORDINGS, evaluate_realism, write_realism_report
+
+    parser = args.parser
+    crowds = [c for c in args.crowd.split(",") if c]
+    unknown = [c for c in crowds if c not in crowd_names() or c == "replay"]
+    if not crowds or unknown:
+        parser.error(f"argument --crowd: unknown or unusable crowd model(s) {unknown} "
+                     f"(choose from: {', '.join(c for c in crowd_names() if c != 'replay')})")
+    recordings = tuple(args.recordings.split(",")) if args.recordings else REALISM_RECORDINGS
+    for rec in recordings:
+        if not (Path(args.data_dir) / rec).is_file():
+            parser.error(f"argument --recordings: no such file: {Path(args.data_dir) / rec}")
+    if args.weights and not Path(args.weights).is_file():
+        parser.error(f"argument --weights: no such file: '{args.weights}'")
+    if args.min_frames < 2:
+        parser.error(f"argument --min-frames: expected >= 2, got {args.min_frames}")
+    population = load_weight_population(args.weights)
+    used = Path(args.out) / "weights_used.json"  # every run reads this copy: the shipped file may change meanwhile
+    used.parent.mkdir(parents=True, exist_ok=True)
+    population.save(used)
+    results = evaluate_realism(args.data_dir, crowds, args.seeds, recordings=recordings, weights=str(used.resolve()),
+                               min_frames=args.min_frames)
+    command = (f"socnav realism --data-dir {args.data_dir} --crowd {','.join(crowds)} --out {args.out}"
+               f" --seeds {','.join(str(x) for x in args.seeds)} --min-frames {args.min_frames}"
+               + (f" --recordings {','.join(recordings)}" if args.recordings else "")
+               + (f" --weights {args.weights}" if args.weights else ""))
+    meta = {"data_dir": str(args.data_dir), "crowds": crowds, "seeds": args.seeds, "min_frames": args.min_frames,
+            "weights": args.weights, "weights_used": str(used),
+            "weights_source": args.weights or "default population ("
+            + str((population.provenance or {}).get("source") or (population.provenance or {}).get("command")
+                  or "mairl.population.load_default_population()") + ")",
+            "population_median": population.median.tolist(), "population_features": list(population.features),
+            "population_num_agents": population.num_agents}
+    for path in [*write_realism_report(results, args.out, command=command, meta=meta), used]:
+        print(f"wrote {path}")
+    return 0
+
+
+def _add_compare(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("compare", help="compare the planners of a run directory: per scenario family and overall, "
+                       "means with bootstrap intervals, outcome rates with Wilson intervals, paired differences "
+                       "against a baseline; write DIR/report.md and DIR/figures/")
+    p.add_argument("run_dir", metavar="DIR", help="output directory of `socnav run`")
+    p.add_argument("--baseline", default=None, metavar="PLANNER",
+                   help="baseline method: a planner name, or planner/predictor when the run has several predictors "
+                   "(default: the first method of the run)")
+    p.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples (default: 2000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default: 0)")
+    p.add_argument("--no-figures", dest="figures", action="store_false", help="write report.md only")
+    p.set_defaults(func=_cmd_compare, parser=p)
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    import shlex
+
+    from socnav.compare import load_comparison, write_report
+
+    parser = args.parser
+    if args.resamples < 100:
+        parser.error(f"argument --resamples: expected >= 100, got {args.resamples}")
+    try:
+        comparison = load_comparison(args.run_dir, args.baseline, resamples=args.resamples, seed=args.seed)
+    except FileNotFoundError as e:
+        parser.error(f"argument DIR: {e}")
+    except ValueError as e:
+        parser.error(f"argument --baseline: {e}" if "baseline" in str(e) else f"argument DIR: {e}")
+    command = "socnav " + " ".join(shlex.quote(a) for a in getattr(args, "argv", sys.argv[1:]))
+    for path in write_report(comparison, args.run_dir, figures=args.figures, command=command):
+        print(f"wrote {path}")
+    return 0
+
+
+def _add_check(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("check", help="run a regression suite: golden episodes bit for bit and metric bands; print "
+                       "what moved and exit 1 on a failure")
+    p.add_argument("suite", metavar="SUITE", help="suite TOML file (e.g. scenarios/regression.toml)")
+    p.add_argument("--update", action="store_true", help="rewrite the golden files from this run")
+    p.add_argument("--case", default=None, help="comma list of case names to run (default: all)")
+    p.add_argument("--data-dir", default=None, help="real-data directory (default: $SOCNAV_DATA or ../shared/data)")
+    p.set_defaults(func=_cmd_check, parser=p)
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from socnav.check import SuiteError, format_table, load_suite, run_suite
+    from socnav.scenario import ScenarioError
+
+    parser = args.parser
+    try:
+        suite = load_suite(args.suite)
+    except (SuiteError, ScenarioError) as e:
+        parser.error(f"argument SUITE: {e}")
+    if args.case:
+        wanted = [c for c in args.case.split(",") if c]
+        unknown = [c for c in wanted if c not in {case.name for case in suite.cases}]
+        if unknown:
+            parser.error(f"argument --case: unknown case(s) {unknown} (in {args.suite}: "
+                         f"{', '.join(c.name for c in suite.cases)})")
+        suite = dataclasses.replace(suite, cases=tuple(c for c in suite.cases if c.name in wanted))
+    report = run_suite(suite, update=args.update, data_dir=args.data_dir, log=print)
+    bad = report.failures
+    if bad:
+        print(f"\n{len(bad)} of {len(report.results)} checks FAILED ({report.seconds:.1f} s):\n")
+        print(format_table(bad))
+        print(f"\nIf the change is intended: socnav check {args.suite} --update (goldens), or edit the bands.")
+        return 1
+    print(f"{suite.source}: all {len(report.results)} checks passed ({report.seconds:.1f} s)"
+          + (f"; golden files updated in {suite.golden_dir}" if args.update else ""))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(argv) if argv is not None else sys.argv[1:]
     return int(args.func(args) or 0)
 
 

@@ -11,15 +11,24 @@ Baselines:
   surface distance from pedestrians, walls and the robot, the robot's scaled by robot_visibility).
 - `cv`: straight toward the current route target at the preferred speed, non-reactive.
 - `replay`: follows recorded Speedway tracks (needs a scenario with [replay]), non-reactive.
+
+The game crowd:
+- `mairl`: receding-horizon max-ent dynamic games over groups of neighbours (and the robot), weights per pedestrian
+  from the learned population, actions sampled from the Gaussian feedback policies (see `MairlCrowd`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from mairl import DoubleIntegrator, Game, GameSolverConfig, solve_game
+from mairl.features import FeatureParams
+from mairl.population import WeightPopulation, load_default_population
 from socnav.episode import RobotState, WorldState
 from socnav.scenario import SOURCE_REPLAY, Pedestrians, Scenario, SocialForceParams, point_segment_distance
 
@@ -236,3 +245,480 @@ class ReplayCrowd:
 register_crowd("social_force", SocialForceCrowd)
 register_crowd("cv", ConstantVelocityCrowd)
 register_crowd("replay", ReplayCrowd)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# MAIRL game crowd
+# ----------------------------------------------------------------------------------------------------------------
+
+ROBOT_EFFORT_FACTOR = 10.0
+"""The robot's row in a pedestrian game: effort weight = this x the population median (a near-constant-velocity
+prediction of the robot, not a controller)."""
+
+ARRIVAL_DISTANCE = 1.0
+"""Within goal_tolerance + this [m] of its final goal a pedestrian walks straight onto it: the game has no notion
+of leaving, and a noisy walker could otherwise pass its goal just outside the tolerance and circle it."""
+
+
+@dataclass(frozen=True, eq=False)
+class NeighbourGroup:
+    """The agents of one game: members (M,) indices of pedestrians, ascending; with_robot: the robot is the game's
+    last agent."""
+
+    members: np.ndarray
+    with_robot: bool
+
+    @property
+    def size(self) -> int:
+        """Number of agents in the game (pedestrians + the robot)."""
+        return int(self.members.shape[0]) + int(self.with_robot)
+
+
+def closest_approach(position: np.ndarray, velocity: np.ndarray, horizon_time: float,
+                     other_position: np.ndarray | None = None, other_velocity: np.ndarray | None = None) -> np.ndarray:
+    """Closest distances (M, K) [m] within [0, horizon_time] [s] if everyone kept their velocity.
+
+    position, velocity (M, 2) [m, m/s]; the others (K, 2), default the same set (then (M, M)).
+    min over tau in [0, H] of |dp + dv tau|, tau* = clip(-dp.dv / |dv|^2, 0, H).
+    """
+    q = position if other_position is None else other_position
+    w = velocity if other_velocity is None else other_velocity
+    dp = position[:, None, :] - q[None, :, :]  # (M, K, 2)
+    dv = velocity[:, None, :] - w[None, :, :]  # (M, K, 2)
+    vv = np.sum(dv * dv, axis=-1)  # (M, K)
+    tau = np.clip(-np.sum(dp * dv, axis=-1) / np.maximum(vv, 1e-12), 0.0, horizon_time)  # (M, K)
+    return np.linalg.norm(dp + dv * tau[..., None], axis=-1)
+
+
+def group_neighbours(position: np.ndarray, radius: float, max_size: int, robot_position: np.ndarray | None = None,
+                     velocity: np.ndarray | None = None, horizon_time: float = 0.0, robot_velocity: np.ndarray | None
+                     = None, contact_time: float = 0.0) -> list[NeighbourGroup]:
+    """Partition pedestrians into games of at most `max_size` agents, most urgent pairs together first.
+
+    Neighbours: two pedestrians whose centres are, or at constant velocity will be within `contact_time` [s] (the
+    time to the next pass), within `radius` of each other — so fast walkers closing in are grouped before they
+    meet. These pairs are the edges of the neighbour graph; groups never span two of its connected components.
+    Every pedestrian starts alone; pairs are taken in order of urgency — the closest approach within
+    `horizon_time` at constant velocity when `velocity` is given, else the current distance (ties: current
+    distance, then indices) — and a pair's two groups merge when the merged group fits. This is single-linkage
+    clustering with a size cap: a component that fits in one game becomes one game; a larger one is split so that,
+    e.g., an oncoming walker 5 m away is grouped before a companion walking alongside at 1 m.
+
+    The robot: a group with a member that is (or within contact_time will be) within `radius` of it
+    (robot_position not None) has the robot as an extra agent, which counts toward `max_size` (with max_size 1 it
+    is left out). The robot may be in several games: it is only a prediction there.
+
+    position (M, 2) [m]; velocity (M, 2) [m/s] or None (= at rest); robot_position, robot_velocity (2,) or None
+    (the robot is not seen; its velocity defaults to zero). Returns the groups ordered by their lowest index,
+    members ascending, indices into `position`; every index is in exactly one group.
+    """
+    m = position.shape[0]
+    if m == 0:
+        return []
+    vel = np.zeros_like(position) if velocity is None else velocity
+    dist = np.linalg.norm(position[:, None, :] - position[None, :, :], axis=-1)  # (M, M)
+    soon = closest_approach(position, vel, contact_time)  # (M, M): nearest before the next pass
+    urgency = dist if velocity is None else closest_approach(position, vel, horizon_time)  # (M, M)
+    near_robot = np.zeros(m, dtype=bool)
+    if robot_position is not None:
+        rv = np.zeros(2) if robot_velocity is None else robot_velocity
+        near_robot = closest_approach(position, vel, contact_time, robot_position[None], rv[None])[:, 0] < radius
+    ii, jj = np.nonzero(np.triu(soon < radius, k=1))  # candidate pairs i < j, row-major
+    order = np.lexsort((jj, ii, dist[ii, jj], urgency[ii, jj]))
+    root = np.arange(m)  # union-find without path compression: groups are small
+    size = np.ones(m, dtype=np.int64)
+    robot = near_robot.copy()  # per root: the group needs the robot
+
+    def find(x: int) -> int:
+        while root[x] != x:
+            x = int(root[x])
+        return x
+
+    for e in order:
+        a, b = find(int(ii[e])), find(int(jj[e]))
+        if a == b:
+            continue
+        need = bool(robot[a] or robot[b])
+        if size[a] + size[b] + int(need) > max_size:
+            continue
+        a, b = min(a, b), max(a, b)
+        root[b], size[a], robot[a] = a, size[a] + size[b], need
+    roots = np.array([find(x) for x in range(m)])
+    groups = []
+    for r in np.unique(roots):  # ascending = ordered by the lowest member index (roots are the minima)
+        members = np.flatnonzero(roots == r)
+        groups.append(NeighbourGroup(members, bool(robot[r]) and members.shape[0] + 1 <= max_size))
+    return groups
+
+
+def equilibrium_lookahead_time(theta_goal: np.ndarray, theta_speed: np.ndarray, theta_effort: np.ndarray,
+                               game_dt: float, horizon: int, terminal_goal_scale: float,
+                               replan_time: float) -> np.ndarray:
+    """Lookahead times tau (N,) [s]: a lone agent replanning every `replan_time` [s] toward a goal v_pref tau ahead
+    walks at its preferred speed on average.
+
+    Along its heading a lone agent's game is one-dimensional LQ: state z = (e, w, 1) with e = p - L, w = v - v_pref,
+    stage cost theta_g e^2 + theta_s w^2 + theta_e u^2 (the goal term x terminal_goal_scale at T), exact
+    double-integrator steps. The backward Riccati pass gives u_t = -K_t z_t, and the closed loop from
+    z_0 = (-L, w_0, 1) is affine in (L, w_0). A goal fixed at L makes each plan slow down toward it, so the
+    receding-horizon walk is a periodic cycle; its steady state has two conditions, linear in (L, w_0):
+    periodic, w(replan_time) = w_0, and on average at v_pref, p(replan_time) - p(0) = v_pref replan_time.
+    L is proportional to v_pref, so tau = L / v_pref is a per-agent constant of its weights (the speed feature is
+    (|v| - v_pref)^2, linear along the heading while v > 0).
+
+    theta_goal, theta_speed, theta_effort (N,) feature weights (effort > 0) of each agent.
+    """
+    n = theta_goal.shape[0]
+    h = game_dt
+    a = np.array([[1.0, h, h], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])  # v_pref = 1: e' = e + (w + 1) h + h^2/2 u
+    b = np.array([0.5 * h * h, h, 0.0])
+    q = np.zeros((n, 3, 3))
+    q[:, 0, 0], q[:, 1, 1] = theta_goal, theta_speed
+    v = q.copy()
+    v[:, 0, 0] *= terminal_goal_scale  # (N, 3, 3) terminal value Hessian
+    gains = np.zeros((horizon, n, 3))
+    for t in reversed(range(horizon)):  # backward Riccati pass
+        vb = v @ b  # (N, 3)
+        s = theta_effort + vb @ b  # (N,)
+        gains[t] = (vb @ a) / s[:, None]  # u = -K z
+        av = np.einsum("ji,njk->nik", a, v)  # A^T V (N, 3, 3)
+        v = q + av @ a - np.einsum("ni,nj->nij", av @ b, gains[t])
+    step = min(int(np.floor(replan_time / h + 1e-9)), horizon - 1)
+    r = replan_time - step * h
+    z = np.zeros((3, n, 3))  # closed loop from the unit parts of z_0: (-1, 0, 0) L, (0, 1, 0) w_0, (0, 0, 1)
+    z[0, :, 0], z[1, :, 1], z[2, :, 2] = -1.0, 1.0, 1.0
+    for t in range(step):
+        u = -np.sum(gains[t] * z, axis=-1)  # (3, N)
+        z = z @ a.T + u[..., None] * b
+    u = -np.sum(gains[step] * z, axis=-1)  # (3, N)
+    w_end = z[..., 1] + u * r  # (3, N) parts of w(replan_time)
+    e_end = z[..., 0] + (z[..., 1] + z[..., 2]) * r + 0.5 * u * r * r  # (3, N) parts of e(replan_time)
+    # [w_end_L, w_end_w - 1] [L, w0]^T = -w_end_c ;  [e_end_L + 1, e_end_w] [L, w0]^T = replan_time - e_end_c
+    m = np.stack([np.stack([w_end[0], w_end[1] - 1.0], -1), np.stack([e_end[0] + 1.0, e_end[1]], -1)], -2)
+    rhs = np.stack([-w_end[2], replan_time - e_end[2]], -1)  # (N, 2)
+    sol = np.linalg.solve(m, rhs[..., None])[..., 0]  # (N, 2): L, w0
+    return np.clip(sol[:, 0], 0.0, 2.0 * horizon * h)
+
+
+def route_lookahead(position: np.ndarray, route: np.ndarray, index: np.ndarray, distance: np.ndarray) -> np.ndarray:
+    """The point `distance` (N,) [m] ahead along each pedestrian's remaining route: its position, then the waypoints
+    route[i, index[i]:]. Where the route is shorter, the point lies beyond the route's end along its last leg (on
+    the final leg: along the direction from the position to the goal), so a pedestrian walks through its goal
+    at its preferred speed instead of stopping (and orbiting) there; it leaves at the goal tolerance.
+
+    position (N, 2) [m], route (N, K, 2) [m], index (N,) current target index -> (N, 2) [m].
+    """
+    n, k = route.shape[:2]
+    out = np.zeros((n, 2))
+    cur = position.astype(float).copy()
+    last_dir = np.zeros((n, 2))
+    remaining = distance.astype(float).copy()
+    done = np.zeros(n, dtype=bool)
+    for j in range(k):
+        take = (j >= index) & ~done  # (N,)
+        e, length = unit(route[:, j] - cur)  # (N, 2), (N,)
+        last_dir = np.where((take & (length > 1e-9))[:, None], e, last_dir)
+        reach = take & (length >= remaining)
+        out[reach] = cur[reach] + e[reach] * remaining[reach, None]
+        done |= reach
+        remaining = np.where(take & ~reach, remaining - length, remaining)
+        cur = np.where(take[:, None], route[:, j], cur)
+    out[~done] = cur[~done] + last_dir[~done] * remaining[~done, None]
+    return out
+
+
+def load_weight_population(path: str, scenario_source: str = "") -> WeightPopulation:
+    """The crowd's weight population: `path` (working directory first, then the scenario file's directory) or,
+    when empty, mairl's default population (the shipped learned weights, else the hand-set prior)."""
+    if not path:
+        return load_default_population()
+    p = Path(path)
+    if not p.is_absolute() and not p.is_file() and scenario_source:
+        p = Path(scenario_source).parent / path
+    if not p.is_file():
+        raise ValueError(f"{scenario_source or '<scenario>'}: crowd.mairl.weights: no such file: '{path}'")
+    return WeightPopulation.load(p)
+
+
+@dataclass(frozen=True)
+class MairlCrowdStats:
+    """Diagnostics of a MAIRL crowd episode so far.
+
+    replans: scheduled passes (every replan_every ticks); newcomer_passes: passes between them over pedestrians
+    spawned since the last one (their games join the current plans); solves: games solved; unconverged_solves:
+    games that hit the iteration budget (their last pass is still used); unconverged_pedestrians: pedestrian-solves
+    in those games; failed_solves: games whose solution was not finite (their pedestrians walk straight until the
+    next pass); iterations: summed solver iterations; max_game_size: largest game solved; game_sizes: count of
+    games by size (index = agents); fallback_ticks: pedestrian-ticks without a game policy (in a failed game),
+    walked straight to the lookahead goal at v_pref.
+    """
+
+    replans: int = 0
+    newcomer_passes: int = 0
+    solves: int = 0
+    unconverged_solves: int = 0
+    unconverged_pedestrians: int = 0
+    failed_solves: int = 0
+    iterations: int = 0
+    max_game_size: int = 0
+    game_sizes: tuple[int, ...] = ()
+    fallback_ticks: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class _GamePlan:
+    """A solved game kept until the next pass: members (M,) pedestrian indices, with_robot, solve_tick;
+    states (T+1, G, 4) and controls (T, G, 2) of the mean trajectory, gains (T, G, 2, 4G), chol (T, G, 2, 2)
+    Cholesky factors of temperature x Sigma (None at temperature 0)."""
+
+    members: np.ndarray
+    with_robot: bool
+    solve_tick: int
+    states: np.ndarray
+    controls: np.ndarray
+    gains: np.ndarray
+    chol: np.ndarray | None
+
+
+class MairlCrowd:
+    """Pedestrians playing receding-horizon max-ent dynamic games (Mehr et al. 2023) with their neighbours.
+
+    Every `replan_every` ticks the present pedestrians are grouped (`group_neighbours`: the pairs that are, or at
+    constant velocity will be before the next pass, within `neighbour_radius` of each other, merged most urgent
+    pair first — smallest closest approach over the game horizon — into games of at most `max_game_size` agents,
+    the robot included as an agent when visible and near) and each group's game is solved (`mairl.solve_game`,
+    warm-started from each member's previous plan shifted by the elapsed time). The group's other neighbours (near
+    a member, but in another game because of the cap) enter its game as non-reactive obstacles moving at constant
+    velocity (the proximity feature's obstacle term), so nobody near is ignored. Per pedestrian: the weights theta_i
+    drawn at reset from the population; the goal is the point `tau_i v_pref,i` ahead along its remaining route
+    (`route_lookahead`), where tau_i (`equilibrium_lookahead_time`) makes a lone walker keep its preferred speed.
+    The robot's row: goal ahead along its current velocity, v_pref = its current speed, proximity weight 0 (it is
+    not steered by the pedestrians in the prediction), effort ROBOT_EFFORT_FACTOR x the median; the pedestrians'
+    pair weight on avoiding it is robot_visibility (0: the robot is not in any game).
+
+    Each tick, every pedestrian follows the stored feedback policy of its game around the mean trajectory at the
+    elapsed time s since the solve (game step t = floor(s / game_dt), the mean state propagated to s):
+    u = u_bar_t - K_t (x_now - x_bar(s)) + sqrt(temperature) chol(Sigma_t) z, z ~ N(0, I) drawn from the episode's
+    Generator once per game step (held for the ticks inside it); the desired velocity is v + u dt. Members who left
+    the world enter x_now at their mean state. Temperature 0 gives the Nash means and never draws.
+
+    Pedestrians spawned since the last pass get games of their own at once (grouped among themselves, with the
+    robot when near) and join everyone's grouping at the next scheduled pass. A game that did not converge within
+    max_iterations still serves its members (its last pass is the policy; counted in the stats); a non-finite one
+    leaves them walking straight toward their lookahead goal at v_pref until the next pass.
+
+    Arriving: within goal_tolerance + ARRIVAL_DISTANCE of its final goal a pedestrian walks straight onto it at
+    v_pref (as the cv crowd does), and waits there while it may not leave yet (a replayed track's end lies ahead).
+
+    Walls: the game has no wall feature; pedestrians keep off walls through their route waypoints and the physics
+    (contacts) only.
+    """
+
+    def reset(self, scenario: Scenario, pedestrians: Pedestrians, rng: np.random.Generator) -> None:
+        p = scenario.crowd.mairl
+        self.params = p
+        self.dt = float(scenario.dt)
+        self.visibility = float(scenario.crowd.robot_visibility)
+        self.v_pref = pedestrians.preferred_speed
+        self.final_goal, self.despawn_after = pedestrians.goal, pedestrians.despawn_after
+        self.goal_tolerance = float(scenario.crowd.goal_tolerance)
+        self.follower = RouteFollower(pedestrians.route, scenario.crowd.waypoint_radius)
+        pop = load_weight_population(p.weights, scenario.source)
+        self.features = tuple(pop.features)
+        for name in ("goal", "speed", "effort"):
+            if name not in self.features:
+                raise ValueError(f"crowd 'mairl': the weight population lacks the '{name}' feature "
+                                 f"(has {', '.join(self.features)})")
+        self.theta = pop.sample(pedestrians.count, rng)  # (N, F)
+        col = {f: i for i, f in enumerate(self.features)}
+        robot_theta = pop.median.copy()
+        robot_theta[col["effort"]] *= ROBOT_EFFORT_FACTOR
+        if "proximity" in col:
+            robot_theta[col["proximity"]] = 0.0
+        self.robot_theta = robot_theta  # (F,)
+        both = np.vstack([self.theta, robot_theta[None]])
+        tau = equilibrium_lookahead_time(both[:, col["goal"]], both[:, col["speed"]], both[:, col["effort"]],
+                                         p.game_dt, p.horizon, p.terminal_goal_scale, p.replan_every * self.dt)
+        self.lookahead_time, self.robot_lookahead_time = tau[:-1], float(tau[-1])  # (N,) [s], [s]
+        self.config = GameSolverConfig(tol=p.solver_tol, max_iterations=p.max_iterations)
+        n = pedestrians.count
+        self.plans: list[_GamePlan] = []
+        self.plan_of = np.full(n, -1, dtype=np.int64)  # (N,) index into plans
+        self.attempted = np.zeros(n, dtype=bool)  # (N,) in a game solved since the last scheduled pass
+        self.row_of = np.zeros(n, dtype=np.int64)  # (N,) agent row in its game
+        self.last_replan = -(10**9)
+        self.noise = np.zeros((n, 2))
+        self.noise_key = np.full((n, 2), -1, dtype=np.int64)  # (solve tick, game step) of the held draw
+        self._counts = {"replans": 0, "newcomer_passes": 0, "solves": 0, "unconverged_solves": 0,
+                        "unconverged_pedestrians": 0, "failed_solves": 0, "iterations": 0, "fallback_ticks": 0}
+        self._sizes = np.zeros(p.max_game_size + 1, dtype=np.int64)
+
+    @property
+    def stats(self) -> MairlCrowdStats:
+        """Diagnostics so far (a frozen snapshot)."""
+        sizes = np.flatnonzero(self._sizes)
+        return MairlCrowdStats(**self._counts, max_game_size=int(sizes.max()) if sizes.size else 0,
+                               game_sizes=tuple(int(c) for c in self._sizes))
+
+    def goals(self, position: np.ndarray) -> np.ndarray:
+        """Game goals (N, 2) [m]: tau_i v_pref,i ahead along the remaining route (call after follower.targets)."""
+        return route_lookahead(position, self.follower.route, self.follower.index,
+                               self.lookahead_time * self.v_pref)
+
+    def act(self, world: WorldState, robot: RobotState, rng: np.random.Generator) -> np.ndarray:
+        self.follower.targets(world.position)
+        goals = self.goals(world.position)
+        if world.tick - self.last_replan >= self.params.replan_every:
+            self._replan(world, robot, goals, np.flatnonzero(world.active), regular=True)
+        else:
+            newcomers = np.flatnonzero(world.active & ~self.attempted)  # spawned since the last pass
+            if newcomers.size:
+                self._replan(world, robot, goals, newcomers, regular=False)
+        n = world.active.shape[0]
+        u = np.zeros((n, 2))  # (N, 2) [m/s^2]
+        chol = np.zeros((n, 2, 2))
+        key = np.full((n, 2), -1, dtype=np.int64)
+        planned = np.zeros(n, dtype=bool)
+        for plan in self.plans:
+            rows = np.flatnonzero(world.active[plan.members])
+            if rows.size == 0:
+                continue
+            idx = plan.members[rows]
+            u_mean, step = self._feedback(plan, world, robot)
+            u[idx] = u_mean[rows]
+            planned[idx] = True
+            key[idx] = (plan.solve_tick, step)
+            if plan.chol is not None:
+                chol[idx] = plan.chol[step, rows]
+        if self.params.temperature > 0.0:
+            # a fresh N(0, I) per pedestrian and game step, held for the ticks inside the step; drawn in index order
+            fresh = planned & np.any(self.noise_key != key, axis=1)
+            if fresh.any():
+                self.noise[fresh] = rng.standard_normal((int(np.count_nonzero(fresh)), 2))
+                self.noise_key[fresh] = key[fresh]
+            u[planned] += np.einsum("nij,nj->ni", chol[planned], self.noise[planned])
+        out = np.zeros_like(world.velocity)
+        out[planned] = world.velocity[planned] + u[planned] * self.dt
+        straight = world.active & ~planned
+        if straight.any():
+            self._counts["fallback_ticks"] += int(np.count_nonzero(straight))
+            e, dist = unit(goals[straight] - world.position[straight])
+            speed = np.minimum(self.v_pref[straight], dist / self.dt)
+            out[straight] = e * speed[:, None]
+        # arriving: near the final goal, straight onto it (and wait there while not yet allowed to leave)
+        e, dist = unit(self.final_goal - world.position)
+        last_leg = self.follower.index == self.follower.route.shape[1] - 1
+        arrive = world.active & last_leg & (dist < self.goal_tolerance + ARRIVAL_DISTANCE)
+        out[arrive] = e[arrive] * np.minimum(self.v_pref[arrive], dist[arrive] / self.dt)[:, None]
+        return out
+
+    def _feedback(self, plan: _GamePlan, world: WorldState, robot: RobotState) -> tuple[np.ndarray, int]:
+        """Mean controls (M, 2) [m/s^2] of the plan's pedestrians now, and the game step used.
+
+        u = u_bar_t - K_t (x_now - x_bar(s)), x_bar(s) the mean state at s = (tick - solve_tick) dt, exact for the
+        double integrator: p_t + v_t r + u_bar_t r^2 / 2, v_t + u_bar_t r with r = s - t game_dt.
+        """
+        horizon, gdt = plan.controls.shape[0], self.params.game_dt
+        s = (world.tick - plan.solve_tick) * self.dt
+        step = min(int(np.floor(s / gdt + 1e-9)), horizon - 1)
+        r = s - step * gdt
+        xs, ub = plan.states[step], plan.controls[step]  # (G, 4), (G, 2)
+        ref = np.concatenate([xs[:, :2] + xs[:, 2:] * r + 0.5 * ub * r * r, xs[:, 2:] + ub * r], axis=1)  # (G, 4)
+        now = ref.copy()
+        m = plan.members.shape[0]
+        on = world.active[plan.members]
+        now[:m][on] = world.states[plan.members[on]]
+        if plan.with_robot:
+            now[m] = robot.state
+        u = ub - plan.gains[step] @ (now - ref).reshape(-1)  # (G, 2)
+        return u[:m], step
+
+    def _replan(self, world: WorldState, robot: RobotState, goals: np.ndarray, present: np.ndarray,
+                regular: bool) -> None:
+        """Group the pedestrians `present` (indices) and solve one game per group, warm-started per member.
+
+        regular: a scheduled pass over everyone (the previous plans are replaced); otherwise a pass over newcomers
+        only, whose games are added to the current plans until the next scheduled pass.
+        """
+        p = self.params
+        seen = self.visibility > 0.0
+        contact_time = p.replan_every * self.dt
+        groups = group_neighbours(world.position[present], p.neighbour_radius, p.max_game_size,
+                                  robot.position if seen else None, world.velocity[present], p.horizon * p.game_dt,
+                                  robot.velocity, contact_time)
+        old_plans, old_plan_of, old_row_of = self.plans, self.plan_of, self.row_of
+        if regular:
+            self.last_replan = world.tick
+            self._counts["replans"] += 1
+            self.plans = []
+            self.plan_of = np.full_like(old_plan_of, -1)
+            self.row_of = old_row_of.copy()
+            self.attempted[:] = False
+        else:
+            self._counts["newcomer_passes"] += 1
+        self.attempted[present] = True
+        horizon = p.horizon
+        for group in groups:
+            members = present[group.members]
+            m, size = members.shape[0], group.size
+            g = np.vstack([goals[members]] + ([robot.position + robot.velocity * self.robot_lookahead_time]
+                                              if group.with_robot else []))  # (G, 2)
+            v_pref = np.concatenate([self.v_pref[members]] + ([[np.linalg.norm(robot.velocity)]]
+                                                              if group.with_robot else []))
+            radii = np.concatenate([world.radius[members]] + ([[robot.radius]] if group.with_robot else []))
+            pair = np.ones((size, size)) - np.eye(size)  # (G, G): w_ij, i avoids j
+            if group.with_robot:
+                pair[:m, m] = self.visibility
+                pair[m, :] = 0.0
+            theta = np.vstack([self.theta[members]] + ([self.robot_theta[None]] if group.with_robot else []))
+            x0 = np.vstack([world.states[members]] + ([robot.state[None]] if group.with_robot else []))  # (G, 4)
+            warm = np.zeros((horizon, size, 2))
+            for r, i in enumerate(members):
+                if old_plan_of[i] >= 0:
+                    warm[:, r] = self._shifted_controls(old_plans[old_plan_of[i]], int(old_row_of[i]), world.tick)
+            # everyone else present who is (or before the next pass will be) within the radius of a member:
+            # non-reactive obstacles at constant velocity
+            others = np.flatnonzero(world.active)
+            others = others[~np.isin(others, members)]
+            if others.size:
+                gap = closest_approach(world.position[others], world.velocity[others], contact_time,
+                                       world.position[members], world.velocity[members])  # (K, M)
+                others = others[np.any(gap < p.neighbour_radius, axis=1)]
+            obstacles, obstacle_radii = None, 0.0
+            if others.size:
+                t = p.game_dt * np.arange(horizon + 1)[:, None, None]  # (T+1, 1, 1)
+                obstacles = world.position[others][None] + world.velocity[others][None] * t  # (T+1, K, 2)
+                obstacle_radii = world.radius[others]
+            params = FeatureParams.create(g, v_pref, radii, pair, obstacles, obstacle_radii)
+            game = Game(DoubleIntegrator(p.game_dt), horizon, params, self.features, p.terminal_goal_scale)
+            sol = solve_game(game, x0, theta, self.config, initial_controls=warm)
+            self._counts["solves"] += 1
+            self._counts["iterations"] += int(sol.iterations)
+            self._sizes[size] += 1
+            if not sol.converged:
+                self._counts["unconverged_solves"] += 1
+                self._counts["unconverged_pedestrians"] += m
+            if not (np.all(np.isfinite(sol.states)) and np.all(np.isfinite(sol.lq.P))):
+                self._counts["failed_solves"] += 1
+                continue
+            chol = None
+            if p.temperature > 0.0:
+                chol = np.sqrt(p.temperature) * np.linalg.cholesky(sol.lq.Sigma)  # (T, G, 2, 2)
+            self.plan_of[members] = len(self.plans)
+            self.row_of[members] = np.arange(m)
+            self.plans.append(_GamePlan(members=members, with_robot=group.with_robot, solve_tick=int(world.tick),
+                                        states=sol.agent_states, controls=sol.controls, gains=sol.lq.P, chol=chol))
+
+    def _shifted_controls(self, plan: _GamePlan, row: int, tick: int) -> np.ndarray:
+        """A member's previous mean controls (T, 2) shifted by the game steps elapsed since that solve, zero-padded
+        (piecewise constant in time)."""
+        horizon = plan.controls.shape[0]
+        shift = (tick - plan.solve_tick) * self.dt / self.params.game_dt
+        src = np.floor(np.arange(horizon) + shift + 1e-9).astype(np.int64)
+        out = np.zeros((horizon, 2))
+        ok = src < horizon
+        out[ok] = plan.controls[src[ok], row]
+        return out
+
+
+register_crowd("mairl", MairlCrowd)

@@ -30,12 +30,19 @@ FORMAT_VERSION = 1
 
 
 class Outcome(StrEnum):
-    """How an episode ended."""
+    """How an episode ended: exactly one per episode, decided by `socnav.metrics.outcome.classify_outcome` in the
+    priority order planner_error > collision > success > timeout."""
 
     SUCCESS = "success"
-    """The robot came within its goal tolerance."""
+    """The robot came within its goal tolerance before the time limit, with no collision before."""
+    COLLISION = "collision"
+    """The robot collided with a pedestrian (a collision event, see socnav.metrics.safety); the episode goes on
+    (collisions are recorded, they do not end it), but it can no longer succeed."""
     TIMEOUT = "timeout"
-    """The time limit was reached first."""
+    """The time limit was reached first, without a collision."""
+    PLANNER_ERROR = "planner_error"
+    """The planner (or its predictor) raised or returned a non-finite command; the episode ended at that tick and
+    Episode.error keeps the message."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,7 +186,8 @@ class Episode:
     Robot: robot_states (T+1, 4), robot_commands (T, 2) [m/s] as applied, robot_radius [m], robot_goal (2,) [m],
     robot_goal_tolerance [m]. Walls: walls (S, 2, 2) [m], wall_owner (S,) index into wall_names.
     crowd_time_s, physics_time_s (T,) [s]: wall-clock per tick. spawn_delayed: pedestrians whose spawn waited
-    for a free start. bounds: (xmin, xmax, ymin, ymax) [m] of the world.
+    for a free start. bounds: (xmin, xmax, ymin, ymax) [m] of the world. forecasts: what the planner saw (None
+    without a predictor); predictor: its name ("" for none); error: the message of a planner_error ("" otherwise).
     """
 
     scenario: str
@@ -211,6 +219,8 @@ class Episode:
     physics_time_s: np.ndarray
     spawn_delayed: int = 0
     forecasts: ForecastLog | None = None
+    predictor: str = ""
+    error: str = ""
 
     @property
     def num_ticks(self) -> int:
@@ -224,6 +234,64 @@ class Episode:
     def duration_s(self) -> float:
         """Simulated time [s]."""
         return float(self.time[-1] - self.time[0])
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Input checks at the planner boundary
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _first_bad(value: Any) -> int | None:
+    """Flat index of the first non-finite entry of `value`, or None."""
+    bad = np.flatnonzero(~np.isfinite(np.asarray(value, dtype=float)))
+    return int(bad[0]) if bad.size else None
+
+
+def validate_forecast(forecast: Forecast, active: np.ndarray) -> None:
+    """Raise ValueError naming the field when `forecast` has the wrong shape or a NaN/inf for a present pedestrian.
+
+    active (N,) bool: which pedestrians are present (rows of absent ones are not checked). Expected shapes:
+    mean (N, H, 2), cov (N, H, 2, 2), dt > 0.
+    """
+    n = int(np.asarray(active).shape[0])
+    mean, cov = np.asarray(forecast.mean), np.asarray(forecast.cov)
+    if mean.ndim != 3 or mean.shape[0] != n or mean.shape[2] != 2:
+        raise ValueError(f"forecast.mean: expected shape ({n}, H, 2), got {mean.shape}")
+    if cov.shape != (*mean.shape, 2):
+        raise ValueError(f"forecast.cov: expected shape {(*mean.shape, 2)}, got {cov.shape}")
+    if not (np.isfinite(forecast.dt) and forecast.dt > 0.0):
+        raise ValueError(f"forecast.dt: expected a finite value > 0, got {forecast.dt}")
+    act = np.asarray(active, dtype=bool)
+    for name, arr in (("forecast.mean", mean), ("forecast.cov", cov)):
+        rows = np.flatnonzero(act)
+        bad = _first_bad(arr[rows])
+        if bad is not None:
+            ped = int(rows[bad // int(np.prod(arr.shape[1:]))])
+            raise ValueError(f"{name}: NaN or inf for pedestrian {ped}")
+
+
+def validate_observation(observation: Observation) -> None:
+    """Raise ValueError naming the field when `observation` holds a NaN or inf (pedestrian arrays: present rows
+    only), or a forecast that fails `validate_forecast`. Called by the harness before every plan()."""
+    ws = observation.pedestrians
+    act = np.asarray(ws.active, dtype=bool)
+    fields: list[tuple[str, Any]] = [
+        ("time", observation.time), ("dt", observation.dt),
+        ("robot.position", observation.robot.position), ("robot.velocity", observation.robot.velocity),
+        ("robot.radius", observation.robot.radius), ("goal", observation.goal), ("walls", observation.walls),
+    ]
+    for name, value in fields:
+        if _first_bad(value) is not None:
+            raise ValueError(f"observation.{name}: NaN or inf ({np.asarray(value).tolist()})")
+    for name, arr in (("position", ws.position), ("velocity", ws.velocity), ("radius", ws.radius)):
+        arr = np.asarray(arr, dtype=float)
+        rows = np.flatnonzero(act)
+        bad = _first_bad(arr[rows])
+        if bad is not None:
+            ped = int(rows[bad // max(int(np.prod(arr.shape[1:])), 1)])
+            raise ValueError(f"observation.pedestrians.{name}: NaN or inf for pedestrian {ped}")
+    if observation.forecast is not None:
+        validate_forecast(observation.forecast, act)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -280,6 +348,8 @@ def _unflatten(cls: type, prefix: str, arrays: Mapping[str, np.ndarray], meta: M
     for f in dataclasses.fields(cls):
         key = prefix + f.name
         kind, inner = _field_kind(hints[f.name])
+        if key not in meta and key not in arrays and f.default is not dataclasses.MISSING:
+            continue  # a field added after the file was written: its default
         if key in meta and meta[key] is None:
             kwargs[f.name] = None
         elif kind == "array":

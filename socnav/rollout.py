@@ -8,6 +8,17 @@ Per tick k (time t = k dt):
   5. the world clips all commands to their limits, applies them and steps dt.
 Randomness: one SeedSequence(seed) spawns the generators of the pedestrian expansion and of the crowd; the planner
 and predictor get the integer seed in reset(). Same scenario and seed give a bit-identical Episode (timings aside).
+
+Bad inputs and failing plug-ins: the observation is checked before every plan (`validate_observation`: a NaN or inf
+is a ValueError naming the field — the simulator's own state, so it is raised). A predictor that raises or returns
+a bad forecast (NaN, wrong shape), and a planner that raises or returns a non-finite velocity, end the episode at
+that tick as `planner_error` with the message in Episode.error; nothing non-finite reaches the planner or the
+physics, and a batch goes on with its next episode.
+
+Outcome (socnav.metrics.outcome.classify_outcome, with the default thresholds): planner_error, else collision if
+any robot-pedestrian collision event was recorded (a collision does not end the episode: the robot drives on, so
+its later behaviour and all metrics stay defined, but it can no longer succeed), else success at the goal, else
+timeout.
 """
 
 from __future__ import annotations
@@ -30,7 +41,10 @@ from socnav.episode import (
     PlanLog,
     PlanOutput,
     RobotState,
+    validate_forecast,
+    validate_observation,
 )
+from socnav.metrics.outcome import classify_outcome
 from socnav.physics import World
 from socnav.planners.base import Planner
 from socnav.scenario import Pedestrians, Scenario, expand_pedestrians
@@ -81,7 +95,7 @@ def _spawn_due(world: World, peds: Pedestrians, pending: np.ndarray, clearance: 
 
 def run_episode(scenario: Scenario, planner: Planner, crowd: CrowdModel, seed: int,
                 predictor: Forecaster | None = None, *, data_dir: str | os.PathLike[str] | None = None,
-                planner_name: str = "", crowd_name: str = "") -> Episode:
+                planner_name: str = "", crowd_name: str = "", predictor_name: str = "") -> Episode:
     """Simulate one episode of `scenario` with `planner` driving the robot and `crowd` the pedestrians."""
     rng_peds, rng_crowd = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
     peds = expand_pedestrians(scenario, rng_peds, data_dir)
@@ -106,7 +120,7 @@ def run_episode(scenario: Scenario, planner: Planner, crowd: CrowdModel, seed: i
     pending = np.ones(n, dtype=bool)
     spawn_tick = np.full(n, -1, dtype=np.int64)
     delayed = np.zeros(n, dtype=bool)
-    outcome = Outcome.TIMEOUT
+    error = ""
 
     k = 0
     while True:
@@ -120,34 +134,48 @@ def run_episode(scenario: Scenario, planner: Planner, crowd: CrowdModel, seed: i
         times[k] = ws.time
         ped_states[k], ped_active[k], robot_states[k] = ws.states, ws.active, rs.state
         if np.linalg.norm(rs.position - goal) <= scenario.robot.goal_tolerance:
-            outcome = Outcome.SUCCESS
             break
         if k == t_max:
             break
-        # 3. observe, predict, plan (timed here, by the harness)
+        # 3. observe, predict, plan (timed here, by the harness); a failing plug-in ends the episode
         obs = Observation(time=ws.time, tick=k, dt=scenario.dt, robot=rs, goal=goal, pedestrians=ws, walls=walls)
+        validate_observation(obs)
         if predictor is not None:
-            forecast = predictor.forecast(obs)
-            forecasts.append(forecast)
+            try:
+                forecast = predictor.forecast(obs)
+                validate_forecast(forecast, ws.active)
+            except Exception as exc:  # the predictor's failure is the planning stack's: planner_error
+                error = f"tick {k}: predictor: {type(exc).__name__}: {exc}"
+                break
             obs = dataclasses.replace(obs, forecast=forecast)
         t0 = _time.perf_counter()
-        out = planner.plan(obs)
+        try:
+            out = planner.plan(obs)
+        except Exception as exc:
+            error = f"tick {k}: planner: {type(exc).__name__}: {exc}"
+            break
         plan_time[k] = _time.perf_counter() - t0
+        velocity = np.asarray(out.velocity, dtype=float)
+        if velocity.shape != (2,) or not np.all(np.isfinite(velocity)):
+            error = f"tick {k}: planner: returned velocity {velocity.tolist()} (expected 2 finite numbers)"
+            break
         plans.append(out)
+        if predictor is not None:
+            forecasts.append(forecast)
         # 4. the crowd
         t0 = _time.perf_counter()
         want = crowd.act(ws, RobotState(rs.position, rs.velocity, rs.radius), rng_crowd)
         crowd_time[k] = _time.perf_counter() - t0
         # 5. physics: clip, apply, step
         t0 = _time.perf_counter()
-        ped_cmd[k], robot_cmd[k] = world.command(want, np.asarray(out.velocity, dtype=float))
+        ped_cmd[k], robot_cmd[k] = world.command(want, velocity)
         world.step()
         physics_time[k] = _time.perf_counter() - t0
         k += 1
 
-    return Episode(
+    ep = Episode(
         scenario=scenario.name, seed=int(seed), planner=planner_name or type(planner).__name__,
-        crowd=crowd_name or type(crowd).__name__, dt=float(scenario.dt), outcome=outcome,
+        crowd=crowd_name or type(crowd).__name__, dt=float(scenario.dt), outcome=Outcome.TIMEOUT,
         time=times[: k + 1], ped_states=ped_states[: k + 1], ped_active=ped_active[: k + 1], ped_commands=ped_cmd[:k],
         ped_radius=peds.radius.copy(), ped_goal=peds.goal.copy(), ped_spawn_time=peds.spawn_time.copy(),
         ped_spawn_tick=spawn_tick, robot_states=robot_states[: k + 1], robot_commands=robot_cmd[:k],
@@ -155,7 +183,9 @@ def run_episode(scenario: Scenario, planner: Planner, crowd: CrowdModel, seed: i
         walls=walls, wall_owner=wall_owner, wall_names=tuple(w.name for w in scenario.world.walls),
         bounds=tuple(float(b) for b in scenario.world.bounds), contacts=world.contacts(),
         plans=_plan_log(plans, plan_time[:k]), crowd_time_s=crowd_time[:k], physics_time_s=physics_time[:k],
-        spawn_delayed=int(np.count_nonzero(delayed)), forecasts=_forecast_log(forecasts, n))
+        spawn_delayed=int(np.count_nonzero(delayed)), forecasts=_forecast_log(forecasts, n),
+        predictor=predictor_name or ("" if predictor is None else type(predictor).__name__), error=error)
+    return dataclasses.replace(ep, outcome=classify_outcome(ep))
 
 
 def _plan_log(plans: list[PlanOutput], time_s: np.ndarray) -> PlanLog:
@@ -176,3 +206,39 @@ def _forecast_log(forecasts: list[Forecast], n: int) -> ForecastLog | None:
         return None
     return ForecastLog(mean=np.stack([f.mean for f in forecasts]), cov=np.stack([f.cov for f in forecasts]),
                        dt=float(forecasts[0].dt))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The counterfactual: the same scenario and seed without the robot
+# ----------------------------------------------------------------------------------------------------------------
+
+COUNTERFACTUAL_OFFSET = 1000.0
+"""The counterfactual robot parks this far [m] below and left of the world's bounds, out of everyone's reach."""
+
+
+class Parked:
+    """A planner that never moves (the counterfactual's robot)."""
+
+    def reset(self, scenario: Scenario, seed: int) -> None:
+        pass
+
+    def plan(self, observation: Observation) -> PlanOutput:
+        return PlanOutput(velocity=np.zeros(2))
+
+
+def without_robot(scenario: Scenario) -> Scenario:
+    """`scenario` with the robot removed from the pedestrians' world: it is parked COUNTERFACTUAL_OFFSET beyond the
+    bounds (no contact, outside every interaction radius and spawn check) and the crowd's robot_visibility is 0.
+    The pedestrian expansion and the crowd's random stream are those of the original for the same seed."""
+    xmin, _, ymin, _ = scenario.world.bounds
+    far = (xmin - COUNTERFACTUAL_OFFSET, ymin - COUNTERFACTUAL_OFFSET)
+    robot = dataclasses.replace(scenario.robot, start=far, goal=(far[0] - 10.0 * scenario.robot.goal_tolerance, far[1]))
+    return dataclasses.replace(scenario, robot=robot, crowd=dataclasses.replace(scenario.crowd, robot_visibility=0.0))
+
+
+def run_counterfactual(scenario: Scenario, crowd: CrowdModel, seed: int, *,
+                       data_dir: str | os.PathLike[str] | None = None, crowd_name: str = "") -> Episode:
+    """The episode of `scenario` and `seed` without the robot (see `without_robot`), over the full time limit:
+    what the pedestrians do undisturbed. Pedestrian indices match run_episode's for the same scenario and seed."""
+    return run_episode(without_robot(scenario), Parked(), crowd, seed, data_dir=data_dir, planner_name="none",
+                       crowd_name=crowd_name)

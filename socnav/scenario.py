@@ -297,22 +297,34 @@ class SocialForceParams:
 
 @dataclass(frozen=True)
 class MairlCrowdParams:
-    """Settings of the MAIRL game crowd (receding-horizon max-ent games over neighbour groups)."""
+    """Settings of the MAIRL game crowd (receding-horizon max-ent games over neighbour groups).
 
-    replan_every: int = 5
+    The defaults keep a 60 s intersection_dense episode with 20+ pedestrians above 20x real time on one core
+    (results/bench/sim_mairl.md): games of at most 6 agents over 3 s, re-solved every second; between passes every
+    pedestrian follows its game's feedback policy, which reacts to the others at every tick.
+    """
+
+    replan_every: int = 10
     """Re-solve the games every this many control ticks."""
     neighbour_radius: float = 6.0
     """Pedestrians (and the robot) within this distance share a game [m]."""
     max_game_size: int = 6
     """Cap on the number of agents in one game."""
-    horizon: int = 20
+    horizon: int = 10
     """Game horizon [steps of game_dt]."""
-    game_dt: float = 0.2
+    game_dt: float = 0.3
     """Time step of the game [s]."""
     temperature: float = 1.0
     """Max-ent temperature of the sampled policy (0 = deterministic Nash means)."""
+    terminal_goal_scale: float = 10.0
+    """The goal feature at the horizon weighs this many stage steps (use the value the weights were fitted with)."""
+    solver_tol: float = 0.1
+    """Game solver convergence: trajectory change below this [m or m/s] (GameSolverConfig.tol)."""
+    max_iterations: int = 8
+    """Game solver iteration budget per solve (GameSolverConfig.max_iterations); unconverged solves are counted."""
     weights: str = ""
-    """Path of a weights JSON (mairl fit); empty: the weights shipped with the package."""
+    """Path of a weights JSON (mairl fit); empty: the weights shipped with the package. A relative path is taken
+    from the working directory, else from the scenario file's directory."""
 
     def __post_init__(self) -> None:
         _require(self.replan_every >= 1, "replan_every", "must be >= 1")
@@ -321,6 +333,9 @@ class MairlCrowdParams:
         _require(self.horizon >= 1, "horizon", "must be >= 1")
         _require(self.game_dt > 0.0, "game_dt", "must be > 0")
         _require(self.temperature >= 0.0, "temperature", "must be >= 0")
+        _require(self.terminal_goal_scale >= 0.0, "terminal_goal_scale", "must be >= 0")
+        _require(self.solver_tol > 0.0, "solver_tol", "must be > 0")
+        _require(self.max_iterations >= 1, "max_iterations", "must be >= 1")
 
 
 @dataclass(frozen=True)

@@ -87,3 +87,15 @@ def test_round_trip_without_forecasts_or_paths(tmp_path: Path) -> None:
     back = load_episode(tmp_path / "ep")
     assert back.forecasts is None and back.plans.path.shape == (ep.num_ticks, 0, 2)
     assert_same(ep, back)
+
+
+def test_an_episode_written_before_a_field_was_added_loads_with_its_default(tmp_path: Path) -> None:
+    s = dataclasses.replace(load_scenario(REPO / "scenarios" / "corridor.toml"), duration=1.0)
+    ep = run_episode(s, PathPlanner(), make_crowd("social_force"), seed=0)
+    npz, js = save_episode(dataclasses.replace(ep, error="tick 3: planner: boom"), tmp_path / "ep")
+    assert load_episode(npz).error == "tick 3: planner: boom"
+    doc = json.loads(js.read_text())
+    del doc["fields"]["error"], doc["fields"]["predictor"]
+    js.write_text(json.dumps(doc))
+    old = load_episode(npz)
+    assert old.error == "" and old.predictor == ""

@@ -1,5 +1,7 @@
 """The episode loop: bit-identical across processes for a scenario and seed; goal_seek arrives when kinematics
-say it should; episodes end on success or at the time limit; spawns wait for a free start and are counted."""
+say it should; episodes end on success or at the time limit; spawns wait for a free start and are counted; a
+collision is an outcome, a failing planner or predictor ends its episode as planner_error; NaN inputs are
+rejected naming the field; the counterfactual without the robot reproduces the crowd."""
 
 from __future__ import annotations
 
@@ -156,3 +158,109 @@ def test_planner_registry_has_goal_seek_and_rejects_unknown_names() -> None:
     assert isinstance(make_planner("goal_seek"), GoalSeek)
     with pytest.raises(ValueError, match="unknown planner 'mpc9' .*goal_seek"):
         make_planner("mpc9")
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# outcomes, failing plug-ins and bad inputs
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def head_on_with_one_pedestrian(duration: float = 30.0) -> Scenario:
+    """The robot drives (0, 0) -> (10, 0); one non-reactive pedestrian walks the other way 0.1 m off its line."""
+    return Scenario(robot=RobotSpec(start=(0.0, 0.0), goal=(10.0, 0.0)),
+                    world=WorldSpec(bounds=(-5.0, 15.0, -5.0, 5.0)), duration=duration,
+                    pedestrians=(PedestrianSpec(start=(10.0, 0.1), goal=(0.0, 0.1), preferred_speed=1.0),))
+
+
+class FailingAt:
+    """goal_seek until tick `tick`, then raises or returns NaN."""
+
+    def __init__(self, tick: int, nan: bool = False) -> None:
+        self.tick, self.nan, self.calls = tick, nan, 0
+
+    def reset(self, scenario: Scenario, seed: int) -> None:
+        self.inner = GoalSeek()
+        self.inner.reset(scenario, seed)
+
+    def plan(self, observation: Observation) -> PlanOutput:
+        self.calls += 1
+        if observation.tick == self.tick:
+            if self.nan:
+                return PlanOutput(velocity=np.array([np.nan, 0.0]))
+            raise RuntimeError("solver exploded")
+        return self.inner.plan(observation)
+
+
+def test_a_robot_driving_into_a_pedestrian_ends_as_collision_but_drives_on_to_its_goal() -> None:
+    ep = run_episode(head_on_with_one_pedestrian(), GoalSeek(), make_crowd("cv"), seed=0)
+    assert ep.outcome is Outcome.COLLISION and ep.error == ""
+    assert np.linalg.norm(ep.robot_states[-1, :2] - ep.robot_goal) <= ep.robot_goal_tolerance  # it went on
+
+
+@pytest.mark.parametrize(("nan", "words"), [(False, "tick 5: planner: RuntimeError: solver exploded"),
+                                            (True, "tick 5: planner: returned velocity [nan, 0.0]")])
+def test_a_planner_that_raises_or_returns_nan_ends_its_episode_as_planner_error_with_the_message(
+        nan: bool, words: str) -> None:
+    planner = FailingAt(5, nan=nan)
+    ep = run_episode(head_on_with_one_pedestrian(), planner, make_crowd("cv"), seed=0)
+    assert ep.outcome is Outcome.PLANNER_ERROR and ep.error.startswith(words)
+    assert ep.num_ticks == 5 and ep.robot_states.shape == (6, 4) and planner.calls == 6
+    assert np.all(np.isfinite(ep.robot_states)) and ep.plans.time_s.shape == (5,)
+    # and the next episode of a batch runs normally
+    assert run_episode(head_on_with_one_pedestrian(3.0), GoalSeek(), make_crowd("cv"), seed=0).error == ""
+
+
+class NanForecaster(ConstantVelocityForecaster):
+    def forecast(self, observation: Observation) -> Forecast:
+        f = super().forecast(observation)
+        if observation.tick == 2:
+            f.mean[0, 3, 1] = np.nan
+        return f
+
+
+def test_a_nan_forecast_is_rejected_before_the_planner_sees_it() -> None:
+    seen: list[int] = []
+
+    class Recording(GoalSeek):
+        def plan(self, observation: Observation) -> PlanOutput:
+            seen.append(observation.tick)
+            return super().plan(observation)
+
+    ep = run_episode(head_on_with_one_pedestrian(), Recording(), make_crowd("cv"), seed=0, predictor=NanForecaster())
+    assert ep.outcome is Outcome.PLANNER_ERROR
+    assert ep.error == "tick 2: predictor: ValueError: forecast.mean: NaN or inf for pedestrian 0"
+    assert seen == [0, 1] and ep.forecasts is not None and ep.forecasts.mean.shape[0] == 2
+
+
+def test_nan_in_an_observation_is_a_value_error_naming_the_field_and_absent_rows_are_not_checked() -> None:
+    from socnav.episode import RobotState, WorldState, validate_observation
+
+    def obs(ped_pos: np.ndarray, robot_v: tuple[float, float] = (0.0, 0.0), forecast: Forecast | None = None):
+        ws = WorldState(time=0.0, tick=0, position=ped_pos, velocity=np.zeros((2, 2)),
+                        active=np.array([True, False]), radius=np.full(2, 0.25))
+        rs = RobotState(np.zeros(2), np.array(robot_v), 0.3)
+        return Observation(time=0.0, tick=0, dt=0.1, robot=rs, goal=np.ones(2), pedestrians=ws,
+                           walls=np.zeros((0, 2, 2)), forecast=forecast)
+
+    validate_observation(obs(np.array([[1.0, 1.0], [np.nan, np.nan]])))  # the absent pedestrian may hold NaN
+    with pytest.raises(ValueError, match=r"observation.pedestrians.position: NaN or inf for pedestrian 0"):
+        validate_observation(obs(np.array([[np.nan, 1.0], [0.0, 0.0]])))
+    with pytest.raises(ValueError, match=r"observation.robot.velocity: NaN or inf"):
+        validate_observation(obs(np.zeros((2, 2)), robot_v=(np.inf, 0.0)))
+    bad = Forecast(mean=np.zeros((2, 4, 2)), cov=np.full((2, 4, 2, 2), np.nan), dt=0.4)
+    with pytest.raises(ValueError, match=r"forecast.cov: NaN or inf for pedestrian 0"):
+        validate_observation(obs(np.zeros((2, 2)), forecast=bad))
+    with pytest.raises(ValueError, match=r"forecast.mean: expected shape \(2, H, 2\)"):
+        validate_observation(obs(np.zeros((2, 2)), forecast=Forecast(np.zeros((3, 4, 2)), np.zeros((3, 4, 2, 2)), 0.4)))
+
+
+def test_the_counterfactual_reproduces_a_non_reactive_crowd_exactly_when_the_robot_keeps_away() -> None:
+    from socnav.rollout import run_counterfactual
+
+    s = dataclasses.replace(load_scenario(REPO / "scenarios" / "crossing_medium.toml"), duration=8.0)
+    ep = run_episode(s, Parked(), make_crowd("cv"), seed=3)
+    cf = run_counterfactual(s, make_crowd("cv"), seed=3)
+    assert cf.num_pedestrians == ep.num_pedestrians > 0 and cf.outcome is Outcome.TIMEOUT
+    assert np.array_equal(cf.ped_active, ep.ped_active)
+    assert np.array_equal(cf.ped_states, ep.ped_states)
+    assert np.linalg.norm(cf.robot_states[:, :2] - ep.robot_states[:, :2], axis=1).min() > 900.0

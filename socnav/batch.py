@@ -1,0 +1,588 @@
+"""Batch runs: the scenario x planner x predictor x crowd x seed grid as a deterministic, hashed job list; one
+isolated job (counterfactual, episode, metrics row); executors (serial, a process pool, Dask); resume.
+
+A job (`JobSpec`) is identified by the SHA-256 of the scenario file's bytes, the scenario name, planner,
+predictor, crowd, seed, the counterfactual switch and the socnav version; `JobSpec.hash` (16 hex digits of the
+SHA-256 of those fields as canonical JSON) names its row file, so the same command run again skips what is done,
+and an edited scenario file or a new package version runs again. `expand_grid` orders the jobs by scenario file,
+planner, predictor, crowd, seed, in the order given.
+
+One job (`execute_job`): (1) the counterfactual episode without the robot (socnav.rollout.run_counterfactual)
+when the pedestrian metrics or the oracle need it; (2) the episode, the predictor built for it; (3) one row:
+identification columns, then every registered metric. Isolation: a planner that raises or returns a non-finite
+velocity ends its episode as planner_error (socnav.rollout.run_episode) and the row says why (`failure`); a job
+over the wall-clock limit, or whose simulation raises, becomes a row with failure `wall_clock` or `crash`, its
+message in `error`, NaN metrics and no episode file. The batch goes on either way.
+
+Wall-clock limit (`--episode-timeout S`, covering the whole job): in the main thread of a process (serial and the
+process pool) a SIGALRM timer interrupts the job wherever it is, even inside a plan() call that never returns;
+in other threads (Dask runs tasks in worker threads) the limit is checked before and after every plan() call, so a
+planner stuck inside one call is stopped only when that call returns.
+
+Planner reuse: a registered planner (goal_seek, mpc, ...) is built once per process and reset per episode (the
+MPC's cvxpy problem is compiled once; a reused MPC gives bit-identical episodes, see tests); a plug-in planner
+(package.module:Class) is built fresh for every episode, so its state cannot leak between episodes.
+
+Executors: `serial`; `process`: a multiprocessing pool (fork on Linux, where the workers inherit the imports and
+the planners warmed in the parent before the fork; an initializer warms them under other start methods), one job
+at a time per worker, workers write their own files; `dask`: a distributed Client on `scheduler`, or a
+LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True); every worker is warmed with Client.run, tasks
+return the row and the episode's bytes and the client writes them (so the workers need no shared file system; the
+scenario's text travels with the task, and a worker without the file loads a copy).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import dataclasses
+import datetime
+import hashlib
+import importlib.metadata
+import json
+import math
+import multiprocessing as mp
+import os
+import platform
+import re
+import signal
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from socnav import __version__
+from socnav.crowd import make_crowd
+from socnav.episode import Episode, Observation, Outcome, PlanOutput, save_episode
+from socnav.metrics import DEFAULT_THRESHOLDS, MetricThresholds, compute_metrics, metric_names, units
+from socnav.planners import Planner, is_plugin, make_planner
+from socnav.predictors import ForecastSetup, make_forecaster
+from socnav.rollout import run_counterfactual, run_episode
+from socnav.scenario import Scenario, ScenarioError, load_scenario
+from socnav.store import RunStore
+
+ID_COLUMNS = ("scenario", "seed", "planner", "predictor", "crowd", "duration_s", "spawn_delayed", "num_pedestrians",
+              "error", "failure")
+"""The columns of episodes.csv before the metrics (wall_time_s, job and episode come last)."""
+
+TIMING_COLUMNS = ("plan_time_median_ms", "plan_time_p95_ms", "plan_time_max_ms", "plan_overrun_share", "wall_time_s")
+"""Columns that measure the computer, not the episode: they differ between otherwise identical runs."""
+
+EXECUTORS = ("serial", "process", "dask")
+
+FAILURES = ("planner_raised", "planner_nan", "predictor_error", "wall_clock", "crash")
+"""Values of the `failure` column ('' for an episode that ran to its end)."""
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# One episode job (in memory)
+# ----------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Job:
+    """One episode to run. crowd "" means the scenario's crowd.model; counterfactual False skips the rerun
+    without the robot (the pedestrian metrics are then NaN; the oracle still runs its own)."""
+
+    scenario: Scenario
+    seed: int
+    planner: str = "goal_seek"
+    predictor: str = "none"
+    crowd: str = ""
+    counterfactual: bool = True
+    data_dir: str | os.PathLike[str] | None = None
+
+    @property
+    def crowd_name(self) -> str:
+        return self.crowd or self.scenario.crowd.model
+
+    @property
+    def stem(self) -> str:
+        """File stem of the episode: scenario__planner__predictor__crowd__seedNNNN."""
+        return episode_stem(self.scenario.name, self.planner, self.predictor, self.crowd_name, self.seed)
+
+
+@dataclass(frozen=True, eq=False)
+class JobResult:
+    """episode, counterfactual (or None), row: column -> value (ID_COLUMNS then the metrics)."""
+
+    episode: Episode
+    counterfactual: Episode | None
+    row: dict[str, object]
+
+
+def classify_failure(ep: Episode) -> str:
+    """The `failure` value of a finished episode: '' unless it ended as planner_error, then planner_nan (a
+    non-finite or malformed velocity), predictor_error, or planner_raised (from run_episode's message)."""
+    if ep.outcome is not Outcome.PLANNER_ERROR:
+        return ""
+    if ": predictor:" in ep.error:
+        return "predictor_error"
+    if "returned velocity" in ep.error:
+        return "planner_nan"
+    return "planner_raised"
+
+
+def _plain(value: object) -> object:
+    """numpy scalars as Python numbers (rows go to JSON)."""
+    return value.item() if hasattr(value, "item") and not isinstance(value, str) else value
+
+
+def run_job(job: Job, thresholds: MetricThresholds = DEFAULT_THRESHOLDS, planner: Planner | None = None) -> JobResult:
+    """Run one job (see the module docstring), with `planner` if given (else a fresh one by job.planner). A planner
+    or predictor failure is an episode outcome, not an error."""
+    crowd = job.crowd_name
+    cf = None
+    if job.counterfactual or job.predictor == "oracle":
+        cf = run_counterfactual(job.scenario, make_crowd(crowd), job.seed, data_dir=job.data_dir, crowd_name=crowd)
+    setup = ForecastSetup(crowd=crowd, data_dir=job.data_dir, counterfactual=cf)
+    ep = run_episode(job.scenario, planner if planner is not None else make_planner(job.planner), make_crowd(crowd),
+                     job.seed, predictor=make_forecaster(job.predictor, setup), data_dir=job.data_dir,
+                     planner_name=job.planner, crowd_name=crowd, predictor_name=job.predictor)
+    if not job.counterfactual:
+        cf = None
+    row: dict[str, object] = {"scenario": job.scenario.name, "seed": job.seed, "planner": job.planner,
+                              "predictor": job.predictor, "crowd": crowd, "duration_s": ep.duration_s,
+                              "spawn_delayed": ep.spawn_delayed, "num_pedestrians": ep.num_pedestrians,
+                              "error": ep.error, "failure": classify_failure(ep)}
+    row.update(compute_metrics(ep, thresholds, cf))
+    return JobResult(episode=ep, counterfactual=cf, row={k: _plain(v) for k, v in row.items()})
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The job list
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _safe(part: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._+-]", "-", part)
+
+
+def episode_stem(scenario: str, planner: str, predictor: str, crowd: str, seed: int) -> str:
+    """scenario__planner__predictor__crowd__seedNNNN, characters other than letters, digits and ._+- as '-'."""
+    return "__".join(_safe(p) for p in (scenario, planner, predictor, crowd)) + f"__seed{seed:04d}"
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    """One job of a grid, by value (picklable, JSON-able). crowd is the resolved crowd model name."""
+
+    scenario: str
+    """Scenario name."""
+    scenario_path: str
+    """The file as given on the command line (not part of the identity: moving a file does not rerun it)."""
+    scenario_sha256: str
+    """SHA-256 of the file's bytes."""
+    planner: str
+    predictor: str
+    crowd: str
+    seed: int
+    counterfactual: bool = True
+    version: str = __version__
+    """socnav version that ran (or will run) the job."""
+
+    def identity(self) -> dict[str, Any]:
+        """The fields the hash covers."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k != "scenario_path"}
+
+    @property
+    def hash(self) -> str:
+        text = json.dumps(self.identity(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    @property
+    def stem(self) -> str:
+        return episode_stem(self.scenario, self.planner, self.predictor, self.crowd, self.seed)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"hash": self.hash, "stem": self.stem, **dataclasses.asdict(self)}
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> JobSpec:
+        return JobSpec(**{f.name: d[f.name] for f in dataclasses.fields(JobSpec)})
+
+
+_SCENARIOS: dict[tuple[str, str], Scenario] = {}
+"""Per-process cache of loaded scenarios by (path, sha256)."""
+
+
+def expand_grid(scenario_files: Sequence[str | os.PathLike[str]], planners: Sequence[str],
+                predictors: Sequence[str] = ("none",), crowds: Sequence[str] = ("",),
+                seeds: Sequence[int] | None = None, counterfactual: bool = True) -> list[JobSpec]:
+    """The job list: for each scenario file, planner, predictor, crowd ("" = the scenario's) and seed (None = the
+    scenario's seeds), in that nesting order. ScenarioError for a bad file; ValueError when two files share a
+    scenario name or two jobs would share an episode file."""
+    specs: list[JobSpec] = []
+    by_name: dict[str, str] = {}
+    for f in scenario_files:
+        path = str(f)
+        scenario = load_scenario(path)
+        if scenario.name in by_name:
+            raise ValueError(f"two scenario files define scenario '{scenario.name}': {by_name[scenario.name]} and "
+                             f"{path} (their episode files would collide; rename one)")
+        by_name[scenario.name] = path
+        sha = file_sha256(path)
+        _SCENARIOS[(path, sha)] = scenario
+        for planner in planners:
+            for predictor in predictors:
+                for crowd in crowds:
+                    for seed in seeds if seeds is not None else scenario.seeds:
+                        specs.append(JobSpec(scenario.name, path, sha, planner, predictor,
+                                             crowd or scenario.crowd.model, int(seed), counterfactual))
+    stems: dict[str, JobSpec] = {}
+    for s in specs:
+        if s.stem in stems:
+            raise ValueError(f"jobs {stems[s.stem].identity()} and {s.identity()} share the episode file {s.stem}")
+        stems[s.stem] = s
+    return specs
+
+
+def load_job_scenario(spec: JobSpec, text: str | None = None) -> Scenario:
+    """The job's scenario: from spec.scenario_path when that file has the job's hash, else (a worker on another
+    machine) from `text`, the file's content, written to a temporary file of the same name."""
+    key = (spec.scenario_path, spec.scenario_sha256)
+    if key in _SCENARIOS:
+        return _SCENARIOS[key]
+    path = Path(spec.scenario_path)
+    if path.is_file() and file_sha256(path) == spec.scenario_sha256:
+        scenario = load_scenario(path)
+    elif text is not None:
+        with tempfile.TemporaryDirectory() as d:
+            copy = Path(d) / path.name
+            copy.write_text(text)
+            scenario = load_scenario(copy)
+    else:
+        raise ScenarioError(spec.scenario_path, "", "missing, or changed since the job list was made")
+    _SCENARIOS[key] = scenario
+    return scenario
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Isolation: failures as rows, the wall-clock limit
+# ----------------------------------------------------------------------------------------------------------------
+
+
+class EpisodeTimeout(BaseException):
+    """The job exceeded its wall-clock limit. A BaseException so that run_episode's handler of plug-in errors
+    (`except Exception`) lets it through: the whole job stops, wherever it was."""
+
+
+@contextlib.contextmanager
+def wall_clock_limit(seconds: float | None) -> Iterator[None]:
+    """Raise EpisodeTimeout in the body after `seconds` of wall-clock time (SIGALRM; main thread only, elsewhere a
+    no-op: see the module docstring)."""
+    if seconds is None or threading.current_thread() is not threading.main_thread() or not hasattr(signal,
+                                                                                                   "setitimer"):
+        yield
+        return
+
+    def alarm(signum: int, frame: object) -> None:
+        raise EpisodeTimeout(seconds)
+
+    previous = signal.signal(signal.SIGALRM, alarm)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+class _Deadline:
+    """A planner wrapper that raises EpisodeTimeout before or after a plan() call once time.perf_counter() is past
+    `deadline` (the limit where no timer signal can be used)."""
+
+    def __init__(self, planner: Planner, deadline: float, limit: float) -> None:
+        self.planner, self.deadline, self.limit = planner, deadline, limit
+
+    def _check(self) -> None:
+        if time.perf_counter() > self.deadline:
+            raise EpisodeTimeout(self.limit)
+
+    def reset(self, scenario: Scenario, seed: int) -> None:
+        self._check()
+        self.planner.reset(scenario, seed)
+
+    def plan(self, observation: Observation) -> PlanOutput:
+        self._check()
+        out = self.planner.plan(observation)
+        self._check()
+        return out
+
+
+_PLANNERS: dict[str, Planner] = {}
+"""Per-process cache of registered planners (see the module docstring)."""
+
+
+def planner_for(name: str) -> Planner:
+    """The process's instance of registered planner `name` (built on first use), or a fresh plug-in."""
+    if is_plugin(name):
+        return make_planner(name)
+    if name not in _PLANNERS:
+        _PLANNERS[name] = make_planner(name)
+    return _PLANNERS[name]
+
+
+def warm_worker(planners: Sequence[str] = ("mpc",)) -> None:
+    """Import the heavy modules and build (and so compile) the registered planners of `planners` once, so the
+    episodes of this process reuse them."""
+    importlib.import_module("mairl")
+    importlib.import_module("cvxpy")
+    for name in planners:
+        if not is_plugin(name):
+            planner_for(name)
+
+
+@dataclass(frozen=True, eq=False)
+class JobOutcome:
+    """row: column -> value (ID_COLUMNS, the metrics, wall_time_s, job); episode: None when the job failed without
+    one (wall_clock, crash)."""
+
+    row: dict[str, object]
+    episode: Episode | None
+
+
+def failure_row(spec: JobSpec, failure: str, message: str, wall_time_s: float) -> dict[str, object]:
+    """The row of a job that produced no episode: its identification, NaN metrics, outcome 'failed'."""
+    nan = math.nan
+    row: dict[str, object] = {"scenario": spec.scenario, "seed": spec.seed, "planner": spec.planner,
+                              "predictor": spec.predictor, "crowd": spec.crowd, "duration_s": nan,
+                              "spawn_delayed": nan, "num_pedestrians": nan, "error": message, "failure": failure}
+    metric_units = units()
+    for name in metric_names():
+        row[name] = "" if metric_units[name]["unit"] == "category" else nan
+    row["outcome"] = "failed"
+    row["wall_time_s"] = wall_time_s
+    row["job"] = spec.hash
+    return row
+
+
+def execute_job(spec: JobSpec, scenario: Scenario | None = None, *, thresholds: MetricThresholds = DEFAULT_THRESHOLDS,
+                data_dir: str | os.PathLike[str] | None = None, timeout: float | None = None) -> JobOutcome:
+    """Run one job in isolation (see the module docstring); never raises for what the job itself does (only
+    KeyboardInterrupt and the like pass)."""
+    t0 = time.perf_counter()
+    try:
+        with wall_clock_limit(timeout):
+            scenario = scenario if scenario is not None else load_job_scenario(spec)
+            planner = planner_for(spec.planner)
+            guarded = planner if timeout is None else _Deadline(planner, t0 + timeout, timeout)
+            job = Job(scenario, spec.seed, planner=spec.planner, predictor=spec.predictor, crowd=spec.crowd,
+                      counterfactual=spec.counterfactual, data_dir=data_dir)
+            result = run_job(job, thresholds, planner=guarded)  # type: ignore[arg-type]
+    except EpisodeTimeout:
+        _PLANNERS.pop(spec.planner, None)  # interrupted anywhere: do not reuse it
+        return JobOutcome(failure_row(spec, "wall_clock", f"exceeded the wall-clock limit of {timeout:g} s",
+                                      time.perf_counter() - t0), None)
+    except Exception as exc:
+        _PLANNERS.pop(spec.planner, None)
+        return JobOutcome(failure_row(spec, "crash", f"{type(exc).__name__}: {exc}", time.perf_counter() - t0), None)
+    if result.row["failure"]:
+        _PLANNERS.pop(spec.planner, None)
+    row = dict(result.row)
+    row["wall_time_s"] = time.perf_counter() - t0
+    row["job"] = spec.hash
+    return JobOutcome(row, result.episode)
+
+
+def store_outcome(store: RunStore, spec: JobSpec, outcome: JobOutcome) -> dict[str, object]:
+    """Write the episode files, then the row (the commit record). Returns the row with its episode column."""
+    row = dict(outcome.row)
+    row["episode"] = store.write_episode(spec.stem, outcome.episode) if outcome.episode is not None else ""
+    store.write_row(spec.to_dict(), row)
+    return row
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Executors
+# ----------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class WorkerConfig:
+    """What every worker needs besides the job."""
+
+    root: str
+    data_dir: str | None
+    thresholds: MetricThresholds
+    timeout: float | None
+    warm: tuple[str, ...]
+
+
+_WORKER: WorkerConfig | None = None
+
+
+def _die_with_parent() -> None:
+    """Linux: the kernel kills this worker when its parent dies (even by kill -9), so no orphan keeps running."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+def _init_pool_worker(config: WorkerConfig) -> None:
+    global _WORKER
+    _WORKER = config
+    _die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates the pool
+    warm_worker(config.warm)
+
+
+def _pool_task(spec: JobSpec) -> dict[str, object]:
+    assert _WORKER is not None
+    outcome = execute_job(spec, thresholds=_WORKER.thresholds, data_dir=_WORKER.data_dir, timeout=_WORKER.timeout)
+    return store_outcome(RunStore(_WORKER.root), spec, outcome)
+
+
+def _dask_task(spec: JobSpec, text: str, config: WorkerConfig) -> tuple[dict[str, object], bytes | None, str]:
+    scenario = load_job_scenario(spec, text)
+    outcome = execute_job(spec, scenario, thresholds=config.thresholds, data_dir=config.data_dir,
+                          timeout=config.timeout)
+    if outcome.episode is None:
+        return outcome.row, None, ""
+    with tempfile.TemporaryDirectory() as d:
+        npz, js = save_episode(outcome.episode, Path(d) / "episode")
+        return outcome.row, npz.read_bytes(), js.read_text()
+
+
+def _serial(todo: Sequence[JobSpec], store: RunStore, cfg: WorkerConfig) -> Iterator[dict[str, object]]:
+    for spec in todo:
+        outcome = execute_job(spec, thresholds=cfg.thresholds, data_dir=cfg.data_dir, timeout=cfg.timeout)
+        yield store_outcome(store, spec, outcome)
+
+
+def _process_pool(todo: Sequence[JobSpec], cfg: WorkerConfig, jobs: int,
+                  stack: contextlib.ExitStack) -> Iterator[dict[str, object]]:
+    methods = mp.get_all_start_methods()
+    ctx = mp.get_context("fork" if "fork" in methods else "spawn")
+    if ctx.get_start_method() == "fork":
+        warm_worker(cfg.warm)  # in the parent: the forked workers inherit it
+    pool = stack.enter_context(ctx.Pool(jobs, initializer=_init_pool_worker, initargs=(cfg,)))
+    return pool.imap_unordered(_pool_task, todo, chunksize=1)
+
+
+def _dask(todo: Sequence[JobSpec], store: RunStore, cfg: WorkerConfig, jobs: int, scheduler: str | None,
+          stack: contextlib.ExitStack) -> Iterator[dict[str, object]]:
+    from distributed import Client, LocalCluster, as_completed
+
+    if scheduler:
+        client = stack.enter_context(Client(scheduler))
+    else:
+        cluster = stack.enter_context(LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
+                                                   dashboard_address=None))
+        client = stack.enter_context(Client(cluster))
+    client.run(warm_worker, list(cfg.warm))
+    texts = {s.scenario_path: Path(s.scenario_path).read_text() for s in todo}
+    remote = dataclasses.replace(cfg, root="")
+    futures = {client.submit(_dask_task, s, texts[s.scenario_path], remote, key=f"socnav-job-{s.hash}",
+                             pure=False): s for s in todo}
+
+    def results() -> Iterator[dict[str, object]]:
+        for fut in as_completed(futures):
+            spec = futures[fut]
+            try:
+                row, npz, js = fut.result()
+            except Exception as exc:  # the worker died (KilledWorker) or the task could not run
+                row, npz, js = failure_row(spec, "crash", f"{type(exc).__name__}: {exc}", math.nan), None, ""
+            row = dict(row)
+            row["episode"] = store.write_episode_bytes(spec.stem, npz, js) if npz is not None else ""
+            store.write_row(spec.to_dict(), row)
+            yield row
+
+    return results()
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# A batch
+# ----------------------------------------------------------------------------------------------------------------
+
+TABLE_EVERY_S = 30.0
+"""During a run the CSV is rebuilt at most this often [s] (and always at the end)."""
+
+
+@dataclass(frozen=True)
+class BatchSummary:
+    """total jobs of this invocation, skipped (finished before), ran, failed (of those run), the table path."""
+
+    total: int
+    skipped: int
+    ran: int
+    failed: int
+    table: Path
+
+
+def environment_versions() -> dict[str, str]:
+    """Versions of Python and of the packages that shape the results."""
+    out = {"python": platform.python_version(), "socnav": __version__}
+    for pkg in ("mairl", "numpy", "scipy", "pymunk", "cvxpy", "piqp", "clarabel", "dask", "distributed"):
+        try:
+            out[pkg] = importlib.metadata.version(pkg)
+        except importlib.metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def run_batch(specs: Sequence[JobSpec], out: str | os.PathLike[str], *, executor: str = "serial", jobs: int = 1,
+              scheduler: str | None = None, timeout: float | None = None,
+              data_dir: str | os.PathLike[str] | None = None, thresholds: MetricThresholds = DEFAULT_THRESHOLDS,
+              progress: bool = True, command: str = "",
+              on_row: Callable[[dict[str, object]], None] | None = None) -> BatchSummary:
+    """Run the jobs of `specs` not yet finished in `out` (see socnav.store for the layout and the kill safety),
+    with a tqdm bar (episodes done, failures, ETA) on stderr when `progress`. RunBusyError when another run holds
+    the directory."""
+    from tqdm import tqdm
+
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor '{executor}' (choose from {', '.join(EXECUTORS)})")
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    store = RunStore(out)
+    cfg = WorkerConfig(root=str(store.root), data_dir=None if data_dir is None else str(data_dir),
+                       thresholds=thresholds, timeout=timeout,
+                       warm=tuple(dict.fromkeys(s.planner for s in specs if not is_plugin(s.planner))))
+    meta = {"command": command, "executor": executor, "workers": jobs, "scheduler": scheduler or "",
+            "episode_timeout_s": timeout, "thresholds": thresholds.to_dict(), "versions": environment_versions(),
+            "updated": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
+    with store.lock():
+        store.clean_temporaries()
+        merged = store.merge_jobs([s.to_dict() for s in specs], meta)
+        done = store.finished()
+        todo = [s for s in specs if s.hash not in done]
+        skipped = len(specs) - len(todo)
+        store.write_table(merged, thresholds)
+        failed = ran = 0
+        try:
+            with contextlib.ExitStack() as stack:
+                if not todo:
+                    results: Iterator[dict[str, object]] = iter(())
+                elif executor == "serial":
+                    results = _serial(todo, store, cfg)
+                elif executor == "process":
+                    results = _process_pool(todo, cfg, jobs, stack)
+                else:
+                    results = _dask(todo, store, cfg, jobs, scheduler, stack)
+                bar = stack.enter_context(tqdm(total=len(specs), initial=skipped, desc="episodes", unit="ep",
+                                               disable=not progress, dynamic_ncols=True))
+                bar.set_postfix(failed=0)
+                last_table = time.monotonic()
+                for row in results:
+                    ran += 1
+                    failed += bool(row.get("failure"))
+                    bar.set_postfix(failed=failed, refresh=False)
+                    bar.update(1)
+                    if on_row is not None:
+                        on_row(row)
+                    if time.monotonic() - last_table > TABLE_EVERY_S:
+                        store.write_table(merged, thresholds)
+                        last_table = time.monotonic()
+        finally:
+            table, _ = store.write_table(merged, thresholds)
+        store.update_run(last_summary={"jobs": len(specs), "skipped": skipped, "ran": ran, "failed": failed})
+    return BatchSummary(total=len(specs), skipped=skipped, ran=ran, failed=failed, table=table)
