@@ -53,10 +53,14 @@ class ForecastSetup:
     running its own; it must be of the same scenario and seed."""
     predictor: Any = None
     """mairl adapters: an already fitted mairl predictor to use instead of resolving one by name."""
+    refresh_every: int = 4
+    """mairl adapters: solve the games every this many ticks (4 ticks = one 0.4 s forecast step at 10 Hz); in
+    between, the last forecast is shifted to the present by linear interpolation in lead time and re-anchored at
+    the current positions. A change of the set of present pedestrians forces a refresh."""
 
     def __post_init__(self) -> None:
-        if self.horizon < 1 or self.observed_steps < 2:
-            raise ValueError("ForecastSetup: horizon must be >= 1 and observed_steps >= 2")
+        if self.horizon < 1 or self.observed_steps < 2 or self.refresh_every < 1:
+            raise ValueError("ForecastSetup: horizon must be >= 1, observed_steps >= 2 and refresh_every >= 1")
         if not self.dt > 0.0:
             raise ValueError(f"ForecastSetup.dt must be > 0, got {self.dt}")
 
@@ -306,6 +310,7 @@ class MairlForecaster:
     def reset(self, scenario: Scenario, seed: int) -> None:
         self._times, self._pos, self._act = [], [], []
         self._rng = np.random.default_rng(seed)
+        self._last = None
 
     def history(self, tick_dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Resampled histories of all N pedestrians and the robot (N+1, T_obs, 2) [m], and which rows have a
@@ -345,6 +350,10 @@ class MairlForecaster:
         keep = int(np.ceil((s.observed_steps - 1) * s.dt / observation.dt - 1e-9)) + 2
         del self._times[:-keep], self._pos[:-keep], self._act[:-keep]
 
+        last = getattr(self, "_last", None)
+        if (last is not None and observation.tick - last[0] < s.refresh_every
+                and np.array_equal(last[1], active)):
+            return self._shifted(last, float(observation.time), pos, active)
         xy, _ = self.history(float(observation.dt))  # (N+1, T_obs, 2)
         rows = np.flatnonzero(active)
         agents = np.append(rows, pos.shape[0]) if self.include_robot else rows
@@ -358,6 +367,24 @@ class MairlForecaster:
                 raise ValueError(f"mairl predictor '{self.name}': forecast of shape {m.shape} at dt {out.dt}, "
                                  f"expected {(agents.size, s.horizon, 2)} at dt {s.dt}")
             mean[rows], cov[rows] = m[: rows.size], c[: rows.size]
+        _absent_rows(mean, cov, pos, active)
+        self._last = (observation.tick, active.copy(), float(observation.time), pos.copy(), mean, cov)
+        return Forecast(mean=mean, cov=cov, dt=s.dt)
+
+    def _shifted(self, last, time: float, pos: np.ndarray, active: np.ndarray) -> Forecast:
+        """The last forecast moved to ``time``: lead times shifted, positions re-anchored at the present."""
+        s = self.setup
+        _, _, t0, p0, mean0, cov0 = last
+        H = s.horizon
+        track = np.concatenate([p0[:, None], mean0], axis=1)  # (N, H+1, 2): lead 0..H steps from t0
+        ctrack = np.concatenate([np.zeros_like(cov0[:, :1]), cov0], axis=1)  # (N, H+1, 2, 2)
+        lead = (time - t0) / s.dt + np.arange(0, H + 1)  # (H+1,): now and the H steps ahead, in old steps
+        j0 = np.clip(np.floor(lead).astype(int), 0, H - 1)
+        w = (lead - j0)[None, :, None]  # extrapolates linearly past the old horizon
+        m = (1 - w) * track[:, j0] + w * track[:, j0 + 1]  # (N, H+1, 2)
+        c = (1 - w[..., None]) * ctrack[:, j0] + w[..., None] * ctrack[:, j0 + 1]
+        mean = m[:, 1:] + (pos - m[:, 0])[:, None]  # re-anchored at the current positions
+        cov = c[:, 1:]
         _absent_rows(mean, cov, pos, active)
         return Forecast(mean=mean, cov=cov, dt=s.dt)
 

@@ -124,7 +124,7 @@ def test_the_mairl_adapter_resamples_histories_at_the_predictors_step_and_maps_t
             seen.append(observation)
             return fitted_mairl_cv().predict(observation, horizon, rng)
 
-    fc = MairlForecaster("spy", ForecastSetup(predictor=Spy()))
+    fc = MairlForecaster("spy", ForecastSetup(predictor=Spy(), refresh_every=1))
     fc.reset(None, 0)  # type: ignore[arg-type]
     obs = walkers(12, spawn_late=5)
     for o in obs[:4]:
@@ -177,3 +177,27 @@ def test_every_registered_predictor_gives_finite_gaussians_for_the_present_pedes
     fresh = make_forecaster(name, ForecastSetup(crowd="cv"))
     again = run_episode(s, Parked(), make_crowd("cv"), seed=1, predictor=fresh)
     assert np.array_equal(again.forecasts.mean, ep.forecasts.mean)
+
+
+def test_between_refreshes_the_mairl_adapter_shifts_its_last_forecast_exactly_for_straight_walkers() -> None:
+    calls = []
+
+    class Counting:
+        name = "counting"
+
+        def predict(self, observation, horizon, rng):
+            calls.append(observation)
+            return fitted_mairl_cv().predict(observation, horizon, rng)
+
+    obs = walkers(14, spawn_late=0)
+    every = MairlForecaster("c", ForecastSetup(predictor=Counting(), refresh_every=1))
+    lazy = MairlForecaster("c", ForecastSetup(predictor=Counting(), refresh_every=4))
+    every.reset(None, 0)  # type: ignore[arg-type]
+    lazy.reset(None, 0)  # type: ignore[arg-type]
+    n_before = len(calls)
+    for o in obs:
+        a, b = every.forecast(o), lazy.forecast(o)
+    n_lazy = len(calls) - n_before - len(obs)
+    assert n_lazy == int(np.ceil(len(obs) / 4))  # one solve every 4 ticks
+    # constant-velocity walkers: the shifted forecast equals a fresh one
+    assert b.mean == pytest.approx(a.mean, abs=1e-9)
