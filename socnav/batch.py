@@ -293,7 +293,7 @@ def wall_clock_limit(seconds: float | None) -> Iterator[None]:
         yield
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
+        signal.signal(signal.SIGALRM, previous if previous is not None else signal.SIG_DFL)
 
 
 class _Deadline:
@@ -468,12 +468,23 @@ def _process_pool(todo: Sequence[JobSpec], cfg: WorkerConfig, jobs: int,
     return pool.imap_unordered(_pool_task, todo, chunksize=1)
 
 
+SCHEDULER_TIMEOUT_S = 10.0
+"""How long to try to reach a Dask scheduler given by address [s]."""
+
+
+class SchedulerUnreachable(RuntimeError):
+    """The Dask scheduler at --scheduler did not answer."""
+
+
 def _dask(todo: Sequence[JobSpec], store: RunStore, cfg: WorkerConfig, jobs: int, scheduler: str | None,
           stack: contextlib.ExitStack) -> Iterator[dict[str, object]]:
     from distributed import Client, LocalCluster, as_completed
 
     if scheduler:
-        client = stack.enter_context(Client(scheduler))
+        try:
+            client = stack.enter_context(Client(scheduler, timeout=SCHEDULER_TIMEOUT_S))
+        except (OSError, TimeoutError) as exc:
+            raise SchedulerUnreachable(f"cannot connect to the Dask scheduler at {scheduler}: {exc}") from None
     else:
         cluster = stack.enter_context(LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
                                                    dashboard_address=None))

@@ -99,13 +99,17 @@ def _option_list(pairs: list[tuple[str, str | None]], default: str) -> list[tupl
 
 
 def _scenario_files(parser: argparse.ArgumentParser, items: list[str]) -> list:
+    """The scenario files of SCENARIO arguments: files as given; a directory's *.toml files, sorted, except suite
+    files (socnav.check.is_suite_file, e.g. scenarios/regression.toml)."""
     from pathlib import Path
+
+    from socnav.check import is_suite_file
 
     files: list[Path] = []
     for item in items:
         path = Path(item)
         if path.is_dir():
-            files.extend(sorted(path.glob("*.toml")))
+            files.extend(f for f in sorted(path.glob("*.toml")) if not is_suite_file(f))
         elif path.is_file():
             files.append(path)
         else:
@@ -118,7 +122,7 @@ def _scenario_files(parser: argparse.ArgumentParser, items: list[str]) -> list:
 def _cmd_run(args: argparse.Namespace) -> int:
     import shlex
 
-    from socnav.batch import expand_grid, run_batch
+    from socnav.batch import SchedulerUnreachable, expand_grid, run_batch
     from socnav.crowd import crowd_names
     from socnav.metrics import DEFAULT_THRESHOLDS
     from socnav.planners import is_plugin, make_planner, planner_names
@@ -179,6 +183,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                             progress=args.progress, command=command)
     except RunBusyError as e:
         parser.error(f"argument --out: {e}")
+    except SchedulerUnreachable as e:
+        parser.error(f"argument --scheduler: {e}")
     print(f"{summary.total} jobs: {summary.skipped} already done, {summary.ran} run, {summary.failed} failed; "
           f"table: {summary.table}")
     return 0

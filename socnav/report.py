@@ -1,9 +1,14 @@
-"""Figures of episodes: top-down plots (PNG) and animations (GIF), matplotlib with the Agg backend."""
+"""Figures: top-down plots of episodes (PNG) and animations (GIF); the comparison figures of `socnav compare`
+(metric bars with intervals, CDF of the minimum clearance, the worst episode of each method). matplotlib, Agg."""
 
 from __future__ import annotations
 
+import math
 import os
+import re
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -14,7 +19,7 @@ from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Circle, Ellipse  # noqa: E402
 
-from socnav.episode import Episode  # noqa: E402
+from socnav.episode import Episode, load_episode  # noqa: E402
 
 ROBOT_COLOR = "tab:red"
 PED_COLOR = "tab:blue"
@@ -117,4 +122,88 @@ def save_episode_figure(ep: Episode, path: str | os.PathLike[str], *, tick: int 
         plt.close(fig)
     else:
         raise ValueError(f"--out: expected a .png or .gif file, got '{out}'")
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Comparison figures (socnav.compare)
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def save_metric_bars(group: Any, metrics: Sequence[str], methods: Sequence[str], path: str | os.PathLike[str],
+                     level_pct: str = "95%") -> Path:
+    """One panel per metric: a bar per method at its mean, error bars at its interval (a compare.GroupStats)."""
+    from socnav.metrics import units
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    u = units()
+    methods = [m for m in methods if m in group.n]
+    cols = min(4, max(1, len(metrics)))
+    rows = max(1, math.ceil(len(metrics) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, metric in zip(axes.flat, metrics, strict=False):
+        est = [group.means[metric][m] for m in methods]
+        x = np.arange(len(methods))
+        val = np.array([e.value for e in est], dtype=float)
+        err = np.array([[e.value - e.lo for e in est], [e.hi - e.value for e in est]], dtype=float)  # (2, M)
+        ax.bar(x, np.nan_to_num(val), yerr=np.nan_to_num(err), capsize=4,
+               color=[colors[i % len(colors)] for i in range(len(methods))])
+        ax.set_xticks(x, methods, rotation=30, ha="right", fontsize=8)
+        if all(e.n == 0 for e in est):
+            ax.text(0.5, 0.5, "no finite values", transform=ax.transAxes, ha="center", va="center", color="0.4")
+        unit = u.get(metric, {}).get("unit", "")
+        ax.set_title(f"{metric} [{unit}]" if unit not in ("", "1") else metric, fontsize=9)
+    for ax in axes.flat[len(metrics):]:
+        ax.set_visible(False)
+    fig.suptitle(f"means with bootstrap {level_pct} intervals (all scenarios)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def save_clearance_cdf(rows: Sequence[Mapping[str, Any]], methods: Sequence[str],
+                       path: str | os.PathLike[str]) -> Path:
+    """Empirical CDF of min_clearance_m per method (rows carry their method in '_method')."""
+    from socnav.stats import empirical_cdf
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for m in methods:
+        x, f = empirical_cdf(np.array([r["min_clearance_m"] for r in rows if r["_method"] == m], dtype=float))
+        if x.size:
+            ax.step(np.concatenate([[x[0]], x]), np.concatenate([[0.0], f]), where="post", label=f"{m} (n={x.size})")
+    ax.axvline(0.0, color="0.4", linewidth=0.8, linestyle=":")
+    ax.set_xlabel("minimum robot-pedestrian clearance per episode [m] (< 0: overlap)")
+    ax.set_ylabel("share of episodes")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def save_worst_episodes(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], run_dir: str | os.PathLike[str],
+                        fig_dir: str | os.PathLike[str]) -> dict[str, Path]:
+    """Per method, the top-down plot of its worst episode: the lowest minimum clearance among the rows with an
+    episode file. Returns method -> figure path (methods without an episode file are left out)."""
+    out: dict[str, Path] = {}
+    for m in methods:
+        cand = [r for r in rows if r["_method"] == m and r.get("episode") and np.isfinite(r["min_clearance_m"])]
+        if not cand:
+            continue
+        worst = min(cand, key=lambda r: r["min_clearance_m"])
+        ep = load_episode(Path(run_dir) / str(worst["episode"]))
+        ax = plot_episode(ep)
+        ax.set_title(f"worst of {m}: {ep.scenario} seed {ep.seed}, min clearance {worst['min_clearance_m']:.2f} m, "
+                     f"{ep.outcome.value}", fontsize=9)
+        path = Path(fig_dir) / f"worst_{re.sub(r'[^A-Za-z0-9._+-]', '-', m)}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        ax.figure.savefig(path, dpi=90, bbox_inches="tight")
+        plt.close(ax.figure)
+        out[m] = path
     return out

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from socnav.check import is_suite_file
 from socnav.scenario import (
     SOURCE_REPLAY,
     FlowSpec,
@@ -84,7 +85,8 @@ def expect_error(tmp_path: Path, text: str, key: str, words: str) -> ScenarioErr
     return info.value
 
 
-@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", [p for p in sorted(SCENARIOS.glob("*.toml")) if not is_suite_file(p)],
+                         ids=lambda p: p.name)
 def test_every_scenario_file_loads_and_expands_deterministically(path: Path) -> None:
     s = load_scenario(path)
     assert s.name == path.stem
