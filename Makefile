@@ -12,8 +12,15 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev,dask]'
 	touch $(STAMP)
 
+INTERSECTIONS := scenarios/intersection_wes.toml scenarios/intersection_wen.toml \
+	scenarios/intersection_snw.toml scenarios/intersection_sne.toml
+DEMO_RUN := --crowd mairl --seeds 0:3 --no-counterfactual --jobs 2 --out results/demo/comparison
+
 demo: $(STAMP)
 	$(BIN)/socnav demo --out results/demo
+	$(BIN)/socnav run $(INTERSECTIONS) --planner mpc --predictors mairl,cv $(DEMO_RUN)
+	$(BIN)/socnav run $(INTERSECTIONS) --planner goal_seek --predictor none $(DEMO_RUN)
+	$(BIN)/socnav compare results/demo/comparison --baseline goal_seek
 
 test: $(STAMP)
 	$(BIN)/ruff check .
@@ -24,6 +31,8 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_game.py
+	$(BIN)/python bench/bench_mpc.py
+	$(BIN)/python bench/bench_batch.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
