@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from mairl import __version__
-from mairl.data.readers import DataFormatError
+from mairl.data.readers import DataFormatError, parse_float, parse_int
 from mairl.features import DEFAULT_FEATURES
 from mairl.irl import Demonstration, IRLConfig, IRLResult, fit_mairl, fit_maxent_irl, single_agent_demo
 from mairl.solver import Game, GameSolverConfig, solve_game
@@ -281,16 +281,8 @@ def load_paper_tracks(path: str | Path) -> PaperData:
             return row[idx[name]].strip()
 
         def number(row, lineno, name, integer=False):
-            token = cell(row, lineno, name)
-            try:
-                value = float(token)
-            except ValueError:
-                raise DataFormatError(path, lineno, idx[name] + 1, name, f"non-numeric value {token!r}") from None
-            if not math.isfinite(value):
-                raise DataFormatError(path, lineno, idx[name] + 1, name, f"value {token!r} is not finite")
-            if integer and value != round(value):
-                raise DataFormatError(path, lineno, idx[name] + 1, name, f"value {token!r} is not an integer")
-            return int(round(value)) if integer else value
+            parse = parse_int if integer else parse_float
+            return parse(path, lineno, idx[name] + 1, name, cell(row, lineno, name))
 
         for row in reader:
             lineno = reader.line_num

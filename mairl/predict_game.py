@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
+from mairl.dynamics import DoubleIntegrator
 from mairl.features import DEFAULT_FEATURES, FeatureParams
 from mairl.forecast import GaussianForecast, Observation
 from mairl.irl import Demonstration, IRLConfig, fit_mairl, single_agent_demo
@@ -157,8 +158,7 @@ class GamePredictor:
                                   & (np.arange(obs.n_agents) != i))
             params = FeatureParams.create(goals[i:i + 1], vpref[i:i + 1], cfg.radius,
                                           obstacles=cv[:, near] if near.size else None, obstacle_radii=cfg.radius)
-            game = Game(Game.create(obs.dt, horizon, goals[i:i + 1], vpref[i:i + 1], cfg.radius).dynamics, horizon,
-                        params, DEFAULT_FEATURES, cfg.terminal_goal_scale)
+            game = Game(DoubleIntegrator(obs.dt), horizon, params, DEFAULT_FEATURES, cfg.terminal_goal_scale)
             out.append((np.array([i]), game, x0[i], weights[None]))
         return out
 

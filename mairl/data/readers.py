@@ -147,7 +147,8 @@ class Recording:
 # Field parsers: each raises DataFormatError naming the cell.
 
 
-def _parse_float(path: Path, line: int, col: int, name: str, token: str) -> float:
+def parse_float(path: Path, line: int, col: int, name: str, token: str) -> float:
+    """A finite float from one cell, or DataFormatError naming file, line, column and column name."""
     try:
         value = float(token)
     except ValueError:
@@ -157,12 +158,13 @@ def _parse_float(path: Path, line: int, col: int, name: str, token: str) -> floa
     return value
 
 
-def _parse_int(path: Path, line: int, col: int, name: str, token: str) -> int:
+def parse_int(path: Path, line: int, col: int, name: str, token: str) -> int:
+    """An integer (also written as an integral float) from one cell, or DataFormatError naming the cell."""
     try:
         return int(token)
     except ValueError:
         pass
-    value = _parse_float(path, line, col, name, token)
+    value = parse_float(path, line, col, name, token)
     if value != round(value):
         raise DataFormatError(path, line, col, name, f"value {token!r} is not an integer")
     return int(round(value))
@@ -248,10 +250,10 @@ def load_standard_file(
                 )
             if len(tokens) > 4:
                 raise DataFormatError(path, lineno, 5, "extra", f"unexpected extra column {tokens[4]!r}")
-            frame = _parse_int(path, lineno, 1, STANDARD_COLUMNS[0], tokens[0])
-            agent = _parse_int(path, lineno, 2, STANDARD_COLUMNS[1], tokens[1])
-            x = _parse_float(path, lineno, 3, STANDARD_COLUMNS[2], tokens[2])
-            y = _parse_float(path, lineno, 4, STANDARD_COLUMNS[3], tokens[3])
+            frame = parse_int(path, lineno, 1, STANDARD_COLUMNS[0], tokens[0])
+            agent = parse_int(path, lineno, 2, STANDARD_COLUMNS[1], tokens[1])
+            x = parse_float(path, lineno, 3, STANDARD_COLUMNS[2], tokens[2])
+            y = parse_float(path, lineno, 4, STANDARD_COLUMNS[3], tokens[3])
             checker.check(lineno, frame, agent)
             if first_frame is None:
                 first_frame = frame
@@ -368,14 +370,14 @@ def load_speedway(
                     raise DataFormatError(
                         path, lineno, idx[name] + 1, name, f"missing (the row has {len(row)} of {len(header)} columns)"
                     )
-            frame = _parse_int(path, lineno, idx["frame"] + 1, "frame", row[idx["frame"]])
-            agent = _parse_int(path, lineno, idx["agent_id"] + 1, "agent_id", row[idx["agent_id"]])
+            frame = parse_int(path, lineno, idx["frame"] + 1, "frame", row[idx["frame"]])
+            agent = parse_int(path, lineno, idx["agent_id"] + 1, "agent_id", row[idx["agent_id"]])
             cls = row[idx["agent_class"]].strip()
             if not cls:
                 raise DataFormatError(path, lineno, idx["agent_class"] + 1, "agent_class", "empty class")
-            x = _parse_float(path, lineno, idx["x_m"] + 1, "x_m", row[idx["x_m"]])
-            y = _parse_float(path, lineno, idx["y_m"] + 1, "y_m", row[idx["y_m"]])
-            v = _parse_float(path, lineno, idx["speed_kmh"] + 1, "speed_kmh", row[idx["speed_kmh"]])
+            x = parse_float(path, lineno, idx["x_m"] + 1, "x_m", row[idx["x_m"]])
+            y = parse_float(path, lineno, idx["y_m"] + 1, "y_m", row[idx["y_m"]])
+            v = parse_float(path, lineno, idx["speed_kmh"] + 1, "speed_kmh", row[idx["speed_kmh"]])
             checker.check(lineno, frame, agent)
             first_frame = frame if first_frame is None else first_frame
             last_frame = frame
