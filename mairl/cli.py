@@ -313,6 +313,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         "dt": float(train[0].dt),
         "horizon": int(train[0].n_pred),
         "cov_scale": np.asarray(model.cov_scale).tolist(),
+        "track": {"smoothing": model.track.smoothing, "speed_gain": model.track.speed_gain},
         "shared_weights": np.asarray(model.weights).tolist(),
         "fit_seconds": round(seconds, 1),
         "config": repr(model.config),

@@ -3,21 +3,23 @@
 
 Both see only the observed past (:class:`mairl.forecast.Observation`):
 
-- start state: the last observed position and its backward-difference velocity;
-- goal: the constant-velocity extrapolation of the heading, p_T + H dt v_head, with v_head the mean of the last
-  ``heading_steps`` backward-difference velocities (an oracle goal is never used);
-- preferred speed: |v_head| (at least ``min_speed``).
+- start state: the fitted track filter's estimate of the present position and velocity
+  (:class:`mairl.estimate.TrackFilter`: the MAP double-integrator track through the observed positions, its
+  smoothing chosen on the training windows), the velocity times the filter's speed gain kappa;
+- goal: the constant-velocity extrapolation of that velocity, p_T + kappa H dt v_T (an oracle goal is never used);
+- preferred speed: kappa |v_T|.
 
-Training (``fit``) uses the training windows only: each window's 12-step future, started from the same state and
-goal the predictor would infer from its past, is a demonstration. ``mairl`` learns the weights with the
-demonstrated-action likelihood (:func:`mairl.irl.fit_mairl`): one shared weight vector, then per-agent weights for a
-sample of training agents, which give the population (a log-normal, :class:`mairl.population.WeightPopulation`)
-whose median drives prediction. ``maxent`` learns one shared vector with single-agent games. The forecast mean is
-the game's nominal trajectory; its covariance is the propagated max-ent state covariance, scaled per lead time by
-factors fitted on the training windows (maximum likelihood).
+Training (``fit``) uses the training windows only: first the track filter, then each window's 12-step future,
+started from the same state and goal the predictor would infer from its past, is a demonstration. ``mairl`` learns
+the weights with the demonstrated-action likelihood (:func:`mairl.irl.fit_mairl`): one shared weight vector, then
+per-agent weights for a sample of training agents, which give the population (a log-normal,
+:class:`mairl.population.WeightPopulation`) whose median drives prediction. ``maxent`` learns one shared vector with
+single-agent games. The forecast mean is the game's nominal trajectory; its covariance is the propagated max-ent
+state covariance, scaled per lead time by factors fitted on the training windows (maximum likelihood).
 
 Scenes with many agents are split into games of at most ``max_game_size`` agents: agents closer than
-``group_radius`` are linked, and connected groups are cut greedily, nearest first.
+``group_radius`` are linked, and connected groups are cut greedily, nearest first. Companions (close, with
+nearly equal velocities) do not avoid each other: people walking together keep their spacing.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 from mairl.dynamics import DoubleIntegrator
+from mairl.estimate import TrackFilter
 from mairl.features import DEFAULT_FEATURES, FeatureParams
 from mairl.forecast import GaussianForecast, Observation
 from mairl.irl import Demonstration, IRLConfig, fit_mairl, single_agent_demo
@@ -49,12 +52,20 @@ class GamePredictorConfig:
     heading_steps: int = 1
     """Goal heading: mean of the last this many backward-difference velocities (1: the last one; on the ETH/UCY
     training splits constant velocity from means of 2-4 steps was worse than from the last step)."""
-    min_speed: float = 0.1
-    """Floor of the preferred speed [m/s]."""
+    min_speed: float = 0.0
+    """Floor of the preferred speed [m/s] (a floor above 0 makes standing agents walk off: on the Speedway
+    training windows 0.1 m/s cost 0.04 m ADE)."""
     radius: float = 0.25
     """Pedestrian disc radius [m]."""
-    terminal_goal_scale: float = 5.0
-    """Weight of the goal feature at the end of the horizon, in stage steps."""
+    terminal_goal_scale: float = 100.0
+    """Weight of the goal feature at the end of the horizon, in stage steps. Large (100 rather than 5 or 20)
+    because the stage goal term pulls agents ahead of the goal's constant-velocity schedule; chosen on the
+    development split of ``bench/dev_predict.py`` (files no protocol tests on)."""
+    companion_distance: float = 1.5
+    """Agents closer than this [m] whose velocities differ by less than ``companion_speed`` walk together: they
+    do not avoid each other (pair weight 0). 0 disables."""
+    companion_speed: float = 0.3
+    """Velocity difference [m/s] below which nearby agents count as companions."""
     max_game_size: int = 5
     """At most this many agents share one game."""
     group_radius: float = 4.0
@@ -69,6 +80,9 @@ class GamePredictorConfig:
     """Training windows used to fit the per-lead-time covariance scales."""
     seed: int = 0
     """Seed of the training subsamples."""
+    fit_track: bool = True
+    """Fit the state estimate's smoothing and speed gain (:class:`mairl.estimate.TrackFilter`) on the training
+    windows; False keeps the raw last-step estimate with gain 1."""
     train_goals: str = "heading"
     """Goals of the training demonstrations: "heading" (inferred from the past exactly as in prediction) or
     "endpoint" (each window's last position: the agents' real destinations, for weights that drive simulated
@@ -79,15 +93,39 @@ class GamePredictorConfig:
     """Inverse RL settings used by fit."""
 
 
-def infer_start(obs: Observation, horizon: int, cfg: GamePredictorConfig):
-    """x0 (N, 4), goals (N, 2) and preferred speeds (N,) from the observed past only."""
-    vel = obs.velocity  # (N, T_obs, 2), backward differences
-    k = max(1, min(cfg.heading_steps, obs.n_steps - 1))
-    head = vel[:, -k:].mean(axis=1)  # (N, 2)
-    speed = np.linalg.norm(head, axis=-1)
-    x0 = np.concatenate([obs.position, obs.last_velocity], axis=-1)
-    goals = obs.position + horizon * obs.dt * head
-    return x0, goals, np.maximum(speed, cfg.min_speed)
+SHIPPED_CONFIG = GamePredictorConfig(min_speed=0.1, terminal_goal_scale=5.0, companion_distance=0.0)
+"""The settings ``mairl/weights/speedway_dense.json`` was fitted with (its provenance records the whole config)."""
+
+
+def infer_start(obs: Observation, horizon: int, cfg: GamePredictorConfig, track: TrackFilter | None = None):
+    """x0 (N, 4), goals (N, 2) and preferred speeds (N,) from the observed past only.
+
+    The present state is ``track``'s estimate (default: the raw last position and backward difference). The goal
+    extrapolates the heading velocity (the estimate, or with the raw estimate the mean of the last
+    ``heading_steps`` differences) by kappa H dt; the preferred speed is kappa times its speed.
+    """
+    track = track or TrackFilter()
+    pos, vel = track.state(obs)
+    head = vel
+    if track.smoothing is None and cfg.heading_steps > 1:
+        k = min(cfg.heading_steps, obs.n_steps - 1)
+        head = obs.velocity[:, -k:].mean(axis=1)  # (N, 2)
+    head = track.speed_gain * head
+    x0 = np.concatenate([pos, track.speed_gain * vel], axis=-1)
+    goals = pos + horizon * obs.dt * head
+    return x0, goals, np.maximum(np.linalg.norm(head, axis=-1), cfg.min_speed)
+
+
+def companion_pair_weights(x0: np.ndarray, cfg: GamePredictorConfig) -> np.ndarray:
+    """(N, N) proximity pair weights from present states x0 (N, 4): 0 between companions (closer than
+    ``companion_distance`` and moving with velocities differing by less than ``companion_speed``: people walking
+    together keep their spacing rather than avoid each other), 1 between all other pairs, 0 on the diagonal."""
+    dp = np.linalg.norm(x0[:, None, :2] - x0[None, :, :2], axis=-1)
+    dv = np.linalg.norm(x0[:, None, 2:] - x0[None, :, 2:], axis=-1)
+    companions = (dp < cfg.companion_distance) & (dv < cfg.companion_speed)
+    w = np.where(companions, 0.0, 1.0)
+    np.fill_diagonal(w, 0.0)
+    return w
 
 
 def group_agents(positions: np.ndarray, radius: float, max_size: int) -> list[np.ndarray]:
@@ -133,6 +171,7 @@ class GamePredictor:
     weights: np.ndarray | None = None
     population: WeightPopulation | None = None
     cov_scale: np.ndarray | None = None
+    track: TrackFilter | None = None
     name: ClassVar[str] = "game"
 
     @property
@@ -143,11 +182,12 @@ class GamePredictor:
     def _games(self, obs: Observation, horizon: int, weights: np.ndarray):
         """[(agent indices, Game, x0 (n,), theta (k, F))] covering every agent once."""
         cfg = self.config
-        x0, goals, vpref = infer_start(obs, horizon, cfg)
+        x0, goals, vpref = infer_start(obs, horizon, cfg, self.track)
         out = []
         if self.joint:
             for g in group_agents(obs.position, cfg.group_radius, cfg.max_game_size):
                 game = Game.create(obs.dt, horizon, goals[g], vpref[g], cfg.radius,
+                                   pair_weights=companion_pair_weights(x0[g], cfg),
                                    terminal_goal_scale=cfg.terminal_goal_scale)
                 out.append((g, game, x0[g].reshape(-1), np.tile(weights, (len(g), 1))))
             return out
@@ -185,19 +225,19 @@ class GamePredictor:
             raise ValueError(f"{self.name}.fit: no training windows")
         cfg = self.config
         rng = np.random.default_rng(cfg.seed)
+        model = replace(self, track=TrackFilter.fit(train) if cfg.fit_track else TrackFilter())
         pick = np.sort(rng.choice(len(train), size=min(cfg.fit_windows, len(train)), replace=False))
-        windows = [train[int(i)] for i in pick]
-        demos = [d for w in windows for d in self._demos(w)]
+        demos = [d for i in pick for d in model._demos(train[int(i)])]
         shared = fit_mairl(demos, num_roles=1, config=cfg.irl).weights[0]
         population = None
         weights = shared
-        if self.joint and cfg.fit_agents > 0:
-            per_agent = self._per_agent_weights(train, shared, rng)
+        if model.joint and cfg.fit_agents > 0:
+            per_agent = model._per_agent_weights(train, shared, rng)
             population = WeightPopulation.fit(np.vstack([shared[None], per_agent]), DEFAULT_FEATURES,
                                               provenance={"fitted_on": "training windows", "agents":
                                                           int(per_agent.shape[0])})
             weights = population.median
-        fitted = replace(self, weights=weights, population=population, cov_scale=np.ones(1))
+        fitted = replace(model, weights=weights, population=population, cov_scale=np.ones(1))
         return replace(fitted, cov_scale=fitted._fit_cov_scale(train, rng))
 
     def _demos(self, w: Window) -> list[Demonstration]:
@@ -205,9 +245,9 @@ class GamePredictor:
         obs = w.observation
         horizon = w.n_pred
         demos = []
-        full = np.concatenate([obs.position[:, None], w.future], axis=1)  # (N, H+1, 2)
+        x0, _, _ = infer_start(obs, horizon, self.config, self.track)
+        full = np.concatenate([x0[:, None, :2], w.future], axis=1)  # (N, H+1, 2): from the estimated present
         vel = np.diff(full, axis=1) / w.dt  # (N, H, 2)
-        x0, _, _ = infer_start(obs, horizon, self.config)
         vel = np.concatenate([x0[:, None, 2:], vel], axis=1)  # (N, H+1, 2): v_0 observed
         states = np.concatenate([full, vel], axis=-1).transpose(1, 0, 2)  # (H+1, N, 4)
         controls = np.diff(vel, axis=1).transpose(1, 0, 2) / w.dt  # (H, N, 2)
@@ -280,11 +320,15 @@ class GamePredictor:
 
     @classmethod
     def with_default_weights(cls, config: GamePredictorConfig | None = None) -> GamePredictor:
-        """A fitted predictor from the package's shipped weights (population median and covariance scales)."""
+        """A fitted predictor from the package's shipped weights (population median and covariance scales).
+
+        The default config is :data:`SHIPPED_CONFIG`, the settings the shipped weights were fitted with. The
+        state estimate is the raw one (simulated positions carry no tracking noise).
+        """
         pop = load_default_population()
         scale = np.asarray((pop.provenance or {}).get("cov_scale", [1.0]), dtype=float)
-        return cls(config=config or GamePredictorConfig(), weights=pop.median,
-                   population=pop if cls.joint else None, cov_scale=scale)
+        return cls(config=config or SHIPPED_CONFIG, weights=pop.median,
+                   population=pop if cls.joint else None, cov_scale=scale, track=TrackFilter())
 
 
 @dataclass(frozen=True, eq=False)

@@ -6,9 +6,17 @@ import numpy as np
 import pytest
 
 from mairl.cli import main as mairl_main
+from mairl.estimate import TrackFilter
 from mairl.forecast import Observation
 from mairl.population import WeightPopulation
-from mairl.predict_game import GamePredictor, GamePredictorConfig, MAIRLPredictor, group_agents, infer_start
+from mairl.predict_game import (
+    GamePredictor,
+    GamePredictorConfig,
+    MAIRLPredictor,
+    companion_pair_weights,
+    group_agents,
+    infer_start,
+)
 
 
 def test_groups_cover_every_agent_once_and_respect_the_cap():
@@ -31,8 +39,33 @@ def test_start_state_and_goal_come_from_the_observed_past():
     np.testing.assert_allclose(vpref, [1.25])
 
 
-def _straight_walkers(path, n_frames=40, seed=0):
-    """Standard-format file: four pedestrians walking straight lines at 1.2-1.4 m/s, 10 frame ids per 0.4 s."""
+def test_fitted_track_sets_start_goal_and_speed():
+    # A straight 1.25 m/s walker with a speed gain of 0.8: start at the estimate with 0.8 of its velocity, goal at
+    # 0.8 of the constant-velocity distance, preferred speed 1.0 m/s.
+    xy = np.stack([np.stack([np.arange(8) * 0.5, np.full(8, 2.0)], -1)])
+    obs = Observation(xy=xy, dt=0.4, agent=np.array([7]))
+    x0, goals, vpref = infer_start(obs, 12, GamePredictorConfig(), TrackFilter(1.0, 0.8))
+    np.testing.assert_allclose(x0, [[3.5, 2.0, 1.0, 0.0]], atol=1e-9)
+    np.testing.assert_allclose(goals, [[3.5 + 12 * 0.4 * 1.0, 2.0]], atol=1e-9)
+    np.testing.assert_allclose(vpref, [1.0])
+
+
+def test_companions_do_not_avoid_each_other():
+    cfg = GamePredictorConfig(companion_distance=1.5, companion_speed=0.3)
+    x0 = np.array([[0.0, 0.0, 1.2, 0.0],    # 0 and 1 walk side by side, 0.8 m apart
+                   [0.0, 0.8, 1.3, 0.0],
+                   [3.0, 0.4, -1.2, 0.0],   # 2 comes head-on, 3 m away
+                   [0.5, -0.5, -1.2, 0.0]])  # 3 is close to 0 but walks the other way
+    w = companion_pair_weights(x0, cfg)
+    np.testing.assert_array_equal(w, w.T)
+    assert w[0, 1] == 0.0 and np.all(np.diag(w) == 0.0)
+    assert w[0, 2] == 1.0 and w[0, 3] == 1.0 and w[2, 3] == 1.0
+    assert np.all(companion_pair_weights(x0, GamePredictorConfig(companion_distance=0.0)) == 1.0 - np.eye(4))
+
+
+def _straight_walkers(path, n_frames=40, seed=0, noise=0.0):
+    """Standard-format file: four pedestrians walking straight lines at 1.2-1.4 m/s, 10 frame ids per 0.4 s,
+    positions with N(0, noise^2) tracking noise."""
     rng = np.random.default_rng(seed)
     rows = []
     for ped in range(4):
@@ -40,7 +73,7 @@ def _straight_walkers(path, n_frames=40, seed=0):
         v = rng.normal(size=2)
         v *= rng.uniform(1.2, 1.4) / np.linalg.norm(v)
         for k in range(n_frames):
-            x, y = p0 + 0.4 * k * v
+            x, y = p0 + 0.4 * k * v + rng.normal(0.0, noise, 2)
             rows.append((10 * k, ped, x, y))
     rows.sort()
     path.write_text("".join(f"{f}\t{p}\t{x:.4f}\t{y:.4f}\n" for f, p, x, y in rows))
@@ -81,6 +114,28 @@ def test_fitted_predictor_follows_straight_walkers(walkers):
     assert np.all(np.linalg.eigvalsh(fc.cov) > 0)
 
 
+def test_fitted_track_filter_beats_the_raw_estimate_on_noisy_tracks(tmp_path):
+    # With 0.1 m of tracking noise the fitted predictor smooths the past; constant velocity from the last
+    # difference (cv) amplifies the noise by 12 steps.
+    from mairl.data import standard_split
+    from mairl.predict import ConstantVelocity
+
+    for name, seed in (("train", 3), ("test", 4)):
+        _straight_walkers(tmp_path / f"{name}.txt", n_frames=60, seed=seed, noise=0.1)
+    split = standard_split("noisy", tmp_path / "train.txt", tmp_path / "test.txt")
+    cfg = GamePredictorConfig(fit_windows=10, fit_agents=0, calibration_windows=10)
+    model = MAIRLPredictor(config=cfg).fit(split.train.windows)
+    cv = ConstantVelocity().fit(split.train.windows)
+    assert model.track.smoothing is not None and model.track.smoothing >= 1.0
+    rng = np.random.default_rng(0)
+
+    def ade(p):
+        return np.mean([np.linalg.norm(p.predict(w.observation, w.n_pred, rng).mean - w.future, axis=-1).mean()
+                        for w in split.test.windows])
+
+    assert ade(model) < 0.7 * ade(cv)
+
+
 def test_shipped_weights_load_for_both_predictors():
     joint = MAIRLPredictor.with_default_weights()
     single = GamePredictor.with_default_weights()
@@ -89,3 +144,10 @@ def test_shipped_weights_load_for_both_predictors():
 
     assert not MaxEntPredictor.with_default_weights().joint
     assert single.weights.shape == (4,)
+    # the shipped weights are used with the settings they were fitted with
+    from mairl.predict_game import SHIPPED_CONFIG
+
+    recorded = joint.population.provenance["config"]
+    for name in ("min_speed", "terminal_goal_scale", "max_game_size", "group_radius"):
+        assert f"{name}={getattr(SHIPPED_CONFIG, name)!r}" in recorded
+    assert "companion" not in recorded and SHIPPED_CONFIG.companion_distance == 0.0  # fitted before companions

@@ -1,0 +1,83 @@
+"""Development split for the learned predictors: where their settings were chosen, away from every test scene.
+
+- ETH/UCY: crowds_zara03 and uni_examples are in every leave-one-out training set and in no test set. Fit on their
+  ``train`` parts, score on their ``val`` parts (``<ethucy>/eth/{train,val}``; the same files in every fold).
+- Speedway: each recording's training windows (the protocol's first 60 %) split again by start frame: windows
+  ending before the 60 % quantile of start frames fit, windows starting after it score.
+
+Prints ADE / FDE of cv, of the fitted track filter's extrapolation (``track``) and of each game-predictor variant.
+
+    python bench/dev_predict.py --data-dir ../shared/data [--variants default,tgs5,nocompanion,minspeed]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from mairl.data import speedway_split, standard_split
+from mairl.data.protocols import SPEEDWAY_RECORDINGS
+from mairl.predict import ConstantVelocity
+from mairl.predict_game import GamePredictorConfig, MAIRLPredictor, MaxEntPredictor
+
+VARIANTS = {
+    "default": GamePredictorConfig(),
+    "tgs5": GamePredictorConfig(terminal_goal_scale=5.0),
+    "tgs20": GamePredictorConfig(terminal_goal_scale=20.0),
+    "nocompanion": GamePredictorConfig(companion_distance=0.0),
+    "minspeed": GamePredictorConfig(min_speed=0.1),
+    "rawtrack": GamePredictorConfig(fit_track=False),
+}
+
+
+def dev_sets(data_dir: Path) -> dict[str, tuple[list, list]]:
+    eth = data_dir / "ethucy" / "eth"
+    files = ("crowds_zara03", "uni_examples")
+    split = standard_split("ethucy-dev", [eth / "train" / f"{f}_train.txt" for f in files],
+                           [eth / "val" / f"{f}_val.txt" for f in files])
+    out = {"ethucy-dev": (list(split.train), list(split.test))}
+    for name, fname in SPEEDWAY_RECORDINGS.items():
+        train = list(speedway_split(data_dir / "speedway" / fname, name).train)
+        cut = np.quantile([w.frame[0] for w in train], 0.6)
+        out[f"{name}-dev"] = ([w for w in train if w.frame[-1] < cut], [w for w in train if w.frame[0] >= cut])
+    return out
+
+
+def ade_fde(predict, windows) -> tuple[float, float]:
+    err = np.concatenate([np.linalg.norm(predict(w) - w.future, axis=-1) for w in windows])
+    return float(err.mean()), float(err[:, -1].mean())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data-dir", type=Path, default=Path("../shared/data"))
+    ap.add_argument("--variants", default="default", help=f"comma-separated, of {', '.join(VARIANTS)}")
+    ap.add_argument("--maxent", action="store_true", help="also the maxent predictor with each variant")
+    args = ap.parse_args()
+    rng = np.random.default_rng(0)
+    print("| set | predictor | variant | ADE | FDE | fit [s] | fit windows / scored agent-windows |")
+    print("|---|---|---|---:|---:|---:|---|")
+    for set_name, (train, test) in dev_sets(args.data_dir).items():
+        count = f"{len(train)} / {sum(w.n_agents for w in test)}"
+        cv = ConstantVelocity().fit(train)
+        a, f = ade_fde(lambda w, m=cv: m.predict(w.observation, w.n_pred, rng).mean, test)
+        print(f"| {set_name} | cv | | {a:.3f} | {f:.3f} | | {count} |", flush=True)
+        for variant in args.variants.split(","):
+            for cls in (MAIRLPredictor, MaxEntPredictor) if args.maxent else (MAIRLPredictor,):
+                t0 = time.perf_counter()
+                model = cls(config=replace(VARIANTS[variant])).fit(train)
+                fit_s = time.perf_counter() - t0
+                if variant == "default" and cls is MAIRLPredictor:
+                    a, f = ade_fde(lambda w, m=model: m.track.extrapolate(w.observation, w.n_pred), test)
+                    print(f"| {set_name} | track ({model.track}) | | {a:.3f} | {f:.3f} | | {count} |")
+                a, f = ade_fde(lambda w, m=model: m.predict(w.observation, w.n_pred, rng).mean, test)
+                print(f"| {set_name} | {cls.name} | {variant} | {a:.3f} | {f:.3f} | {fit_s:.0f} | {count} |",
+                      flush=True)
+
+
+if __name__ == "__main__":
+    main()
