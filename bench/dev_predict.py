@@ -31,6 +31,7 @@ VARIANTS = {
     "nocompanion": GamePredictorConfig(companion_distance=0.0),
     "minspeed": GamePredictorConfig(min_speed=0.1),
     "rawtrack": GamePredictorConfig(fit_track=False),
+    "adegain": GamePredictorConfig(track_gain="ade"),
 }
 
 

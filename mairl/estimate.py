@@ -14,8 +14,9 @@ observed step, so it uses the observed past only. It is linear in the positions:
 last backward difference: what ``cv`` uses).
 
 The goal extrapolates the estimated velocity with a speed gain ``kappa`` (how far, on average, agents really go
-relative to constant velocity): g = p_T + kappa H dt v_T. :meth:`TrackFilter.fit` chooses lam from a grid and
-kappa by the mean displacement error (the ADE criterion) of this extrapolation on training windows' futures only.
+relative to constant velocity): g = p_T + kappa H dt v_T. :meth:`TrackFilter.fit` chooses lam from a grid by the
+mean displacement error (the ADE criterion) of this extrapolation on training windows' futures only, with kappa
+fitted for each lam by least squares (or by the mean displacement error itself).
 """
 
 from __future__ import annotations
@@ -100,12 +101,15 @@ class TrackFilter:
 
     @classmethod
     def fit(cls, train: Sequence[Window], grid: Sequence[float | None] = SMOOTHING_GRID,
-            gain_bounds: tuple[float, float] = (0.5, 1.5)) -> TrackFilter:
+            gain: str = "lsq", gain_bounds: tuple[float, float] = (0.5, 1.5)) -> TrackFilter:
         """The (lam, kappa) with the lowest mean displacement error of :meth:`extrapolate` on the training
-        windows' futures: lam from ``grid``, kappa minimised within ``gain_bounds`` for each lam (the mean of
-        Euclidean errors is convex in kappa). Ties keep the earlier (less smoothed) entry of the grid."""
+        windows' futures, lam from ``grid``. For each lam, kappa minimises the squared error in closed form
+        (``gain="lsq"``) or the mean displacement error (``gain="ade"``; convex in kappa), within
+        ``gain_bounds``. Ties keep the earlier entry of the grid."""
         if not train:
             raise ValueError("TrackFilter.fit: no training windows")
+        if gain not in ("ade", "lsq"):
+            raise ValueError(f"TrackFilter.fit: gain must be 'ade' or 'lsq', got {gain!r}")
         best, best_err = None, np.inf
         for lam in grid:
             filt = cls(lam, 1.0)
@@ -116,8 +120,16 @@ class TrackFilter:
                 disp.append((w.future - p[:, None]).reshape(-1, 2))
                 step.append((h[None, :, None] * v[:, None]).reshape(-1, 2))
             d, s = np.concatenate(disp), np.concatenate(step)
-            res = minimize_scalar(lambda k, d=d, s=s: float(np.mean(np.linalg.norm(d - k * s, axis=1))),
-                                  bounds=gain_bounds, method="bounded", options={"xatol": 1e-6})
-            if res.fun < best_err - 1e-12:
-                best, best_err = cls(lam, float(res.x)), float(res.fun)
+
+            def err(k, d=d, s=s):
+                return float(np.mean(np.linalg.norm(d - k * s, axis=1)))
+
+            if gain == "ade":
+                kappa = float(minimize_scalar(err, bounds=gain_bounds, method="bounded",
+                                              options={"xatol": 1e-6}).x)
+            else:
+                ss = float(np.sum(s * s))
+                kappa = float(np.clip(np.sum(d * s) / ss, *gain_bounds)) if ss > 0 else 1.0
+            if err(kappa) < best_err - 1e-12:
+                best, best_err = cls(lam, kappa), err(kappa)
         return best

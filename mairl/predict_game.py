@@ -80,6 +80,12 @@ class GamePredictorConfig:
     """Training windows used to fit the per-lead-time covariance scales."""
     seed: int = 0
     """Seed of the training subsamples."""
+    static_speed: float = 0.1
+    """Agents slower than this [m/s] count as standing: their covariance is scaled isotropically, that of moving
+    agents along and across their track (as for ``cv``)."""
+    track_gain: str = "lsq"
+    """How the track filter's speed gain is fitted: "lsq" (least squares) or "ade" (mean displacement error);
+    chosen on the development split of ``bench/dev_predict.py``."""
     fit_track: bool = True
     """Fit the state estimate's smoothing and speed gain (:class:`mairl.estimate.TrackFilter`) on the training
     windows; False keeps the raw last-step estimate with gain 1."""
@@ -163,7 +169,9 @@ class GamePredictor:
 
     weights: (F,) weights used for every agent (the population median for mairl); None until fitted.
     population: mairl's fitted weight population (None for maxent).
-    cov_scale: (H_fit,) per-lead-time scale of the forecast covariance; None until fitted.
+    cov_scale: (3, H_fit) per-lead-time scales of the forecast covariance (along-track and across-track for
+        moving agents, isotropic for standing ones), or (H_fit,) isotropic scales; None until fitted.
+    track: the state estimate (fitted by ``fit``; None: the raw last-step estimate).
     """
 
     joint: bool = True
@@ -225,7 +233,7 @@ class GamePredictor:
             raise ValueError(f"{self.name}.fit: no training windows")
         cfg = self.config
         rng = np.random.default_rng(cfg.seed)
-        model = replace(self, track=TrackFilter.fit(train) if cfg.fit_track else TrackFilter())
+        model = replace(self, track=TrackFilter.fit(train, gain=cfg.track_gain) if cfg.fit_track else TrackFilter())
         pick = np.sort(rng.choice(len(train), size=min(cfg.fit_windows, len(train)), replace=False))
         demos = [d for i in pick for d in model._demos(train[int(i)])]
         shared = fit_mairl(demos, num_roles=1, config=cfg.irl).weights[0]
@@ -291,20 +299,60 @@ class GamePredictor:
             out.append(res.weights[1])
         return np.array(out)
 
+    def _track_frames(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        """Rows [along; across] (N, 2, 2) of each agent's track frame (from the estimated velocity; +x when
+        standing) and a (N,) mask of moving agents (estimated speed >= ``static_speed``)."""
+        _, vel = (self.track or TrackFilter()).state(obs)
+        speed = np.linalg.norm(vel, axis=-1)
+        moving = speed >= self.config.static_speed
+        along = np.where(moving[:, None], vel / np.maximum(speed, 1e-12)[:, None], np.array([1.0, 0.0]))
+        across = np.stack([-along[:, 1], along[:, 0]], axis=-1)
+        return np.stack([along, across], axis=1), moving
+
     def _fit_cov_scale(self, train: Sequence[Window], rng) -> np.ndarray:
-        """Per-lead-time ML scale s_h of the covariance: s_h = mean over agents of r^T C^-1 r / 2."""
+        """Per-lead-time scales (3, H) of the game covariance C, fitted by maximum likelihood on training windows.
+
+        Moving agents: along- and across-track scales (rows 0, 1), the ML estimates mean(r_a^2 / C_aa) and
+        mean(r_c^2 / C_cc) of the residual components in the track frame. Standing agents: one isotropic
+        scale (row 2), mean(r^T C^-1 r) / 2. Rows without agents fall back to the pooled isotropic scale.
+        """
         pick = np.sort(rng.choice(len(train), size=min(self.config.calibration_windows, len(train)),
                                   replace=False))
-        acc, count = None, 0
+        ra, rc, rs, riso = [], [], [], []
         for k in pick:
             w = train[int(k)]
             mean, cov = self._raw_forecast(w.observation, w.n_pred, self.weights)
-            r = w.future - mean  # (N, H, 2)
             cov = cov + 1e-6 * np.eye(2)
-            m = np.einsum("nhi,nhij,nhj->nh", r, np.linalg.inv(cov), r) / 2.0
-            acc = m.sum(axis=0) if acc is None else acc + m.sum(axis=0)
-            count += m.shape[0]
-        return acc / count
+            frame, moving = self._track_frames(w.observation)
+            r = np.einsum("nij,nhj->nhi", frame, w.future - mean)  # (N, H, 2) residual in the track frame
+            c = np.einsum("nij,nhjk,nlk->nhil", frame, cov, frame)  # (N, H, 2, 2)
+            m = np.einsum("nhi,nhij,nhj->nh", r, np.linalg.inv(c), r) / 2.0
+            ra.append(r[moving, :, 0] ** 2 / c[moving, :, 0, 0])
+            rc.append(r[moving, :, 1] ** 2 / c[moving, :, 1, 1])
+            rs.append(m[~moving])
+            riso.append(m)
+        iso = np.concatenate(riso).mean(axis=0)
+
+        def rows(parts):
+            x = np.concatenate(parts)
+            return x.mean(axis=0) if x.shape[0] else iso
+
+        return np.stack([rows(ra), rows(rc), rows(rs)])
+
+    def _scaled_cov(self, obs: Observation, cov: np.ndarray, horizon: int) -> np.ndarray:
+        """The game covariance (N, H, 2, 2) with the fitted scales applied (1-D scales: isotropic, per lead)."""
+        scale = np.atleast_2d(np.asarray(self.cov_scale, dtype=float))  # (1 or 3, H_fit)
+        if scale.shape[1] < horizon:  # beyond the fitted lead times keep the last scale
+            scale = np.concatenate([scale, np.repeat(scale[:, -1:], horizon - scale.shape[1], axis=1)], axis=1)
+        scale = scale[:, :horizon]
+        if scale.shape[0] == 1:
+            return cov * scale[0][None, :, None, None]
+        frame, moving = self._track_frames(obs)
+        d = np.sqrt(scale[:2].T)  # (H, 2): along, across
+        c = np.einsum("nij,nhjk,nlk->nhil", frame, cov, frame) * d[None, :, :, None] * d[None, :, None, :]
+        out = np.einsum("nji,nhjk,nkl->nhil", frame, c, frame)  # back to x, y
+        out[~moving] = cov[~moving] * scale[2][None, :, None, None]
+        return out
 
     def predict(self, observation: Observation, horizon: int, rng: np.random.Generator) -> GaussianForecast:
         """Forecast every agent of the scene for ``horizon`` steps (deterministic; rng unused)."""
@@ -312,10 +360,7 @@ class GamePredictor:
         if not self.fitted:
             raise RuntimeError(f"{self.name}.predict: call fit(train_windows) first")
         mean, cov = self._raw_forecast(observation, horizon, self.weights)
-        scale = self.cov_scale
-        if scale.shape[0] < horizon:  # beyond the fitted lead times keep the last scale
-            scale = np.concatenate([scale, np.full(horizon - scale.shape[0], scale[-1])])
-        cov = cov * scale[None, :horizon, None, None] + 1e-4 * np.eye(2)
+        cov = self._scaled_cov(observation, cov, horizon) + 1e-4 * np.eye(2)
         return GaussianForecast(mean=mean, cov=cov, dt=observation.dt)
 
     @classmethod

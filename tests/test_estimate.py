@@ -73,10 +73,11 @@ def _windows(noise: float, speed_ratio: float, seed: int, turn: float = 0.0, n: 
     return out
 
 
-def test_fit_recovers_the_speed_gain_of_decelerating_walkers():
+@pytest.mark.parametrize("gain", ["lsq", "ade"])
+def test_fit_recovers_the_speed_gain_of_decelerating_walkers(gain):
     # Straight, noise-free pasts are exactly linear, so every lam gives the true velocity; the future runs at
-    # 0.8 of it from the first predicted step on, so the error-minimising gain is exactly 0.8.
-    filt = TrackFilter.fit(_windows(noise=0.0, speed_ratio=0.8, seed=0))
+    # 0.8 of it from the first predicted step on, so both the least-squares and the error-minimising gain are 0.8.
+    filt = TrackFilter.fit(_windows(noise=0.0, speed_ratio=0.8, seed=0), gain=gain)
     assert filt.speed_gain == pytest.approx(0.8, abs=1e-4)
 
 
@@ -102,3 +103,5 @@ def test_bad_arguments_are_named():
         TrackFilter(None, -1.0)
     with pytest.raises(ValueError, match="no training windows"):
         TrackFilter.fit([])
+    with pytest.raises(ValueError, match="gain"):
+        TrackFilter.fit(_windows(0.0, 1.0, seed=0, n=1), gain="median")

@@ -63,6 +63,22 @@ def test_companions_do_not_avoid_each_other():
     assert np.all(companion_pair_weights(x0, GamePredictorConfig(companion_distance=0.0)) == 1.0 - np.eye(4))
 
 
+def test_covariance_scales_apply_in_each_agents_track_frame():
+    # Agent 0 walks along +y, agent 1 stands. Raw covariance I; along-track scale 4, across 1, standing 9.
+    xy = np.array([[[0.0, 0.4 * k] for k in range(8)], [[5.0, 5.0]] * 8])  # 1 m/s along +y; standing
+    obs = Observation(xy=xy, dt=0.4, agent=np.array([0, 1]))
+    horizon = 3
+    scale = np.array([[4.0] * horizon, [1.0] * horizon, [9.0] * horizon])
+    model = MAIRLPredictor(weights=np.ones(4), cov_scale=scale, track=TrackFilter())
+    cov = np.broadcast_to(np.eye(2), (2, horizon, 2, 2)).copy()
+    out = model._scaled_cov(obs, cov, horizon)
+    np.testing.assert_allclose(out[0], np.broadcast_to(np.diag([1.0, 4.0]), (horizon, 2, 2)), atol=1e-12)
+    np.testing.assert_allclose(out[1], np.broadcast_to(9.0 * np.eye(2), (horizon, 2, 2)), atol=1e-12)
+    # an isotropic (1-D) scale, as in the shipped weights, multiplies every block
+    iso = MAIRLPredictor(weights=np.ones(4), cov_scale=np.array([2.0]), track=TrackFilter())
+    np.testing.assert_allclose(iso._scaled_cov(obs, cov, horizon), 2.0 * cov)
+
+
 def _straight_walkers(path, n_frames=40, seed=0, noise=0.0):
     """Standard-format file: four pedestrians walking straight lines at 1.2-1.4 m/s, 10 frame ids per 0.4 s,
     positions with N(0, noise^2) tracking noise."""
