@@ -211,6 +211,9 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--goals", choices=["heading", "endpoint"], default="heading",
                    help="training goals: inferred from the past as in prediction (heading), or each window's last "
                    "position (endpoint: the real destinations, for weights that drive simulated pedestrians)")
+    p.add_argument("--settings", choices=["default", "shipped"], default="default",
+                   help="predictor settings: the current defaults, or those the package's shipped weights were "
+                   "fitted with (mairl.predict_game.SHIPPED_CONFIG)")
     p.add_argument("--out", type=Path, required=True, help="weights JSON to write")
     p.set_defaults(func=_cmd_fit, _parser=p)
 
@@ -260,6 +263,8 @@ def _fit_command(args: argparse.Namespace) -> str:
         parts += ["--data-dir", str(args.data_dir)]
     if args.scenes:
         parts += ["--scenes", args.scenes]
+    if args.settings != "default":
+        parts += ["--settings", args.settings]
     return shlex.join(parts + ["--predictor", args.predictor, "--goals", args.goals, "--out", str(args.out)])
 
 
@@ -290,7 +295,10 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         return 1
     t0 = time.perf_counter()
     model = get_predictor(args.predictor)
-    model = replace(model, config=replace(model.config, train_goals=args.goals)).fit(train)
+    from mairl.predict_game import SHIPPED_CONFIG
+
+    base = SHIPPED_CONFIG if args.settings == "shipped" else model.config
+    model = replace(model, config=replace(base, train_goals=args.goals)).fit(train)
     seconds = time.perf_counter() - t0
     sources = sorted({w.source for w in train})
     files = {}

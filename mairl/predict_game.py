@@ -99,8 +99,9 @@ class GamePredictorConfig:
     """Inverse RL settings used by fit."""
 
 
-SHIPPED_CONFIG = GamePredictorConfig(min_speed=0.1, terminal_goal_scale=5.0, companion_distance=0.0)
-"""The settings ``mairl/weights/speedway_dense.json`` was fitted with (its provenance records the whole config)."""
+SHIPPED_CONFIG = GamePredictorConfig(min_speed=0.1, terminal_goal_scale=5.0, companion_distance=0.0, fit_track=False)
+"""The settings ``mairl/weights/speedway_dense.json`` was fitted with (its provenance records the whole config;
+the raw last-step state estimate, as before the track filter existed). ``mairl fit --settings shipped``."""
 
 
 def infer_start(obs: Observation, horizon: int, cfg: GamePredictorConfig, track: TrackFilter | None = None):

@@ -117,6 +117,16 @@ def test_mairl_fit_writes_weights_with_provenance(walkers, tmp_path):
     assert np.all(pop.median > 0)
 
 
+def test_mairl_fit_can_use_the_shipped_settings(walkers, tmp_path):
+    out = tmp_path / "w.json"
+    assert mairl_main(["fit", "--dataset", "sgan", "--train", str(walkers / "train.txt"), "--test",
+                       str(walkers / "test.txt"), "--settings", "shipped", "--out", str(out)]) == 0
+    prov = json.loads(out.read_text())["provenance"]
+    assert "--settings shipped" in prov["command"]
+    assert "terminal_goal_scale=5.0" in prov["config"] and "fit_track=False" in prov["config"]
+    assert prov["track"] == {"smoothing": None, "speed_gain": 1.0}
+
+
 def test_fitted_predictor_follows_straight_walkers(walkers):
     from mairl.data import standard_split
 
