@@ -32,6 +32,14 @@ VARIANTS = {
     "minspeed": GamePredictorConfig(min_speed=0.1),
     "rawtrack": GamePredictorConfig(fit_track=False),
     "adegain": GamePredictorConfig(track_gain="ade"),
+    "fit300": GamePredictorConfig(fit_windows=300),
+    "radius2.5": GamePredictorConfig(group_radius=2.5),
+    "radius6": GamePredictorConfig(group_radius=6.0),
+    "size3": GamePredictorConfig(max_game_size=3),
+    "size8": GamePredictorConfig(max_game_size=8),
+    "rate0.5": GamePredictorConfig(proximity_rate=0.5),
+    "rate1": GamePredictorConfig(proximity_rate=1.0),
+    "rate2": GamePredictorConfig(proximity_rate=2.0),
 }
 
 

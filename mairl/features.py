@@ -39,6 +39,8 @@ class FeatureParams:
         constant-velocity futures in single-agent MaxEnt IRL). Every agent avoids them with the proximity kernel;
         state features must then be evaluated on inputs whose time axis is the (T+1) axis, (..., T+1, N, 4).
     obstacle_radii: (K,) their radii [m] (present when obstacles are).
+    proximity_rate: a [1/m] of the proximity kernel f(d) = (a d + 1)^-10 (0.2: the paper's; larger is shorter
+        range).
     """
 
     goals: np.ndarray
@@ -47,13 +49,15 @@ class FeatureParams:
     pair_weights: np.ndarray
     obstacles: np.ndarray | None = None
     obstacle_radii: np.ndarray | None = None
+    proximity_rate: float = 0.2
 
     @property
     def num_agents(self) -> int:
         return self.goals.shape[0]
 
     @staticmethod
-    def create(goals, v_pref, radii, pair_weights=None, obstacles=None, obstacle_radii=0.3) -> FeatureParams:
+    def create(goals, v_pref, radii, pair_weights=None, obstacles=None, obstacle_radii=0.3,
+               proximity_rate=0.2) -> FeatureParams:
         """Build and validate parameters; ``pair_weights`` defaults to all-ones off the diagonal."""
         goals = np.asarray(goals, dtype=float)
         if goals.ndim != 2 or goals.shape[1] != 2:
@@ -82,8 +86,10 @@ class FeatureParams:
             obs_r = np.broadcast_to(np.asarray(obstacle_radii, dtype=float), (obstacles.shape[1],)).copy()
             if not (np.all(np.isfinite(obstacles)) and np.all(np.isfinite(obs_r))):
                 raise ValueError("FeatureParams: obstacles contain NaN or inf")
+        if not (np.isfinite(proximity_rate) and proximity_rate > 0):
+            raise ValueError(f"FeatureParams: proximity_rate must be positive, got {proximity_rate}")
         return FeatureParams(goals=goals, v_pref=v_pref, radii=radii, pair_weights=pair_weights,
-                             obstacles=obstacles, obstacle_radii=obs_r)
+                             obstacles=obstacles, obstacle_radii=obs_r, proximity_rate=float(proximity_rate))
 
 
 @dataclass(frozen=True, eq=False)
@@ -220,12 +226,12 @@ def effort_feature(x, u, params: FeatureParams, exact_hessian: bool = False, der
     return FeatureTerms(value, grad_u=grad_u, hess_u=hess_u)
 
 
-def _proximity_kernel(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """f(d) = (0.2 d + 1)^-10 and its first two derivatives (the paper's code); d > -5 [m]."""
-    base = 0.2 * d + 1.0
+def _proximity_kernel(d: np.ndarray, rate: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """f(d) = (a d + 1)^-10 and its first two derivatives, a = ``rate`` (0.2: the paper's code); d > -1/a [m]."""
+    base = rate * d + 1.0
     f = base**-10
-    df = -2.0 * base**-11
-    d2f = 4.4 * base**-12
+    df = -10.0 * rate * base**-11
+    d2f = 110.0 * rate**2 * base**-12
     return f, df, d2f
 
 
@@ -244,14 +250,15 @@ def proximity_feature(x, u, params: FeatureParams, exact_hessian: bool = False, 
     dist = np.sqrt(np.sum(dp**2, axis=-1) + DISTANCE_EPS**2)  # (..., N, N)
     e = dp / dist[..., None]  # (..., N, N, 2)
     gap = dist - (params.radii[:, None] + params.radii[None, :])  # (..., N, N)
-    f, df, d2f = _proximity_kernel(gap)
+    f, df, d2f = _proximity_kernel(gap, params.proximity_rate)
     w = params.pair_weights  # (N, N), zero diagonal
     value = np.sum(w * f, axis=-1)
     if params.obstacles is not None:
         # Non-reactive obstacles: local terms sum_k f(d_ik) on p_i only.
         dq = p[..., :, None, :] - params.obstacles[:, None, :, :]  # (..., T+1, N, K, 2)
         qdist = np.sqrt(np.sum(dq**2, axis=-1) + DISTANCE_EPS**2)
-        qf, qdf, qd2f = _proximity_kernel(qdist - (params.radii[:, None] + params.obstacle_radii[None, :]))
+        qf, qdf, qd2f = _proximity_kernel(qdist - (params.radii[:, None] + params.obstacle_radii[None, :]),
+                                          params.proximity_rate)
         value = value + np.sum(qf, axis=-1)
     if not derivatives:
         return FeatureTerms(value)

@@ -539,6 +539,7 @@ def single_agent_demo(demo: Demonstration, i: int) -> Demonstration:
     p = game.params
     params = FeatureParams.create(p.goals[i:i + 1], p.v_pref[i:i + 1], p.radii[i:i + 1],
                                   obstacles=cv if others else None,
-                                  obstacle_radii=p.radii[others] if others else 0.3)
+                                  obstacle_radii=p.radii[others] if others else 0.3,
+                                  proximity_rate=p.proximity_rate)
     single = Game(game.dynamics, game.horizon, params, game.features, game.terminal_goal_scale)
     return Demonstration(single, demo.states[:, i:i + 1], demo.controls[:, i:i + 1], np.zeros(1, int))

@@ -66,6 +66,8 @@ class GamePredictorConfig:
     do not avoid each other (pair weight 0). 0 disables."""
     companion_speed: float = 0.3
     """Velocity difference [m/s] below which nearby agents count as companions."""
+    proximity_rate: float = 0.2
+    """Rate a [1/m] of the proximity kernel (a d + 1)^-10 (0.2: the paper's)."""
     max_game_size: int = 5
     """At most this many agents share one game."""
     group_radius: float = 4.0
@@ -197,7 +199,7 @@ class GamePredictor:
             for g in group_agents(obs.position, cfg.group_radius, cfg.max_game_size):
                 game = Game.create(obs.dt, horizon, goals[g], vpref[g], cfg.radius,
                                    pair_weights=companion_pair_weights(x0[g], cfg),
-                                   terminal_goal_scale=cfg.terminal_goal_scale)
+                                   terminal_goal_scale=cfg.terminal_goal_scale, proximity_rate=cfg.proximity_rate)
                 out.append((g, game, x0[g].reshape(-1), np.tile(weights, (len(g), 1))))
             return out
         steps = np.arange(horizon + 1) * obs.dt
@@ -206,7 +208,8 @@ class GamePredictor:
             near = np.flatnonzero((np.linalg.norm(obs.position - obs.position[i], axis=-1) < 2 * cfg.group_radius)
                                   & (np.arange(obs.n_agents) != i))
             params = FeatureParams.create(goals[i:i + 1], vpref[i:i + 1], cfg.radius,
-                                          obstacles=cv[:, near] if near.size else None, obstacle_radii=cfg.radius)
+                                          obstacles=cv[:, near] if near.size else None, obstacle_radii=cfg.radius,
+                                          proximity_rate=cfg.proximity_rate)
             game = Game(DoubleIntegrator(obs.dt), horizon, params, DEFAULT_FEATURES, cfg.terminal_goal_scale)
             out.append((np.array([i]), game, x0[i], weights[None]))
         return out
@@ -265,7 +268,8 @@ class GamePredictor:
             if self.config.train_goals == "endpoint":
                 p = game.params
                 game = Game(game.dynamics, game.horizon, FeatureParams.create(
-                    w.future[idx, -1], p.v_pref, p.radii, p.pair_weights), game.features, game.terminal_goal_scale)
+                    w.future[idx, -1], p.v_pref, p.radii, p.pair_weights, proximity_rate=p.proximity_rate),
+                    game.features, game.terminal_goal_scale)
             demo = Demonstration(game, states[:, idx], controls[:, idx], np.zeros(len(idx), int))
             if self.joint:
                 demos.append(demo)

@@ -87,9 +87,9 @@ class Game:
 
     @staticmethod
     def create(dt, horizon, goals, v_pref, radii, pair_weights=None, features=DEFAULT_FEATURES,
-               terminal_goal_scale=10.0) -> Game:
-        return Game(DoubleIntegrator(dt), int(horizon), FeatureParams.create(goals, v_pref, radii, pair_weights),
-                    tuple(features), float(terminal_goal_scale))
+               terminal_goal_scale=10.0, proximity_rate=0.2) -> Game:
+        params = FeatureParams.create(goals, v_pref, radii, pair_weights, proximity_rate=proximity_rate)
+        return Game(DoubleIntegrator(dt), int(horizon), params, tuple(features), float(terminal_goal_scale))
 
     @property
     def num_agents(self) -> int:

@@ -107,6 +107,24 @@ def test_feature_values_are_the_formulas():
     np.testing.assert_allclose(get_feature("effort")(x, u, params).value, [5.0, 9.0])
     # centres 3.75 m apart, radii 0.25 + 0.5: surface distance 3 m, f = (0.2 * 3 + 1)^-10.
     np.testing.assert_allclose(get_feature("proximity")(x, u, params).value, [1.6**-10, 1.6**-10], rtol=1e-9)
+    short = FeatureParams.create(params.goals, params.v_pref, params.radii, proximity_rate=1.0)  # (3 + 1)^-10
+    np.testing.assert_allclose(get_feature("proximity")(x, u, short).value, [4.0**-10, 4.0**-10], rtol=1e-9)
+
+
+def test_short_range_proximity_kernel_has_correct_derivatives():
+    rng = np.random.default_rng(5)
+    p = _params(rng)
+    params = FeatureParams.create(p.goals, p.v_pref, p.radii, proximity_rate=1.0)
+    x = rng.normal(size=(4, 3, 4)) * np.array([1.0, 1.0, 1.0, 1.0])  # centres ~1 m apart: the kernel's range
+    feat = get_feature("proximity")
+    num = _numeric_grad(lambda z: feat(z, None, params).value, x)
+    np.testing.assert_allclose(feat(x, None, params).grad_x, num, atol=1e-6)
+    exact = feat(x, None, params, exact_hessian=True).hess_x
+    num_h = np.stack([_numeric_grad(lambda z, k=k, a=a: feat(z, None, params).grad_x[..., k, a], x)
+                      for k in range(3) for a in range(4)], axis=-3)
+    np.testing.assert_allclose(exact.reshape(num_h.shape), num_h, atol=1e-5)
+    with pytest.raises(ValueError, match="proximity_rate"):
+        FeatureParams.create(p.goals, p.v_pref, p.radii, proximity_rate=0.0)
 
 
 def test_pair_weights_switch_avoidance_off_one_way():
