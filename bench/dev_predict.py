@@ -4,6 +4,7 @@
   ``train`` parts, score on their ``val`` parts (``<ethucy>/eth/{train,val}``; the same files in every fold).
 - Speedway: each recording's training windows (the protocol's first 60 %) split again by start frame: windows
   ending before the 60 % quantile of start frames fit, windows starting after it score.
+(:func:`mairl.data.development_splits`.)
 
 Prints ADE / FDE of cv, of the fitted track filter's extrapolation (``track``) and of each game-predictor variant.
 
@@ -19,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mairl.data import speedway_split, standard_split
-from mairl.data.protocols import SPEEDWAY_RECORDINGS
+from mairl.data import development_splits
 from mairl.predict import ConstantVelocity
 from mairl.predict_game import GamePredictorConfig, MAIRLPredictor, MaxEntPredictor
 
@@ -44,16 +44,8 @@ VARIANTS = {
 
 
 def dev_sets(data_dir: Path) -> dict[str, tuple[list, list]]:
-    eth = data_dir / "ethucy" / "eth"
-    files = ("crowds_zara03", "uni_examples")
-    split = standard_split("ethucy-dev", [eth / "train" / f"{f}_train.txt" for f in files],
-                           [eth / "val" / f"{f}_val.txt" for f in files])
-    out = {"ethucy-dev": (list(split.train), list(split.test))}
-    for name, fname in SPEEDWAY_RECORDINGS.items():
-        train = list(speedway_split(data_dir / "speedway" / fname, name).train)
-        cut = np.quantile([w.frame[0] for w in train], 0.6)
-        out[f"{name}-dev"] = ([w for w in train if w.frame[-1] < cut], [w for w in train if w.frame[0] >= cut])
-    return out
+    """{name: (fit windows, scored windows)} of :func:`mairl.data.development_splits`."""
+    return {sp.name: (list(sp.train), list(sp.test)) for sp in development_splits(data_dir)}
 
 
 def ade_fde(predict, windows) -> tuple[float, float]:

@@ -1,10 +1,12 @@
 """Pedestrian data: file readers, observation/prediction windows and evaluation protocols."""
 
 from mairl.data.protocols import (
+    ETHUCY_DEV_FILES,
     ETHUCY_SCENES,
     SPEEDWAY_RECORDINGS,
     SceneSplit,
     WindowConfig,
+    development_splits,
     ethucy_splits,
     resolve_ethucy_dir,
     speedway_split,
@@ -25,6 +27,7 @@ from mairl.data.windows import Window, WindowSet, WindowSummary, make_windows, r
 
 __all__ = [
     "DataFormatError",
+    "ETHUCY_DEV_FILES",
     "ETHUCY_SCENES",
     "ReadSummary",
     "Recording",
@@ -36,6 +39,7 @@ __all__ = [
     "WindowConfig",
     "WindowSet",
     "WindowSummary",
+    "development_splits",
     "ethucy_splits",
     "load_speedway",
     "load_standard",

@@ -17,14 +17,18 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from mairl.data.readers import ReadSummary, Recording, load_speedway, load_standard
 from mairl.data.windows import WindowSet, make_windows, resample
 
 __all__ = [
+    "ETHUCY_DEV_FILES",
     "ETHUCY_SCENES",
     "SPEEDWAY_RECORDINGS",
     "SceneSplit",
     "WindowConfig",
+    "development_splits",
     "ethucy_splits",
     "resolve_ethucy_dir",
     "speedway_split",
@@ -34,6 +38,9 @@ __all__ = [
 
 ETHUCY_SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 """The five leave-one-out scenes, in the order of the published tables."""
+
+ETHUCY_DEV_FILES = ("crowds_zara03", "uni_examples")
+"""ETH/UCY files in every leave-one-out training set and in no test set: the development split's."""
 
 SPEEDWAY_RECORDINGS = {"dense": "speedway_20240325-145445.csv", "small": "speedway_20240323-134059.csv"}
 """Scene name -> file name of the two Speedway recordings."""
@@ -212,3 +219,36 @@ def speedway_splits(
         speedway_split(root / fname, name, config=config, every=every, train_fraction=train_fraction)
         for name, fname in SPEEDWAY_RECORDINGS.items()
     )
+
+
+def development_splits(
+    data_root: str | Path, *, config: WindowConfig = WindowConfig(), dev_fraction: float = 0.6
+) -> tuple[SceneSplit, ...]:
+    """Development scenes for choosing a predictor's settings, disjoint from every protocol's test windows.
+
+    - ``ethucy-dev``: fit on the ``train`` parts of :data:`ETHUCY_DEV_FILES` (from ``<ethucy>/eth/train``; the
+      same files are in every fold), score on their ``val`` parts. No ETH/UCY fold tests on these files.
+    - ``dense-dev`` / ``small-dev``: each Speedway recording's protocol training windows split again by start
+      frame: windows ending before the ``dev_fraction`` quantile of start frames fit, windows starting at or after
+      it score. All lie in the protocol's training part.
+
+    ``data_root`` holds ``ethucy/`` and ``speedway/``.
+    """
+    root = Path(data_root)
+    eth = resolve_ethucy_dir(root / "ethucy") / "eth"
+    out = [standard_split("ethucy-dev", [eth / "train" / f"{f}_train.txt" for f in ETHUCY_DEV_FILES],
+                          [eth / "val" / f"{f}_val.txt" for f in ETHUCY_DEV_FILES], config=config,
+                          protocol="development: ETH/UCY " + ", ".join(ETHUCY_DEV_FILES) + " train -> val")]
+    for split in speedway_splits(root / "speedway", config=config):
+        train = split.train
+        cut = np.quantile([w.frame[0] for w in train], dev_fraction)
+        fit = [i for i, w in enumerate(train) if w.frame[-1] < cut]
+        score = [i for i, w in enumerate(train) if w.frame[0] >= cut]
+        out.append(SceneSplit(
+            name=f"{split.name}-dev",
+            train=WindowSet(tuple(train[i] for i in fit), train.summaries),
+            test=WindowSet(tuple(train[i] for i in score), train.summaries),
+            protocol=f"development: Speedway {split.name} protocol-training windows split at start frame {cut:g}",
+            reads=split.reads,
+        ))
+    return tuple(out)
