@@ -39,7 +39,7 @@ VARIANTS = {
     "size8": GamePredictorConfig(max_game_size=8),
     "rate0.5": GamePredictorConfig(proximity_rate=0.5),
     "rate1": GamePredictorConfig(proximity_rate=1.0),
-    "rate2": GamePredictorConfig(proximity_rate=2.0),
+    "rate1.5": GamePredictorConfig(proximity_rate=1.5),
 }
 
 

@@ -88,6 +88,14 @@ class FeatureParams:
                 raise ValueError("FeatureParams: obstacles contain NaN or inf")
         if not (np.isfinite(proximity_rate) and proximity_rate > 0):
             raise ValueError(f"FeatureParams: proximity_rate must be positive, got {proximity_rate}")
+        top = np.sort(radii)[::-1]
+        reach = float(top[0] + top[1]) if n > 1 else 0.0  # the largest pair sum r_i + r_j, i != j
+        if obs_r is not None and obs_r.size:
+            reach = max(reach, float(np.max(radii, initial=0.0) + np.max(obs_r)))
+        if proximity_rate * reach >= 1.0:  # (a d + 1) must stay positive down to full overlap, d = -(r_i + r_j)
+            raise ValueError(f"FeatureParams: proximity_rate {proximity_rate} makes the kernel (a d + 1)^-10 "
+                             f"singular for overlapping discs of radii summing to {reach:g} m; need "
+                             f"proximity_rate < {1.0 / reach:g}")
         return FeatureParams(goals=goals, v_pref=v_pref, radii=radii, pair_weights=pair_weights,
                              obstacles=obstacles, obstacle_radii=obs_r, proximity_rate=float(proximity_rate))
 

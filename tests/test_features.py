@@ -125,6 +125,8 @@ def test_short_range_proximity_kernel_has_correct_derivatives():
     np.testing.assert_allclose(exact.reshape(num_h.shape), num_h, atol=1e-5)
     with pytest.raises(ValueError, match="proximity_rate"):
         FeatureParams.create(p.goals, p.v_pref, p.radii, proximity_rate=0.0)
+    with pytest.raises(ValueError, match="singular for overlapping discs"):
+        FeatureParams.create(p.goals, p.v_pref, 0.25, proximity_rate=2.0)  # 2 x 0.5 m = 1: pole at full overlap
 
 
 def test_pair_weights_switch_avoidance_off_one_way():
