@@ -27,8 +27,8 @@ import numpy as np
 from scipy.stats import wasserstein_distance
 
 from socnav.crowd import make_crowd
-from socnav.episode import Episode, Observation, PlanOutput
-from socnav.rollout import run_episode
+from socnav.episode import Episode
+from socnav.rollout import Parked, run_episode
 from socnav.scenario import (
     SPEEDWAY_FRAME_DT,
     CrowdSpec,
@@ -201,16 +201,6 @@ def simulated_tracks(episode: Episode, window: np.ndarray, start: np.ndarray) ->
     return Tracks(np.where(spawned[..., None], pos, start[:, None, :]), window & spawned, SPEEDWAY_FRAME_DT)
 
 
-class ParkedPlanner:
-    """Keeps the robot still (the realism runs have no robot in the scene)."""
-
-    def reset(self, scenario: Scenario, seed: int) -> None:
-        pass
-
-    def plan(self, observation: Observation) -> PlanOutput:
-        return PlanOutput(velocity=np.zeros(2))
-
-
 def recording_bounds(path: str | os.PathLike[str], classes: tuple[str, ...] = ("pedestrian",),
                      pad: float = 1.0) -> tuple[float, float, float, float]:
     """(xmin, xmax, ymin, ymax) [m] of all points of `classes` in a Speedway CSV, padded."""
@@ -285,7 +275,7 @@ def simulate_recording(scenario: Scenario, crowd: str, seed: int,
     peds = expand_pedestrians(scenario, np.random.default_rng(0), data_dir)  # replay expansion uses no randomness
     real = real_tracks(peds)
     t0 = time.perf_counter()
-    ep = run_episode(replace(scenario, crowd=replace(scenario.crowd, model=crowd)), ParkedPlanner(),
+    ep = run_episode(replace(scenario, crowd=replace(scenario.crowd, model=crowd)), Parked(),
                      make_crowd(crowd), seed, data_dir=data_dir, planner_name="parked", crowd_name=crowd)
     wall = time.perf_counter() - t0
     if ep.num_pedestrians != peds.count:

@@ -20,9 +20,9 @@ from socnav.crowd import (
     register_crowd,
     social_force_acceleration,
 )
-from socnav.episode import Episode, Observation, PlanOutput, RobotState
+from socnav.episode import Episode, RobotState
 from socnav.planners import make_planner
-from socnav.rollout import run_episode
+from socnav.rollout import Parked, run_episode
 from socnav.scenario import (
     CrowdSpec,
     PedestrianSpec,
@@ -36,16 +36,6 @@ from socnav.scenario import (
 )
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
-
-
-class Parked:
-    """A planner that keeps the robot still."""
-
-    def reset(self, scenario: Scenario, seed: int) -> None:
-        pass
-
-    def plan(self, observation: Observation) -> PlanOutput:
-        return PlanOutput(velocity=np.zeros(2))
 
 
 def plaza(*peds: PedestrianSpec, robot_at: tuple[float, float] = (0.0, -40.0), visibility: float = 1.0,

@@ -23,9 +23,9 @@ from socnav.crowd import (
     make_crowd,
     route_lookahead,
 )
-from socnav.episode import Episode, Observation, PlanOutput, RobotState, WorldState
+from socnav.episode import Episode, RobotState, WorldState
 from socnav.planners import make_planner
-from socnav.rollout import run_episode
+from socnav.rollout import Parked, run_episode
 from socnav.scenario import (
     CrowdSpec,
     MairlCrowdParams,
@@ -52,16 +52,6 @@ def handset_weights(tmp_path_factory: pytest.TempPathFactory) -> None:
 
 def mairl_params(**kw: float) -> MairlCrowdParams:
     return MairlCrowdParams(**{"weights": HANDSET["path"], **kw})
-
-
-class Parked:
-    """A planner that keeps the robot still."""
-
-    def reset(self, scenario: Scenario, seed: int) -> None:
-        pass
-
-    def plan(self, observation: Observation) -> PlanOutput:
-        return PlanOutput(velocity=np.zeros(2))
 
 
 def plaza(*peds: PedestrianSpec, robot_at: tuple[float, float] = (0.0, -40.0), visibility: float = 1.0,

@@ -12,7 +12,7 @@ import pytest
 
 from mairl.predict import ConstantVelocity
 from socnav.crowd import make_crowd
-from socnav.episode import Observation, PlanOutput, RobotState, WorldState
+from socnav.episode import Observation, RobotState, WorldState
 from socnav.metrics import compute_metrics
 from socnav.predictors import (
     ConstantVelocityForecaster,
@@ -22,7 +22,7 @@ from socnav.predictors import (
     forecaster_names,
     make_forecaster,
 )
-from socnav.rollout import Forecaster, run_counterfactual, run_episode
+from socnav.rollout import Forecaster, Parked, run_counterfactual, run_episode
 from socnav.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
@@ -79,14 +79,6 @@ def test_cv_ignores_the_simulators_velocity_and_starts_at_zero_for_a_pedestrian_
     for o in obs:
         out = fc.forecast(o)
     assert out.mean[2] == pytest.approx(np.repeat(obs[-1].pedestrians.position[2][None], 12, axis=0))
-
-
-class Parked:
-    def reset(self, scenario, seed: int) -> None:
-        pass
-
-    def plan(self, observation: Observation) -> PlanOutput:
-        return PlanOutput(velocity=np.zeros(2))
 
 
 def test_the_oracle_predicts_a_non_reactive_crowd_exactly_in_closed_loop() -> None:

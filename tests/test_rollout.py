@@ -16,7 +16,7 @@ import pytest
 from socnav.crowd import make_crowd
 from socnav.episode import Episode, Forecast, Observation, Outcome, PlanOutput, load_episode
 from socnav.planners import GoalSeek, Planner, make_planner, planner_names
-from socnav.rollout import Forecaster, run_episode
+from socnav.rollout import Forecaster, Parked, run_episode
 from socnav.scenario import CrowdSpec, PedestrianSpec, RobotSpec, Scenario, Wall, WorldSpec, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
@@ -109,14 +109,6 @@ def test_a_spawn_onto_an_occupied_start_is_delayed_not_dropped_and_counted() -> 
     gap = np.linalg.norm(ep.ped_states[both, 0, :2] - ep.ped_states[both, 1, :2], axis=1) - 0.5
     assert gap.min() >= s.physics.spawn_clearance - 1e-9
     assert not ep.ped_active[-1].any()  # both arrived
-
-
-class Parked:
-    def reset(self, scenario: Scenario, seed: int) -> None:
-        pass
-
-    def plan(self, observation: Observation) -> PlanOutput:
-        return PlanOutput(velocity=np.zeros(2))
 
 
 class ConstantVelocityForecaster:
