@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mairl.data import development_splits
+from mairl.evaluate import ade, displacement_error, fde
 from mairl.predict import ConstantVelocity
 from mairl.predict_game import GamePredictorConfig, MAIRLPredictor, MaxEntPredictor
 
@@ -49,8 +50,8 @@ def dev_sets(data_dir: Path) -> dict[str, tuple[list, list]]:
 
 
 def ade_fde(predict, windows) -> tuple[float, float]:
-    err = np.concatenate([np.linalg.norm(predict(w) - w.future, axis=-1) for w in windows])
-    return float(err.mean()), float(err[:, -1].mean())
+    err = np.concatenate([displacement_error(predict(w), w.future) for w in windows])
+    return ade(err), fde(err)
 
 
 def main() -> None:

@@ -34,10 +34,18 @@ from mairl.forecast import Observation
 if TYPE_CHECKING:
     from mairl.data.windows import Window
 
-__all__ = ["SMOOTHING_GRID", "TrackFilter", "smoother_weights"]
+__all__ = ["SMOOTHING_GRID", "TrackFilter", "smoother_weights", "track_frames"]
 
 SMOOTHING_GRID: tuple[float | None, ...] = (None, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 """Candidate noise ratios lam of :meth:`TrackFilter.fit` (None: the raw last-step estimate)."""
+
+
+def track_frames(velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit along-track and across-track directions (N, 2) from velocities (N, 2); zero velocity -> +x."""
+    speed = np.linalg.norm(velocity, axis=-1, keepdims=True)  # (N, 1)
+    along = np.where(speed > 0, velocity / np.where(speed > 0, speed, 1.0), np.array([1.0, 0.0]))
+    across = np.stack([-along[:, 1], along[:, 0]], axis=-1)
+    return along, across
 
 
 @lru_cache(maxsize=64)

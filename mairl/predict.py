@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
+from mairl.estimate import track_frames
 from mairl.forecast import GaussianForecast, Observation, register_predictor
 
 if TYPE_CHECKING:
@@ -29,14 +30,6 @@ def constant_velocity_mean(observation: Observation, horizon: int) -> np.ndarray
     """
     steps = np.arange(1, horizon + 1) * observation.dt  # (H,) [s]
     return observation.position[:, None, :] + steps[None, :, None] * observation.last_velocity[:, None, :]
-
-
-def _track_frames(velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit along-track and across-track directions (N, 2) from velocities (N, 2); zero velocity -> +x."""
-    speed = np.linalg.norm(velocity, axis=-1, keepdims=True)  # (N, 1)
-    along = np.where(speed > 0, velocity / np.where(speed > 0, speed, 1.0), np.array([1.0, 0.0]))
-    across = np.stack([-along[:, 1], along[:, 0]], axis=-1)
-    return along, across
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,7 +79,7 @@ class ConstantVelocity:
             resid = w.future - constant_velocity_mean(obs, w.n_pred)  # (N, H, 2)
             v = obs.last_velocity  # (N, 2)
             moving = np.linalg.norm(v, axis=-1) >= self.static_speed  # (N,)
-            along, across = _track_frames(v)
+            along, across = track_frames(v)
             r_along = np.einsum("nhi,ni->nh", resid, along)  # (N, H)
             r_across = np.einsum("nhi,ni->nh", resid, across)
             along_sq.append(r_along[moving] ** 2)
@@ -133,7 +126,7 @@ class ConstantVelocity:
         vs = self._variance_at(self.var_static, t)
         v = observation.last_velocity
         moving = np.linalg.norm(v, axis=-1) >= self.static_speed  # (N,)
-        along, across = _track_frames(v)  # (N, 2)
+        along, across = track_frames(v)  # (N, 2)
         uu = np.einsum("ni,nj->nij", along, along)  # (N, 2, 2)
         ww = np.einsum("ni,nj->nij", across, across)
         cov_moving = va[None, :, None, None] * uu[:, None] + vc[None, :, None, None] * ww[:, None]  # (N, H, 2, 2)

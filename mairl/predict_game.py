@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 from mairl.dynamics import DoubleIntegrator
-from mairl.estimate import TrackFilter
+from mairl.estimate import TrackFilter, track_frames
 from mairl.features import DEFAULT_FEATURES, FeatureParams
 from mairl.forecast import GaussianForecast, Observation
 from mairl.irl import Demonstration, IRLConfig, fit_mairl, single_agent_demo
@@ -305,14 +305,10 @@ class GamePredictor:
         return np.array(out)
 
     def _track_frames(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
-        """Rows [along; across] (N, 2, 2) of each agent's track frame (from the estimated velocity; +x when
-        standing) and a (N,) mask of moving agents (estimated speed >= ``static_speed``)."""
+        """Rows [along; across] (N, 2, 2) of each agent's track frame (:func:`mairl.estimate.track_frames` of the
+        estimated velocity) and a (N,) mask of moving agents (estimated speed >= ``static_speed``)."""
         _, vel = (self.track or TrackFilter()).state(obs)
-        speed = np.linalg.norm(vel, axis=-1)
-        moving = speed >= self.config.static_speed
-        along = np.where(moving[:, None], vel / np.maximum(speed, 1e-12)[:, None], np.array([1.0, 0.0]))
-        across = np.stack([-along[:, 1], along[:, 0]], axis=-1)
-        return np.stack([along, across], axis=1), moving
+        return np.stack(track_frames(vel), axis=1), np.linalg.norm(vel, axis=-1) >= self.config.static_speed
 
     def _fit_cov_scale(self, train: Sequence[Window], rng) -> np.ndarray:
         """Per-lead-time scales (3, H) of the game covariance C, fitted by maximum likelihood on training windows.
