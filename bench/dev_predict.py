@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mairl.data import development_splits
-from mairl.evaluate import ade, displacement_error, fde
+from mairl.evaluate import ade, displacement_error, fde, score_windows, summarize
 from mairl.predict import ConstantVelocity
 from mairl.predict_game import GamePredictorConfig, MAIRLPredictor, MaxEntPredictor
 
@@ -41,6 +41,8 @@ VARIANTS = {
     "rate0.5": GamePredictorConfig(proximity_rate=0.5),
     "rate1": GamePredictorConfig(proximity_rate=1.0),
     "rate1.5": GamePredictorConfig(proximity_rate=1.5),
+    "noadapt": GamePredictorConfig(adapt=False),
+    "adapt3": GamePredictorConfig(adapt_iterations=3),
 }
 
 
@@ -54,20 +56,26 @@ def ade_fde(predict, windows) -> tuple[float, float]:
     return ade(err), fde(err)
 
 
+def scores(model, windows) -> str:
+    """ADE | FDE | minADE/minFDE@20 | NLL | coverage_90 cells of a predictor's forecasts (seeded samples)."""
+    m = summarize(score_windows(model, windows, np.random.default_rng(0)))
+    return (f"{m['ade']:.3f} | {m['fde']:.3f} | {m['min_ade_20']:.3f} / {m['min_fde_20']:.3f} | {m['nll']:.3f} | "
+            f"{m['coverage_90']:.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data-dir", type=Path, default=Path("../shared/data"))
     ap.add_argument("--variants", default="default", help=f"comma-separated, of {', '.join(VARIANTS)}")
     ap.add_argument("--maxent", action="store_true", help="also the maxent predictor with each variant")
     args = ap.parse_args()
-    rng = np.random.default_rng(0)
-    print("| set | predictor | variant | ADE | FDE | fit [s] | fit windows / scored agent-windows |")
-    print("|---|---|---|---:|---:|---:|---|")
+    print("| set | predictor | variant | ADE | FDE | minADE / minFDE@20 | NLL | cov90 | fit [s] | predict [s] "
+          "| fit windows / scored agent-windows |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|")
     for set_name, (train, test) in dev_sets(args.data_dir).items():
         count = f"{len(train)} / {sum(w.n_agents for w in test)}"
         cv = ConstantVelocity().fit(train)
-        a, f = ade_fde(lambda w, m=cv: m.predict(w.observation, w.n_pred, rng).mean, test)
-        print(f"| {set_name} | cv | | {a:.3f} | {f:.3f} | | {count} |", flush=True)
+        print(f"| {set_name} | cv | | {scores(cv, test)} | | | {count} |", flush=True)
         for variant in args.variants.split(","):
             for cls in (MAIRLPredictor, MaxEntPredictor) if args.maxent else (MAIRLPredictor,):
                 t0 = time.perf_counter()
@@ -75,9 +83,11 @@ def main() -> None:
                 fit_s = time.perf_counter() - t0
                 if variant == "default" and cls is MAIRLPredictor:
                     a, f = ade_fde(lambda w, m=model: m.track.extrapolate(w.observation, w.n_pred), test)
-                    print(f"| {set_name} | track ({model.track}) | | {a:.3f} | {f:.3f} | | {count} |")
-                a, f = ade_fde(lambda w, m=model: m.predict(w.observation, w.n_pred, rng).mean, test)
-                print(f"| {set_name} | {cls.name} | {variant} | {a:.3f} | {f:.3f} | {fit_s:.0f} | {count} |",
+                    print(f"| {set_name} | track ({model.track}) | | {a:.3f} | {f:.3f} | | | | | | {count} |")
+                t0 = time.perf_counter()
+                cells = scores(model, test)
+                pred_s = time.perf_counter() - t0
+                print(f"| {set_name} | {cls.name} | {variant} | {cells} | {fit_s:.0f} | {pred_s:.0f} | {count} |",
                       flush=True)
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.optimize import minimize
@@ -32,6 +33,9 @@ from mairl.features import DEFAULT_FEATURES, FeatureParams, get_feature
 from mairl.lq import solve_lq_games_batched
 from mairl.policy import propagate_moments, sample_rollouts
 from mairl.solver import Game, GameSolution, GameSolverConfig, feature_counts, quadratize, solve_game
+
+if TYPE_CHECKING:
+    from mairl.population import WeightPopulation
 
 LOG_2PI = float(np.log(2 * np.pi))
 
@@ -137,7 +141,7 @@ class IRLConfig:
     """Likelihood: final sweeps on the exact likelihood (games re-solved at every evaluation); the fast sweeps
     before them keep each block's quadratization fixed, which biases the weights of non-quadratic features."""
     fd_step: float = 0.02
-    """Likelihood, exact sweeps: central-difference step in log-weight."""
+    """Likelihood, exact sweeps: central-difference step in log-weight (also that of :func:`adapt_weights`)."""
     warm_start_sweeps: int = 8
     """Likelihood without init_weights: feature-matching sweeps that find the starting point."""
     num_samples: int = 64
@@ -289,16 +293,17 @@ def _expectations(caches, sols, num_roles) -> np.ndarray:
     return _role_sums(per_demo, [c.demo for c in caches], num_roles)
 
 
-def _per_feature_quadratization(demo: Demonstration, sol: GameSolution, config: IRLConfig):
-    """Unit-weight quadratizations around the solution's linearization point, stacked over features:
-    Q (F, N, T+1, n, n), l (F, N, T+1, n), R (F, N, T, N, d, d), r (F, N, T, N, d)."""
+def _per_feature_quadratization(demo: Demonstration, lin_states: np.ndarray, lin_controls: np.ndarray,
+                                config: IRLConfig):
+    """Unit-weight quadratizations around the linearization point lin_states (T+1, n), lin_controls (T, N, d),
+    stacked over features: Q (F, N, T+1, n, n), l (F, N, T+1, n), R (F, N, T, N, d, d), r (F, N, T, N, d)."""
     game = demo.game
-    xs = sol.lin_states.reshape(game.horizon + 1, game.num_agents, STATE_DIM)
+    xs = lin_states.reshape(game.horizon + 1, game.num_agents, STATE_DIM)
     out = [[], [], [], []]
     for k in range(game.num_features):
         unit = np.zeros((game.num_agents, game.num_features))
         unit[:, k] = 1.0
-        for slot, arr in zip(out, quadratize(game, unit, xs, sol.lin_controls, config.solver.exact_hessian),
+        for slot, arr in zip(out, quadratize(game, unit, xs, lin_controls, config.solver.exact_hessian),
                              strict=True):
             slot.append(arr)
     return tuple(np.stack(slot) for slot in out)
@@ -336,33 +341,68 @@ class _LikelihoodGroup:
         mean = self.lin_u - np.einsum("btiun,btn->btiu", pol.P, self.dx) - pol.alpha
         return float(_gaussian_loglik(self.u_demo - mean, pol.Sigma).sum())
 
+    def loglik_terms(self, weights: np.ndarray, config: IRLConfig) -> np.ndarray:
+        """(P, D) log-likelihood of each demonstration under each of P weight sets (P, K, F), all in one batched
+        backward pass; -inf where a game's policy is not defined."""
+        theta = weights[:, self.roles]  # (P, D, N, F)
+        P, D = theta.shape[:2]
 
-def _likelihood_groups(caches, sols, role: int, config: IRLConfig) -> list[_LikelihoodGroup]:
-    """Group the demonstrations that contain ``role`` by (agents, horizon, dt) and stack their data."""
+        def flat(x):
+            return x.reshape((P * D,) + x.shape[2:])
+
+        Q = flat(np.einsum("pdif,dfitab->pditab", theta, self.Q))
+        l = flat(np.einsum("pdif,dfita->pdita", theta, self.l))
+        R = flat(np.einsum("pdif,dfitjab->pditjab", theta, self.R))
+        r = flat(np.einsum("pdif,dfitja->pditja", theta, self.r))
+        pol = solve_lq_games_batched(self.A, self.B, Q, l, R, r, config.solver.temperature,
+                                     config.solver.rationality_repair, config.solver.repair_shift)
+        dx = np.broadcast_to(self.dx, (P,) + self.dx.shape).reshape((P * D,) + self.dx.shape[1:])
+        mean = np.tile(self.lin_u, (P, 1, 1, 1)) - np.einsum("btiun,btn->btiu", pol.P, dx) - pol.alpha
+        ll = _gaussian_loglik(np.tile(self.u_demo, (P, 1, 1, 1)) - mean, pol.Sigma).reshape(P, D, -1).sum(axis=2)
+        return np.where(pol.ok.reshape(P, D), ll, -np.inf)
+
+
+def _stack_groups(members, config: IRLConfig) -> list[_LikelihoodGroup]:
+    """Group (demo, lin_states (T+1, n), lin_controls (T, N, d)) triples by (agents, horizon, dt) and stack their
+    per-feature quadratizations around the linearization points."""
     groups: dict[tuple, list] = {}
-    for c, s in zip(caches, sols, strict=True):
-        if np.any(c.demo.roles == role):
-            g = c.demo.game
-            groups.setdefault((g.num_agents, g.horizon, g.dynamics.dt), []).append((c.demo, s))
+    for m in members:
+        g = m[0].game
+        groups.setdefault((g.num_agents, g.horizon, g.dynamics.dt), []).append(m)
     out = []
-    for members in groups.values():
-        game = members[0][0].game
+    for same in groups.values():
+        game = same[0][0].game
         A, B = game.matrices()
-        terms = [_per_feature_quadratization(d, s, config) for d, s in members]
+        terms = [_per_feature_quadratization(d, xs, us, config) for d, xs, us in same]
         T = game.horizon
         out.append(_LikelihoodGroup(
             A=A, B=B, Q=np.stack([t[0] for t in terms]), l=np.stack([t[1] for t in terms]),
             R=np.stack([t[2] for t in terms]), r=np.stack([t[3] for t in terms]),
-            roles=np.stack([d.roles for d, _ in members]),
-            dx=np.stack([d.states[:-1].reshape(T, -1) - s.lin_states[:-1] for d, s in members]),
-            lin_u=np.stack([s.lin_controls for _, s in members]),
-            u_demo=np.stack([d.controls for d, _ in members]),
+            roles=np.stack([d.roles for d, _, _ in same]),
+            dx=np.stack([d.states[:-1].reshape(T, -1) - xs[:-1] for d, xs, _ in same]),
+            lin_u=np.stack([us for _, _, us in same]),
+            u_demo=np.stack([d.controls for d, _, _ in same]),
         ))
     return out
 
 
-def _likelihood_block(caches, sols, weights, role, config: IRLConfig) -> np.ndarray:
-    """Maximize the demonstrated-action log-likelihood over log theta_role with the quadratizations fixed."""
+def _likelihood_groups(caches, sols, role: int, config: IRLConfig) -> list[_LikelihoodGroup]:
+    """The demonstrations that contain ``role``, quadratized around their solutions' nominals and stacked."""
+    return _stack_groups([(c.demo, s.lin_states, s.lin_controls) for c, s in zip(caches, sols, strict=True)
+                          if np.any(c.demo.roles == role)], config)
+
+
+def _prior_penalty(prior, psi: np.ndarray) -> float:
+    """0.5 (psi - m)^T S^-1 (psi - m): minus the log prior density of log-weights psi, up to a constant."""
+    if prior is None:
+        return 0.0
+    z = psi - prior.log_mean
+    return 0.5 * float(z @ np.linalg.solve(prior.log_cov, z))
+
+
+def _likelihood_block(caches, sols, weights, role, config: IRLConfig, prior=None) -> np.ndarray:
+    """Maximize the demonstrated-action log-likelihood (plus the log prior: MAP) over log theta_role with the
+    quadratizations fixed."""
     groups = _likelihood_groups(caches, sols, role, config)
     lo, hi = np.log(config.min_weight), np.log(config.max_weight)
 
@@ -370,7 +410,7 @@ def _likelihood_block(caches, sols, weights, role, config: IRLConfig) -> np.ndar
         w = weights.copy()
         w[role] = np.exp(psi)
         total = sum(g.loglik(w, config) for g in groups)
-        return -total if np.isfinite(total) else 1e30
+        return -total + _prior_penalty(prior, psi) if np.isfinite(total) else 1e30
 
     psi0 = np.log(weights[role])
     # A trust region in log-weight keeps the step where the fixed quadratization is accurate.
@@ -379,9 +419,9 @@ def _likelihood_block(caches, sols, weights, role, config: IRLConfig) -> np.ndar
     return np.exp(res.x)
 
 
-def _exact_block(caches, weights, role, config: IRLConfig) -> np.ndarray:
-    """Refine log theta_role on the exact demonstrated-action likelihood (games re-solved at every evaluation,
-    warm-started; gradient by central differences of step ``config.fd_step`` in log-weight)."""
+def _exact_block(caches, weights, role, config: IRLConfig, prior=None) -> np.ndarray:
+    """Refine log theta_role on the exact demonstrated-action likelihood (plus the log prior: MAP; games re-solved
+    at every evaluation, warm-started; gradient by central differences of step ``config.fd_step`` in log-weight)."""
     involved = [c for c in caches if np.any(c.demo.roles == role)]
     n = weights.shape[1]
     lo, hi = np.log(config.min_weight), np.log(config.max_weight)
@@ -394,7 +434,7 @@ def _exact_block(caches, weights, role, config: IRLConfig) -> np.ndarray:
         for c, warm in zip(involved, base_warm, strict=True):
             sol = solve_game(c.demo.game, c.demo.x0, w[c.demo.roles], config.solver, initial_controls=warm)
             total += float(action_log_likelihood(sol, c.demo).sum())
-        return -total
+        return -total + _prior_penalty(prior, psi)
 
     def fun(psi):
         f0 = nll(psi)
@@ -418,6 +458,7 @@ def fit_mairl(
     init_weights: np.ndarray | None = None,
     config: IRLConfig = IRLConfig(),
     fixed_roles: Sequence[int] = (),
+    prior: WeightPopulation | None = None,
 ) -> IRLResult:
     """Learn per-role weights theta (K, F) from demonstrations by block coordinate descent over roles.
 
@@ -431,6 +472,10 @@ def fit_mairl(
         config: objective and settings.
         fixed_roles: roles whose weights stay at ``init_weights`` (e.g. the population while one agent's own
             weights are estimated).
+        prior: likelihood objective only: a log-normal prior on every free role's weights (a
+            :class:`mairl.population.WeightPopulation`); the fit is then the maximum a posteriori estimate
+            (the reported objective stays the mean negative log-likelihood). Used to adapt the population to an
+            agent's few observed steps.
     """
     if not demos:
         raise ValueError("fit_mairl: no demonstrations")
@@ -440,6 +485,8 @@ def fit_mairl(
             raise ValueError(f"fit_mairl: every demonstration needs the features {features}, got {d.game.features}")
     K = int(num_roles if num_roles is not None else 1 + max(int(d.roles.max()) for d in demos))
     F = len(features)
+    if prior is not None and tuple(prior.features) != tuple(features):
+        raise ValueError(f"fit_mairl: the prior's features {tuple(prior.features)} differ from the games' {features}")
     if init_weights is None and config.objective is Objective.LIKELIHOOD and config.warm_start_sweeps > 0:
         warm = fit_mairl(demos, K, None, replace(config, objective=Objective.FEATURE_MATCHING,
                                                  max_iterations=config.warm_start_sweeps), fixed_roles)
@@ -473,7 +520,7 @@ def fit_mairl(
         old = weights.copy()
         for i in np.flatnonzero(present):
             if likelihood:
-                weights[i] = _likelihood_block(caches, sols, weights, i, config)
+                weights[i] = _likelihood_block(caches, sols, weights, i, config, prior)
                 sols = _resolve(caches, weights, config)
             else:
                 g = _normalized_gaps(phi_d[i], phi_e[i], config.feature_floor)
@@ -500,7 +547,7 @@ def fit_mairl(
         for _ in range(config.exact_sweeps):
             old = weights.copy()
             for i in np.flatnonzero(present):
-                weights[i] = _exact_block(caches, weights, i, config)
+                weights[i] = _exact_block(caches, weights, i, config, prior)
                 sols = _resolve(caches, weights, config)
             sweeps += 1
             phi_e = _expectations(caches, sols, K)
@@ -543,3 +590,64 @@ def single_agent_demo(demo: Demonstration, i: int) -> Demonstration:
                                   proximity_rate=p.proximity_rate)
     single = Game(game.dynamics, game.horizon, params, game.features, game.terminal_goal_scale)
     return Demonstration(single, demo.states[:, i:i + 1], demo.controls[:, i:i + 1], np.zeros(1, int))
+
+
+def adapt_weights(
+    demos: Sequence[Demonstration],
+    prior: WeightPopulation,
+    init_weights: np.ndarray | None = None,
+    config: IRLConfig = IRLConfig(),
+    iterations: int = 10,
+) -> np.ndarray:
+    """MAP weights (K, F) of the roles of one-agent demonstrations, the log-normal ``prior`` as the prior: the
+    online adaptation of a population to a few observed steps of each agent.
+
+    Each demonstration is quadratized once around its own demonstrated trajectory, so no game is solved: there the
+    LQ policy's mean is u_D - alpha and the likelihood is that of its feedforward correction alpha (exact for the
+    quadratic features; the locally-optimal-examples approximation of continuous inverse optimal control, Levine
+    & Koltun 2012). A one-agent demonstration depends on its own role only, so the objective separates over roles;
+    all roles are optimized together (L-BFGS-B on log theta, ``iterations`` steps, within ``config.block_trust``
+    of the start), the central-difference gradient (step ``config.fd_step``) of every role from one batched pass.
+
+    Args:
+        demos: one-agent demonstrations (other agents enter as obstacles, see :func:`single_agent_demo`).
+        prior: the population; its median is the default start.
+        init_weights: (K, F) start (default: the prior median for each of 1 + the largest role).
+        config: solver, trust region, difference step and weight bounds.
+        iterations: L-BFGS-B iterations.
+    """
+    if not demos:
+        raise ValueError("adapt_weights: no demonstrations")
+    if any(d.game.num_agents != 1 for d in demos):
+        raise ValueError("adapt_weights: every demonstration must have one agent (see single_agent_demo)")
+    features = demos[0].game.features
+    if tuple(prior.features) != tuple(features) or any(d.game.features != features for d in demos):
+        raise ValueError(f"adapt_weights: the prior's features {tuple(prior.features)} and every game's must agree")
+    K = 1 + max(int(d.roles[0]) for d in demos)
+    F = len(features)
+    start = np.tile(prior.median, (K, 1)) if init_weights is None else np.asarray(init_weights, dtype=float)
+    if start.shape != (K, F):
+        raise ValueError(f"adapt_weights: init_weights must have shape {(K, F)}, got {start.shape}")
+    groups = _stack_groups([(d, d.states.reshape(d.game.horizon + 1, -1), d.controls) for d in demos], config)
+    h = config.fd_step
+    steps = np.vstack([np.zeros(F), h * np.eye(F), -h * np.eye(F)])  # (2F+1, F): the same step for every role
+    prec = np.linalg.inv(prior.log_cov)
+
+    def fun(flat):
+        psi = flat.reshape(K, F)
+        w = np.exp(psi[None] + steps[:, None, :])  # (2F+1, K, F)
+        nll = np.zeros((steps.shape[0], K))
+        for g in groups:  # per-demo terms, summed into their roles
+            np.add.at(nll.T, g.roles[:, 0], -g.loglik_terms(w, config).T)
+        z = np.log(w) - prior.log_mean
+        nll += 0.5 * np.einsum("pkf,fg,pkg->pk", z, prec, z)
+        if not np.all(np.isfinite(nll)):
+            return 1e30, np.zeros(K * F)
+        grad = (nll[1:F + 1] - nll[F + 1:]).T / (2 * h)  # (K, F): role k's terms move only with its own weights
+        return float(nll[0].sum()), grad.reshape(-1)
+
+    psi0 = np.log(np.clip(start, config.min_weight, config.max_weight)).reshape(-1)
+    lo, hi = np.log(config.min_weight), np.log(config.max_weight)
+    bounds = [(max(lo, p - config.block_trust), min(hi, p + config.block_trust)) for p in psi0]
+    res = minimize(fun, psi0, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": iterations})
+    return np.exp(res.x.reshape(K, F))

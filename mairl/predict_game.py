@@ -13,8 +13,10 @@ Training (``fit``) uses the training windows only: first the track filter, then 
 started from the same state and goal the predictor would infer from its past, is a demonstration. ``mairl`` learns
 the weights with the demonstrated-action likelihood (:func:`mairl.irl.fit_mairl`): one shared weight vector, then
 per-agent weights for a sample of training agents, which give the population (a log-normal,
-:class:`mairl.population.WeightPopulation`) whose median drives prediction. ``maxent`` learns one shared vector with
-single-agent games. The forecast mean is the game's nominal trajectory; its covariance is the propagated max-ent
+:class:`mairl.population.WeightPopulation`). In prediction the population is the prior of each agent's weights,
+adapted online to its observed steps (the MAP weights given the actions it took since the second observed step;
+``adapt=False``: the population median for everyone). ``maxent`` learns one shared vector with single-agent
+games. The forecast mean is the game's nominal trajectory; its covariance is the propagated max-ent
 state covariance, scaled per lead time by factors fitted on the training windows (maximum likelihood).
 
 Scenes with many agents are split into games of at most ``max_game_size`` agents: agents closer than
@@ -34,7 +36,7 @@ from mairl.dynamics import DoubleIntegrator
 from mairl.estimate import TrackFilter, track_frames
 from mairl.features import DEFAULT_FEATURES, FeatureParams
 from mairl.forecast import GaussianForecast, Observation
-from mairl.irl import Demonstration, IRLConfig, fit_mairl, single_agent_demo
+from mairl.irl import Demonstration, IRLConfig, adapt_weights, fit_mairl, single_agent_demo
 from mairl.policy import propagate_moments
 from mairl.population import WeightPopulation, load_default_population
 from mairl.solver import Game, GameSolverConfig, solve_game
@@ -95,13 +97,23 @@ class GamePredictorConfig:
     """Goals of the training demonstrations: "heading" (inferred from the past exactly as in prediction) or
     "endpoint" (each window's last position: the agents' real destinations, for weights that drive simulated
     pedestrians toward given goals). Prediction always infers goals from the past."""
+    adapt: bool = True
+    """mairl: adapt the population online to each agent's observed past. Every agent's weights are then the
+    maximum a posteriori estimate (prior: the fitted population) from the actions of its observed steps, played
+    as a one-agent game from the second observed step with its goal inferred as in prediction and its neighbours
+    on their observed paths (:func:`mairl.irl.adapt_weights`); off: every agent plays with the population
+    median. On the development split of ``bench/dev_predict.py`` it lowers the NLL and minADE/minFDE@20 on all
+    three sets and moves ADE / FDE by at most 0.002 m."""
+    adapt_iterations: int = 10
+    """L-BFGS-B iterations of the online adaptation."""
     irl: IRLConfig = field(default_factory=lambda: IRLConfig(
         objective="likelihood", max_iterations=4, exact_sweeps=0, warm_start_sweeps=4, num_samples=16,
         block_iterations=4, solver=GameSolverConfig(tol=1e-3, max_iterations=50)))
     """Inverse RL settings used by fit."""
 
 
-SHIPPED_CONFIG = GamePredictorConfig(min_speed=0.1, terminal_goal_scale=5.0, companion_distance=0.0, fit_track=False)
+SHIPPED_CONFIG = GamePredictorConfig(min_speed=0.1, terminal_goal_scale=5.0, companion_distance=0.0, fit_track=False,
+                                     adapt=False)
 """The settings ``mairl/weights/speedway_dense.json`` was fitted with (its provenance records the whole config;
 the raw last-step state estimate, as before the track filter existed). ``mairl fit --settings shipped``."""
 
@@ -135,6 +147,16 @@ def companion_pair_weights(x0: np.ndarray, cfg: GamePredictorConfig) -> np.ndarr
     w = np.where(companions, 0.0, 1.0)
     np.fill_diagonal(w, 0.0)
     return w
+
+
+def _demo_arrays(x0: np.ndarray, future: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """States (H+1, N, 4) and controls (H, N, 2) of agents starting at x0 (N, 4) and then at positions future
+    (N, H, 2): velocities are forward differences from the start position, the start velocity is x0's."""
+    full = np.concatenate([x0[:, None, :2], future], axis=1)  # (N, H+1, 2)
+    vel = np.concatenate([x0[:, None, 2:], np.diff(full, axis=1) / dt], axis=1)  # (N, H+1, 2)
+    states = np.concatenate([full, vel], axis=-1).transpose(1, 0, 2)
+    controls = np.diff(vel, axis=1).transpose(1, 0, 2) / dt
+    return states, controls
 
 
 def group_agents(positions: np.ndarray, radius: float, max_size: int) -> list[np.ndarray]:
@@ -196,23 +218,65 @@ class GamePredictor:
         x0, goals, vpref = infer_start(obs, horizon, cfg, self.track)
         out = []
         if self.joint:
+            adapt = cfg.adapt and self.population is not None and obs.n_steps >= 4
+            theta = self.adapted_weights(obs, weights) if adapt else np.tile(weights, (obs.n_agents, 1))
             for g in group_agents(obs.position, cfg.group_radius, cfg.max_game_size):
-                game = Game.create(obs.dt, horizon, goals[g], vpref[g], cfg.radius,
-                                   pair_weights=companion_pair_weights(x0[g], cfg),
-                                   terminal_goal_scale=cfg.terminal_goal_scale, proximity_rate=cfg.proximity_rate)
-                out.append((g, game, x0[g].reshape(-1), np.tile(weights, (len(g), 1))))
+                game = self._game(obs.dt, horizon, x0[g], goals[g], vpref[g])
+                out.append((g, game, x0[g].reshape(-1), theta[g]))
             return out
         steps = np.arange(horizon + 1) * obs.dt
         cv = obs.position[None] + steps[:, None, None] * x0[None, :, 2:]  # (H+1, N, 2)
         for i in range(obs.n_agents):
-            near = np.flatnonzero((np.linalg.norm(obs.position - obs.position[i], axis=-1) < 2 * cfg.group_radius)
-                                  & (np.arange(obs.n_agents) != i))
-            params = FeatureParams.create(goals[i:i + 1], vpref[i:i + 1], cfg.radius,
-                                          obstacles=cv[:, near] if near.size else None, obstacle_radii=cfg.radius,
-                                          proximity_rate=cfg.proximity_rate)
-            game = Game(DoubleIntegrator(obs.dt), horizon, params, DEFAULT_FEATURES, cfg.terminal_goal_scale)
+            game = self._single_agent_game(obs.dt, horizon, i, goals, vpref, cv, self._near(obs.position, i))
             out.append((np.array([i]), game, x0[i], weights[None]))
         return out
+
+    def _near(self, positions: np.ndarray, i: int) -> np.ndarray:
+        """Indices of the agents other than i within 2 ``group_radius`` of agent i (positions (N, 2))."""
+        near = np.linalg.norm(positions - positions[i], axis=-1) < 2 * self.config.group_radius
+        return np.flatnonzero(near & (np.arange(positions.shape[0]) != i))
+
+    def _single_agent_game(self, dt: float, horizon: int, i: int, goals: np.ndarray, vpref: np.ndarray,
+                           paths: np.ndarray, others: np.ndarray) -> Game:
+        """Agent i's one-player game toward goals[i] at vpref[i], agents ``others`` as obstacles moving along
+        paths (H+1, N, 2)."""
+        cfg = self.config
+        params = FeatureParams.create(goals[i:i + 1], vpref[i:i + 1], cfg.radius,
+                                      obstacles=paths[:, others] if others.size else None, obstacle_radii=cfg.radius,
+                                      proximity_rate=cfg.proximity_rate)
+        return Game(DoubleIntegrator(dt), horizon, params, DEFAULT_FEATURES, cfg.terminal_goal_scale)
+
+    def _game(self, dt: float, horizon: int, x0: np.ndarray, goals: np.ndarray, vpref: np.ndarray) -> Game:
+        """The joint game of agents starting at x0 (k, 4) toward goals (k, 2) at preferred speeds (k,)."""
+        cfg = self.config
+        return Game.create(dt, horizon, goals, vpref, cfg.radius, pair_weights=companion_pair_weights(x0, cfg),
+                           terminal_goal_scale=cfg.terminal_goal_scale, proximity_rate=cfg.proximity_rate)
+
+    def past_demonstrations(self, obs: Observation) -> list[Demonstration]:
+        """The observed past of every agent as a one-agent demonstration (role = agent index): its game runs from
+        the second observed step to the present (T_obs - 2 steps), started and aimed as prediction would start
+        and aim from the first two steps (raw estimate with the speed gain), the other nearby agents obstacles on
+        their observed paths (companions excepted)."""
+        xy = obs.xy  # (N, T, 2)
+        track = TrackFilter(smoothing=None, speed_gain=(self.track or TrackFilter()).speed_gain)
+        horizon = obs.n_steps - 2
+        x0, goals, vpref = infer_start(Observation(xy[:, :2], obs.dt, obs.agent), horizon, self.config, track)
+        states, controls = _demo_arrays(x0, xy[:, 2:], obs.dt)
+        paths = xy[:, 1:].transpose(1, 0, 2)  # (T-1, N, 2)
+        pair = companion_pair_weights(x0, self.config)
+        out = []
+        for i in range(obs.n_agents):
+            others = np.intersect1d(self._near(obs.position, i), np.flatnonzero(pair[i] > 0))
+            game = self._single_agent_game(obs.dt, horizon, i, goals, vpref, paths, others)
+            out.append(Demonstration(game, states[:, i:i + 1], controls[:, i:i + 1], np.array([i])))
+        return out
+
+    def adapted_weights(self, obs: Observation, weights: np.ndarray) -> np.ndarray:
+        """(N, F) every agent's MAP weights from its observed past (:meth:`past_demonstrations`), the population
+        as prior, starting from ``weights`` (:func:`mairl.irl.adapt_weights`)."""
+        start = np.tile(weights, (obs.n_agents, 1))
+        return adapt_weights(self.past_demonstrations(obs), self.population, start,
+                             replace(self.config.irl, solver=self.config.solver), self.config.adapt_iterations)
 
     def _raw_forecast(self, obs: Observation, horizon: int, weights: np.ndarray):
         """Mean (N, H, 2) and unscaled covariance (N, H, 2, 2) of the games' policies."""
@@ -258,12 +322,8 @@ class GamePredictor:
         horizon = w.n_pred
         demos = []
         x0, _, _ = infer_start(obs, horizon, self.config, self.track)
-        full = np.concatenate([x0[:, None, :2], w.future], axis=1)  # (N, H+1, 2): from the estimated present
-        vel = np.diff(full, axis=1) / w.dt  # (N, H, 2)
-        vel = np.concatenate([x0[:, None, 2:], vel], axis=1)  # (N, H+1, 2): v_0 observed
-        states = np.concatenate([full, vel], axis=-1).transpose(1, 0, 2)  # (H+1, N, 4)
-        controls = np.diff(vel, axis=1).transpose(1, 0, 2) / w.dt  # (H, N, 2)
-        joint = replace(self, joint=True)
+        states, controls = _demo_arrays(x0, w.future, w.dt)
+        joint = replace(self, joint=True, config=replace(self.config, adapt=False))
         for idx, game, _, _ in joint._games(obs, horizon, np.ones(len(DEFAULT_FEATURES))):
             if self.config.train_goals == "endpoint":
                 p = game.params

@@ -1,12 +1,16 @@
 """Inverse RL: synthetic recovery of per-agent weights, feature matching, expectations, the population."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from mairl.irl import (
     Demonstration,
     IRLConfig,
+    _stack_groups,
     action_log_likelihood,
+    adapt_weights,
     demonstration_from_positions,
     expected_feature_counts,
     fit_mairl,
@@ -145,3 +149,78 @@ def test_bad_demonstrations_are_rejected():
         Demonstration(game, np.zeros((5, 1, 4)), np.zeros((5, 1, 2)), [0])
     with pytest.raises(ValueError, match="NaN"):
         Demonstration(game, np.full((6, 1, 4), np.nan), np.zeros((5, 1, 2)), [0])
+
+
+def test_prior_makes_the_fit_a_map_estimate_between_prior_and_data(demos, learner_config):
+    """With a log-normal prior the likelihood fit is the MAP estimate. At the optimum of NLL + penalty, where the
+    penalty is the prior's squared Mahalanobis distance / 2, it can neither beat the MLE's NLL nor lie farther
+    from the prior mean than the MLE does; a very tight prior pins the weights to the prior median."""
+    few = demos[:4]
+    feats = few[0].game.features
+    mle = fit_mairl(few, config=learner_config)
+    prior = WeightPopulation(feats, np.log(2.0 * TRUE_WEIGHTS.mean(axis=0)), 0.05 * np.eye(4))
+    init = np.tile(prior.median, (3, 1))
+    map_ = fit_mairl(few, init_weights=init, config=learner_config, prior=prior)
+    assert map_.converged
+
+    def dist2(w):
+        z = np.log(w) - prior.log_mean
+        return np.einsum("kf,fg,kg->k", z, np.linalg.inv(prior.log_cov), z)
+
+    assert np.all(dist2(map_.weights) < dist2(mle.weights))
+    assert map_.objective[-1] >= mle.objective[-1] - 1e-3  # the MAP pays in likelihood
+    tight = WeightPopulation(feats, prior.log_mean, 1e-8 * np.eye(4))
+    pinned = fit_mairl(few, init_weights=init, config=learner_config, prior=tight)
+    np.testing.assert_allclose(pinned.weights, init, rtol=1e-3)
+    with pytest.raises(ValueError, match="prior's features"):
+        fit_mairl(few, init_weights=init, config=learner_config,
+                  prior=WeightPopulation(("a", "b", "c", "d"), prior.log_mean, prior.log_cov))
+
+
+def walker_demos(num, theta, role=0, seed=0, horizon=12, dt=0.4):
+    """One-agent demonstrations sampled from the forward game of a lone walker with weights theta (F,)."""
+    rng = np.random.default_rng(seed)
+    solver = GameSolverConfig(tol=1e-6, temperature=TEMPERATURE)
+    out = []
+    for _ in range(num):
+        speed = rng.uniform(0.8, 1.6)
+        x0 = np.array([[0.0, 0.0, speed * rng.uniform(0.6, 1.2), rng.normal(0, 0.3)]])
+        game = Game.create(dt, horizon, [[horizon * dt * speed, rng.normal(0, 1.0)]], speed, 0.3)
+        sol = solve_game(game, x0, theta[None], solver)
+        roll = sample_rollouts(sol.policy(), x0, 1, rng)
+        out.append(Demonstration(game, roll.states[0], roll.controls[0], np.array([role])))
+    return out
+
+
+def test_batched_likelihood_terms_equal_one_at_a_time(demos, learner_config):
+
+    sols = [solve_game(d.game, d.x0, TRUE_WEIGHTS, learner_config.solver) for d in demos[:3]]
+    members = [(d, s.lin_states, s.lin_controls) for d, s in zip(demos[:3], sols, strict=True)]
+    (group,) = _stack_groups(members, learner_config)
+    w = TRUE_WEIGHTS[None] * np.exp(np.random.default_rng(0).normal(0, 0.2, (4, 3, 4)))
+    terms = group.loglik_terms(w, learner_config)
+    assert terms.shape == (4, 3)
+    for p in range(4):
+        np.testing.assert_allclose(terms[p].sum(), group.loglik(w[p], learner_config), rtol=1e-10)
+
+
+def test_adaptation_recovers_a_walkers_weights_and_keeps_the_prior_where_data_say_nothing(learner_config):
+    """A lone walker's goal, speed and effort weights are recovered from its actions under a broad prior; it has
+    nobody to avoid, so its proximity weight is not identified and stays at the prior's. The objective separates
+    over roles: two walkers adapted together get what each gets alone."""
+
+    theta = TRUE_WEIGHTS[1]
+    feats = ("goal", "speed", "effort", "proximity")
+    broad = WeightPopulation(feats, np.log(TRUE_WEIGHTS[0]), 4.0 * np.eye(4))
+    cfg = replace(learner_config, block_trust=3.0)
+    est = adapt_weights(walker_demos(40, theta), broad, config=cfg, iterations=50)[0]
+    np.testing.assert_allclose(est[:3], theta[:3], rtol=0.10)
+    np.testing.assert_allclose(est[3], broad.median[3], rtol=1e-6)
+    other = walker_demos(10, TRUE_WEIGHTS[2], role=1, seed=1)
+    both = adapt_weights(walker_demos(10, theta) + other, broad, config=cfg, iterations=50)
+    alone = adapt_weights([Demonstration(d.game, d.states, d.controls, np.array([0])) for d in other], broad,
+                          config=cfg, iterations=50)
+    np.testing.assert_allclose(both[1], alone[0], rtol=1e-3)
+    with pytest.raises(ValueError, match="one agent"):
+        adapt_weights(crossing_demos(1), broad, config=cfg)
+

@@ -1,6 +1,7 @@
 """The game predictors (mairl, maxent): grouping, goals from the past, fitting and the mairl fit command."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -177,3 +178,52 @@ def test_shipped_weights_load_for_both_predictors():
     for name in ("min_speed", "terminal_goal_scale", "max_game_size", "group_radius"):
         assert f"{name}={getattr(SHIPPED_CONFIG, name)!r}" in recorded
     assert "companion" not in recorded and SHIPPED_CONFIG.companion_distance == 0.0  # fitted before companions
+
+
+def _adapting_predictor(spread=0.5):
+    pop = WeightPopulation.default()
+    pop = WeightPopulation(pop.features, pop.log_mean, spread**2 * np.eye(len(pop.features)))
+    cfg = GamePredictorConfig()
+    return MAIRLPredictor(config=cfg, weights=pop.median, population=pop, cov_scale=np.ones(1), track=TrackFilter())
+
+
+def test_past_demonstrations_replay_the_observed_steps():
+    rng = np.random.default_rng(3)
+    xy = np.cumsum(rng.normal(0.5, 0.1, (3, 8, 2)), axis=1)  # (3, 8, 2) three wandering walkers
+    xy[1] = 8.0 - xy[1]  # walks toward agent 0: not a companion
+    xy[2] += 40.0  # far from the others
+    obs = Observation(xy=xy, dt=0.4, agent=np.array([1, 2, 3]))
+    demos = _adapting_predictor().past_demonstrations(obs)
+    for i, demo in enumerate(demos):
+        assert demo.game.horizon == 6 and demo.game.num_agents == 1 and demo.roles.tolist() == [i]
+        np.testing.assert_allclose(demo.states[:, 0, :2], xy[i, 1:])  # the observed positions
+        v1 = (xy[i, 1] - xy[i, 0]) / 0.4
+        np.testing.assert_allclose(demo.states[0, 0, 2:], v1)  # started from the first backward difference
+        np.testing.assert_allclose(demo.states[1:, 0, 2:], demo.states[:-1, 0, 2:] + 0.4 * demo.controls[:, 0])
+        np.testing.assert_allclose(demo.game.params.goals[0], xy[i, 1] + 6 * 0.4 * v1)  # aimed from the heading
+    np.testing.assert_allclose(demos[0].game.params.obstacles[:, 0], xy[1, 1:])  # the neighbour's observed path
+    assert demos[2].game.params.obstacles is None  # nobody near
+
+
+def test_adaptation_reads_smoothness_from_the_observed_past():
+    """A walker with zero acceleration is more deliberate than the population (higher effort weight: its
+    policy's control covariance, lambda R^-1, shrinks); a zig-zagging one is less. Far apart, they do not
+    interact, and the straight walker's forecast stays on its line."""
+    t = np.arange(8) * 0.4
+    smooth = np.stack([1.2 * t, np.zeros(8)], -1)
+    zigzag = np.stack([1.2 * t, 50.0 + 0.15 * (-1.0) ** np.arange(8)], -1)
+    obs = Observation(xy=np.stack([smooth, zigzag]), dt=0.4, agent=np.array([0, 1]))
+    model = _adapting_predictor()
+    effort = model.population.features.index("effort")
+    theta = model.adapted_weights(obs, model.weights)
+    log_ratio = np.log(theta / model.weights)
+    assert log_ratio[0, effort] > 0.1 > -0.1 > log_ratio[1, effort]
+    tight = replace(model, population=WeightPopulation(model.population.features, model.population.log_mean,
+                                                       1e-8 * np.eye(4)))
+    np.testing.assert_allclose(tight.adapted_weights(obs, model.weights), np.tile(model.weights, (2, 1)),
+                               rtol=1e-3)  # a prior without spread keeps the median
+    fc = model.predict(obs, 12, np.random.default_rng(0))
+    np.testing.assert_allclose(fc.mean[0, :, 1], 0.0, atol=1e-6)
+    assert np.all(np.diff(fc.mean[0, :, 0]) > 0)
+    assert np.all(fc.cov[0, -1].diagonal() < replace(model, config=GamePredictorConfig(adapt=False)).predict(
+        obs, 12, np.random.default_rng(0)).cov[0, -1].diagonal())  # the deliberate walker's forecast is tighter
