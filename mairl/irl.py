@@ -300,10 +300,10 @@ def _per_feature_quadratization(demo: Demonstration, lin_states: np.ndarray, lin
     game = demo.game
     xs = lin_states.reshape(game.horizon + 1, game.num_agents, STATE_DIM)
     out = [[], [], [], []]
-    for k in range(game.num_features):
-        unit = np.zeros((game.num_agents, game.num_features))
-        unit[:, k] = 1.0
-        for slot, arr in zip(out, quadratize(game, unit, xs, lin_controls, config.solver.exact_hessian),
+    unit = np.ones((game.num_agents, 1))
+    for name in game.features:  # each feature alone (the same sums as unit weights on all, F times cheaper)
+        alone = replace(game, features=(name,))
+        for slot, arr in zip(out, quadratize(alone, unit, xs, lin_controls, config.solver.exact_hessian),
                              strict=True):
             slot.append(arr)
     return tuple(np.stack(slot) for slot in out)
