@@ -239,7 +239,7 @@ def _proximity_kernel(d: np.ndarray, rate: float = 0.2) -> tuple[np.ndarray, np.
     base = rate * d + 1.0
     f = base**-10
     df = -10.0 * rate * base**-11
-    d2f = 110.0 * rate**2 * base**-12
+    d2f = 110.0 * rate * rate * base**-12  # left to right: exactly 4.4 at a = 0.2 (rate**2 is one ulp off)
     return f, df, d2f
 
 
