@@ -425,14 +425,33 @@ class GamePredictor:
         return GaussianForecast(mean=mean, cov=cov, dt=observation.dt)
 
     @classmethod
-    def with_default_weights(cls, config: GamePredictorConfig | None = None) -> GamePredictor:
+    def with_default_weights(cls, config: GamePredictorConfig | None = None,
+                             calibration: str = "simulated") -> GamePredictor:
         """A fitted predictor from the package's shipped weights (population median and covariance scales).
 
         The default config is :data:`SHIPPED_CONFIG`, the settings the shipped weights were fitted with. The
         state estimate is the raw one (simulated positions carry no tracking noise).
+
+        calibration: which per-lead-time covariance scales of the weights file's provenance to use.
+        "simulated" (default): ``sim_cov_scale``, fitted (same maximum-likelihood estimator as ``fit``) on
+        socnav episodes of the MAIRL game crowd driven by these weights (falls back to ``cov_scale`` when the file
+        has none); "recorded": ``cov_scale``, fitted on the real training windows by ``mairl fit`` (they absorb
+        what the game does not model in real tracks: tracking noise, scooters and cyclists at 2-2.5 m/s in the
+        dense Speedway recording; in the simulator they make the forecast variances 2-5x too large); "none": the
+        game's own max-ent covariance, unscaled. Both fits are of the joint (mairl) forecaster; maxent reuses them.
         """
         pop = load_default_population()
-        scale = np.asarray((pop.provenance or {}).get("cov_scale", [1.0]), dtype=float)
+        prov = pop.provenance or {}
+        if calibration == "simulated":
+            scale = prov.get("sim_cov_scale", prov.get("cov_scale", [1.0]))
+        elif calibration == "recorded":
+            scale = prov.get("cov_scale", [1.0])
+        elif calibration == "none":
+            scale = [1.0]
+        else:
+            raise ValueError(f"with_default_weights: calibration must be 'simulated', 'recorded' or 'none', "
+                             f"got {calibration!r}")
+        scale = np.asarray(scale, dtype=float)
         return cls(config=config or SHIPPED_CONFIG, weights=pop.median,
                    population=pop if cls.joint else None, cov_scale=scale, track=TrackFilter())
 

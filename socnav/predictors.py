@@ -253,12 +253,16 @@ class OracleForecaster:
 # ----------------------------------------------------------------------------------------------------------------
 
 
-def resolve_mairl_predictor(name: str) -> Any:
+def resolve_mairl_predictor(name: str, crowd: str = "") -> Any:
     """A ready-to-predict mairl predictor registered under `name`.
 
     `mairl.forecast.get_predictor(name)` gives an unfitted predictor. If it says it is not fitted (a `fitted`
     attribute that is False) it must offer `with_default_weights()` returning a fitted copy (the package's
     default/shipped weights); otherwise this is a ValueError telling how to pass a fitted predictor.
+
+    Covariance calibration (when `with_default_weights` takes `calibration`): the scales fitted on recorded
+    tracks ("recorded") for the `replay` crowd, which moves the pedestrians along real recordings, and those
+    fitted on simulated episodes of the game crowd ("simulated") for every simulated crowd.
     """
     from mairl.forecast import get_predictor, predictor_names
 
@@ -279,10 +283,12 @@ def resolve_mairl_predictor(name: str) -> Any:
                              "(with_default_weights()); fit it (predictor.fit(train_windows)) and pass it as "
                              "ForecastSetup(predictor=...)")
         params = inspect.signature(default).parameters
+        kwargs: dict[str, Any] = {}
         if "joint" in params and hasattr(predictor, "joint"):  # a shared constructor must keep maxent single-agent
-            predictor = default(joint=predictor.joint)
-        else:
-            predictor = default()
+            kwargs["joint"] = predictor.joint
+        if "calibration" in params:
+            kwargs["calibration"] = "recorded" if crowd == "replay" else "simulated"
+        predictor = default(**kwargs)
     return predictor
 
 
@@ -301,7 +307,8 @@ class MairlForecaster:
         self.setup = setup or ForecastSetup()
         self.name = name
         self.include_robot = include_robot
-        self.predictor = self.setup.predictor if self.setup.predictor is not None else resolve_mairl_predictor(name)
+        self.predictor = (self.setup.predictor if self.setup.predictor is not None
+                          else resolve_mairl_predictor(name, self.setup.crowd))
         self._times: list[float] = []
         self._pos: list[np.ndarray] = []
         self._act: list[np.ndarray] = []

@@ -227,3 +227,16 @@ def test_adaptation_reads_smoothness_from_the_observed_past():
     assert np.all(np.diff(fc.mean[0, :, 0]) > 0)
     assert np.all(fc.cov[0, -1].diagonal() < replace(model, config=GamePredictorConfig(adapt=False)).predict(
         obs, 12, np.random.default_rng(0)).cov[0, -1].diagonal())  # the deliberate walker's forecast is tighter
+
+
+def test_shipped_weights_covariance_calibrations():
+    """The simulator's default is the scales fitted on simulated episodes; the real-data fit stays selectable."""
+    sim = MAIRLPredictor.with_default_weights()
+    prov = sim.population.provenance
+    np.testing.assert_array_equal(sim.cov_scale, np.asarray(prov["sim_cov_scale"], dtype=float))
+    assert sim.cov_scale.shape == (3, 12)  # along, across, standing per lead time
+    recorded = MAIRLPredictor.with_default_weights(calibration="recorded")
+    np.testing.assert_array_equal(recorded.cov_scale, np.asarray(prov["cov_scale"], dtype=float))
+    np.testing.assert_array_equal(MAIRLPredictor.with_default_weights(calibration="none").cov_scale, [1.0])
+    with pytest.raises(ValueError, match="calibration"):
+        MAIRLPredictor.with_default_weights(calibration="speedway")

@@ -193,3 +193,15 @@ def test_between_refreshes_the_mairl_adapter_shifts_its_last_forecast_exactly_fo
     assert n_lazy == int(np.ceil(len(obs) / 4))  # one solve every 4 ticks
     # constant-velocity walkers: the shifted forecast equals a fresh one
     assert b.mean == pytest.approx(a.mean, abs=1e-9)
+
+
+def test_the_mairl_adapter_picks_the_covariance_calibration_of_the_crowd():
+    """Simulated crowds: the scales fitted on simulated episodes; the replay of real tracks: the real-data fit."""
+    from socnav.predictors import resolve_mairl_predictor
+
+    prov = resolve_mairl_predictor("mairl").population.provenance
+    for crowd in ("mairl", "social_force", ""):
+        np.testing.assert_array_equal(MairlForecaster("mairl", ForecastSetup(crowd=crowd)).predictor.cov_scale,
+                                      np.asarray(prov["sim_cov_scale"], dtype=float))
+    np.testing.assert_array_equal(MairlForecaster("mairl", ForecastSetup(crowd="replay")).predictor.cov_scale,
+                                  np.asarray(prov["cov_scale"], dtype=float))
