@@ -37,6 +37,7 @@ import contextlib
 import ctypes
 import dataclasses
 import datetime
+import functools
 import hashlib
 import importlib.metadata
 import json
@@ -55,6 +56,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mairl.population import shipped_weights_path
 from socnav import __version__
 from socnav.crowd import make_crowd
 from socnav.episode import Episode, Observation, Outcome, PlanOutput, save_episode
@@ -171,6 +173,13 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+@functools.lru_cache(maxsize=1)
+def shipped_weights_sha256() -> str:
+    """SHA-256 of the shipped MAIRL weights file ('' when it is absent: the hand-set default is used)."""
+    path = shipped_weights_path()
+    return file_sha256(path) if path.is_file() else ""
+
+
 @dataclass(frozen=True)
 class JobSpec:
     """One job of a grid, by value (picklable, JSON-able). crowd is the resolved crowd model name."""
@@ -188,6 +197,10 @@ class JobSpec:
     counterfactual: bool = True
     version: str = __version__
     """socnav version that ran (or will run) the job."""
+    weights_sha256: str = dataclasses.field(default_factory=lambda: shipped_weights_sha256())
+    """SHA-256 of the shipped MAIRL weights (mairl/weights/speedway_dense.json), which the mairl crowd and the
+    mairl forecaster read: new weights make every job a new one, so a resumed run does not keep episodes made with
+    the old weights."""
 
     def identity(self) -> dict[str, Any]:
         """The fields the hash covers."""
@@ -207,7 +220,7 @@ class JobSpec:
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> JobSpec:
-        return JobSpec(**{f.name: d[f.name] for f in dataclasses.fields(JobSpec)})
+        return JobSpec(**{f.name: d[f.name] for f in dataclasses.fields(JobSpec) if f.name in d})
 
 
 _SCENARIOS: dict[tuple[str, str], Scenario] = {}

@@ -190,8 +190,9 @@ class RunStore:
 
         A directory accumulates grids: jobs of earlier invocations stay (a second `socnav run` with another planner
         into the same DIR adds its jobs). A job with the stem of an earlier one but another hash (the scenario file,
-        the counterfactual switch or the package version changed) replaces it, and the old row is removed, so no
-        (scenario, planner, predictor, crowd, seed) appears twice. Returns the merged job list."""
+        the counterfactual switch, the package version or the shipped weights changed) replaces it, and the old
+        row is removed, so no (scenario, planner, predictor, crowd, seed) appears twice. Returns the merged job
+        list."""
         previous = (self.load_run() or {}).get("jobs", [])
         new_by_stem = {j["stem"]: dict(j) for j in jobs}
         merged: list[dict[str, Any]] = []

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import json
 import os
 import signal
@@ -19,6 +20,7 @@ import numpy as np
 import pytest
 from short_scenarios import write_short_scenarios
 
+from mairl.population import shipped_weights_path
 from socnav.batch import TIMING_COLUMNS, JobSpec, execute_job, expand_grid, planner_for
 from socnav.cli import main
 from socnav.crowd import make_crowd
@@ -64,7 +66,8 @@ def test_the_job_list_is_a_deterministic_grid_and_the_hash_covers_every_identity
     assert {s.crowd for s in a} == {"social_force"}  # "" resolves to the scenario's crowd.model
     s = a[0]
     for change in ({"seed": 9}, {"planner": "goal_seek"}, {"predictor": "cv"}, {"crowd": "cv"},
-                   {"counterfactual": False}, {"version": "9.9.9"}, {"scenario_sha256": "0" * 64}):
+                   {"counterfactual": False}, {"version": "9.9.9"}, {"scenario_sha256": "0" * 64},
+                   {"weights_sha256": "0" * 64}):
         assert dataclasses.replace(s, **change).hash != s.hash, change
     assert dataclasses.replace(s, scenario_path="elsewhere/corridor_short.toml").hash == s.hash
     # the file's bytes, not its name, identify the scenario
@@ -72,6 +75,8 @@ def test_the_job_list_is_a_deterministic_grid_and_the_hash_covers_every_identity
     moved.write_bytes(files[0].read_bytes())
     assert expand_grid([moved], ["mpc"], ["mairl"], [""], [0])[0].hash == s.hash
     assert JobSpec.from_dict(s.to_dict()) == s
+    # the shipped weights drive the mairl crowd and forecaster: their bytes are part of every job's identity
+    assert s.weights_sha256 == hashlib.sha256(shipped_weights_path().read_bytes()).hexdigest()
 
 
 def test_two_files_with_the_same_scenario_name_are_an_error_naming_both(scenarios: Path, tmp_path: Path,
@@ -89,7 +94,7 @@ def test_two_files_with_the_same_scenario_name_are_an_error_naming_both(scenario
 
 
 def test_a_run_writes_table_episodes_and_job_list_and_the_same_command_skips_what_is_done(
-        scenarios: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+        scenarios: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "out"
     argv = ["run", str(scenarios), "--planners", "goal_seek,social_force", "--crowd", "cv", "--seeds", "0:2",
             "--no-counterfactual", "--no-progress", "--out", str(out)]
@@ -120,6 +125,11 @@ def test_a_run_writes_table_episodes_and_job_list_and_the_same_command_skips_wha
     # a smaller grid into the same directory adds nothing and drops nothing
     assert main([*argv[:2], "--planner", "goal_seek", *argv[4:6], "--seeds", "0", *argv[8:]]) == 0
     assert "2 jobs: 2 already done, 0 run" in capsys.readouterr().out and len(csv_rows(out)) == 8
+    # new shipped weights make every job a new one: nothing made with the old weights is kept
+    monkeypatch.setattr("socnav.batch.shipped_weights_sha256", lambda: "f" * 64)
+    assert main(argv) == 0
+    assert "8 jobs: 0 already done, 8 run" in capsys.readouterr().out
+    assert len(csv_rows(out)) == 8 and len(list((out / "rows").iterdir())) == 8
 
 
 def test_a_run_killed_with_sigkill_resumes_with_no_episode_lost_repeated_or_truncated(scenarios: Path,
