@@ -164,3 +164,12 @@ def test_obstacles_enter_proximity_with_correct_derivatives():
     d = np.linalg.norm(x[..., :2] - obstacles[:, None, 0], axis=-1) - 0.55
     np.testing.assert_allclose(feat(x, None, alone).value, (0.2 * d + 1) ** -10, rtol=1e-9)
     assert np.linalg.eigvalsh(feat(x, None, params).hess_x.reshape(T1, n, 4 * n, 4 * n)).min() >= -1e-10
+
+
+def test_the_papers_kernel_constants_are_exact_at_the_default_rate():
+    """At contact (d = 0) the kernel (0.2 d + 1)^-10 has f = 1, f' = -2 and f'' = 4.4 exactly: the constants the
+    shipped weights were fitted with (one ulp off in f'' changes a refit's proximity weight by about 1 %)."""
+    from mairl.features import _proximity_kernel
+
+    f, df, d2f = _proximity_kernel(np.array([0.0]))
+    assert (f[0], df[0], d2f[0]) == (1.0, -2.0, 4.4)
