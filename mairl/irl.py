@@ -392,12 +392,13 @@ def _likelihood_groups(caches, sols, role: int, config: IRLConfig) -> list[_Like
                           if np.any(c.demo.roles == role)], config)
 
 
-def _prior_penalty(prior, psi: np.ndarray) -> float:
-    """0.5 (psi - m)^T S^-1 (psi - m): minus the log prior density of log-weights psi, up to a constant."""
+def _prior_penalty(prior, psi: np.ndarray) -> np.ndarray | float:
+    """0.5 (psi - m)^T S^-1 (psi - m) for log-weights psi (..., F): minus the log prior density, up to a
+    constant (0 without a prior)."""
     if prior is None:
         return 0.0
     z = psi - prior.log_mean
-    return 0.5 * float(z @ np.linalg.solve(prior.log_cov, z))
+    return 0.5 * np.einsum("...f,fg,...g->...", z, np.linalg.inv(prior.log_cov), z)
 
 
 def _likelihood_block(caches, sols, weights, role, config: IRLConfig, prior=None) -> np.ndarray:
@@ -410,7 +411,7 @@ def _likelihood_block(caches, sols, weights, role, config: IRLConfig, prior=None
         w = weights.copy()
         w[role] = np.exp(psi)
         total = sum(g.loglik(w, config) for g in groups)
-        return -total + _prior_penalty(prior, psi) if np.isfinite(total) else 1e30
+        return -total + float(_prior_penalty(prior, psi)) if np.isfinite(total) else 1e30
 
     psi0 = np.log(weights[role])
     # A trust region in log-weight keeps the step where the fixed quadratization is accurate.
@@ -434,7 +435,7 @@ def _exact_block(caches, weights, role, config: IRLConfig, prior=None) -> np.nda
         for c, warm in zip(involved, base_warm, strict=True):
             sol = solve_game(c.demo.game, c.demo.x0, w[c.demo.roles], config.solver, initial_controls=warm)
             total += float(action_log_likelihood(sol, c.demo).sum())
-        return -total + _prior_penalty(prior, psi)
+        return -total + float(_prior_penalty(prior, psi))
 
     def fun(psi):
         f0 = nll(psi)
@@ -631,7 +632,6 @@ def adapt_weights(
     groups = _stack_groups([(d, d.states.reshape(d.game.horizon + 1, -1), d.controls) for d in demos], config)
     h = config.fd_step
     steps = np.vstack([np.zeros(F), h * np.eye(F), -h * np.eye(F)])  # (2F+1, F): the same step for every role
-    prec = np.linalg.inv(prior.log_cov)
 
     def fun(flat):
         psi = flat.reshape(K, F)
@@ -639,8 +639,7 @@ def adapt_weights(
         nll = np.zeros((steps.shape[0], K))
         for g in groups:  # per-demo terms, summed into their roles
             np.add.at(nll.T, g.roles[:, 0], -g.loglik_terms(w, config).T)
-        z = np.log(w) - prior.log_mean
-        nll += 0.5 * np.einsum("pkf,fg,pkg->pk", z, prec, z)
+        nll += _prior_penalty(prior, np.log(w))
         if not np.all(np.isfinite(nll)):
             return 1e30, np.zeros(K * F)
         grad = (nll[1:F + 1] - nll[F + 1:]).T / (2 * h)  # (K, F): role k's terms move only with its own weights

@@ -149,6 +149,32 @@ def companion_pair_weights(x0: np.ndarray, cfg: GamePredictorConfig) -> np.ndarr
     return w
 
 
+def ml_scale_terms(resid: np.ndarray, cov: np.ndarray, frame: np.ndarray):
+    """Per-sample terms of the maximum-likelihood scales of forecast covariances.
+
+    resid (N, H, 2): truth minus forecast mean; cov (N, H, 2, 2): forecast covariance; frame (N, 2, 2): rows
+    [along; across] of each agent's track frame. Returns (N, H) arrays: r_a^2 / C_aa and r_c^2 / C_cc of the
+    residual components in the track frame (the ML estimates of along- and across-track scales are their means)
+    and r^T C^-1 r / 2 (that of an isotropic scale)."""
+    r = np.einsum("nij,nhj->nhi", frame, resid)  # (N, H, 2) residual in the track frame
+    c = np.einsum("nij,nhjk,nlk->nhil", frame, cov, frame)  # (N, H, 2, 2)
+    iso = np.einsum("nhi,nhij,nhj->nh", r, np.linalg.inv(c), r) / 2.0
+    return r[..., 0] ** 2 / c[..., 0, 0], r[..., 1] ** 2 / c[..., 1, 1], iso
+
+
+def pooled_ml_scales(along: list, across: list, standing: list, pooled: list) -> np.ndarray:
+    """(3, H) scales from lists of (M_i, H) :func:`ml_scale_terms`: the mean along- and across-track terms of
+    moving agents (rows 0, 1) and the mean isotropic term of standing agents (row 2). A row without samples falls
+    back to the mean isotropic term of all agents (``pooled``)."""
+    iso = np.concatenate(pooled).mean(axis=0)
+
+    def row(parts):
+        x = np.concatenate(parts)
+        return x.mean(axis=0) if x.shape[0] else iso
+
+    return np.stack([row(along), row(across), row(standing)])
+
+
 def _demo_arrays(x0: np.ndarray, future: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """States (H+1, N, 4) and controls (H, N, 2) of agents starting at x0 (N, 4) and then at positions future
     (N, H, 2): velocities are forward differences from the start position, the start velocity is x0's."""
@@ -371,34 +397,21 @@ class GamePredictor:
         return np.stack(track_frames(vel), axis=1), np.linalg.norm(vel, axis=-1) >= self.config.static_speed
 
     def _fit_cov_scale(self, train: Sequence[Window], rng) -> np.ndarray:
-        """Per-lead-time scales (3, H) of the game covariance C, fitted by maximum likelihood on training windows.
-
-        Moving agents: along- and across-track scales (rows 0, 1), the ML estimates mean(r_a^2 / C_aa) and
-        mean(r_c^2 / C_cc) of the residual components in the track frame. Standing agents: one isotropic
-        scale (row 2), mean(r^T C^-1 r) / 2. Rows without agents fall back to the pooled isotropic scale.
-        """
+        """Per-lead-time scales (3, H) of the game covariance, fitted by maximum likelihood on training windows
+        (:func:`ml_scale_terms`, :func:`pooled_ml_scales`)."""
         pick = np.sort(rng.choice(len(train), size=min(self.config.calibration_windows, len(train)),
                                   replace=False))
         ra, rc, rs, riso = [], [], [], []
         for k in pick:
             w = train[int(k)]
             mean, cov = self._raw_forecast(w.observation, w.n_pred, self.weights)
-            cov = cov + 1e-6 * np.eye(2)
             frame, moving = self._track_frames(w.observation)
-            r = np.einsum("nij,nhj->nhi", frame, w.future - mean)  # (N, H, 2) residual in the track frame
-            c = np.einsum("nij,nhjk,nlk->nhil", frame, cov, frame)  # (N, H, 2, 2)
-            m = np.einsum("nhi,nhij,nhj->nh", r, np.linalg.inv(c), r) / 2.0
-            ra.append(r[moving, :, 0] ** 2 / c[moving, :, 0, 0])
-            rc.append(r[moving, :, 1] ** 2 / c[moving, :, 1, 1])
-            rs.append(m[~moving])
-            riso.append(m)
-        iso = np.concatenate(riso).mean(axis=0)
-
-        def rows(parts):
-            x = np.concatenate(parts)
-            return x.mean(axis=0) if x.shape[0] else iso
-
-        return np.stack([rows(ra), rows(rc), rows(rs)])
+            along, across, iso = ml_scale_terms(w.future - mean, cov + 1e-6 * np.eye(2), frame)
+            ra.append(along[moving])
+            rc.append(across[moving])
+            rs.append(iso[~moving])
+            riso.append(iso)
+        return pooled_ml_scales(ra, rc, rs, riso)
 
     def _scaled_cov(self, obs: Observation, cov: np.ndarray, horizon: int) -> np.ndarray:
         """The game covariance (N, H, 2, 2) with the fitted scales applied (1-D scales: isotropic, per lead)."""

@@ -21,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mairl.estimate import track_frames
 from mairl.population import shipped_weights_path
-from mairl.predict_game import MAIRLPredictor
+from mairl.predict_game import MAIRLPredictor, ml_scale_terms, pooled_ml_scales
 from socnav.crowd import make_crowd
 from socnav.planners.base import make_planner
 from socnav.predictors import ForecastSetup, MairlForecaster
@@ -33,8 +34,9 @@ ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ["intersection_wes", "intersection_wen", "intersection_snw", "intersection_sne"]
 
 
-def residual_ratios(ep, ratios: list[list[list[np.ndarray]]], static_speed: float = 0.1) -> None:
-    """Append r^2/C terms of one episode's forecasts: ratios[row][h] lists (row 0 along, 1 across, 2 standing)."""
+def residual_terms(ep, terms: list[list[list[np.ndarray]]], static_speed: float = 0.1) -> None:
+    """Append one episode's ML terms (:func:`mairl.predict_game.ml_scale_terms`) to terms[row][h]: rows along and
+    across (moving pedestrians), standing, and all (the pooled isotropic fallback)."""
     fc = ep.forecasts
     step = int(round(fc.dt / ep.dt))
     pos, act = ep.ped_states[:, :, :2], ep.ped_active
@@ -42,24 +44,20 @@ def residual_ratios(ep, ratios: list[list[list[np.ndarray]]], static_speed: floa
     t = np.arange(step, num_ticks)  # ticks with one forecast step of history
     vel = (pos[t] - pos[t - step]) / fc.dt  # (T', N, 2): the raw estimate the forecaster's track frame uses
     seen = act[t] & act[t - step]
-    speed = np.linalg.norm(vel, axis=-1)
-    along = vel / np.maximum(speed, 1e-12)[..., None]
-    across = np.stack([-along[..., 1], along[..., 0]], axis=-1)
+    frame = np.stack(track_frames(vel.reshape(-1, 2)), axis=1)  # (T' N, 2, 2)
+    moving = np.linalg.norm(vel, axis=-1).reshape(-1) >= static_speed
     for h in range(horizon):
         tf = t + step * (h + 1)
-        ok_t = tf < pos.shape[0]
+        ok_t = tf < pos.shape[0]  # a prefix of the ticks, so the first n rows of frame and moving are theirs
         tt, ff = t[ok_t], tf[ok_t]
-        ok = seen[ok_t] & act[ff]
-        r = pos[ff] - fc.mean[tt, :, h]  # (T'', N, 2)
-        c = fc.cov[tt, :, h]
-        moving = ok & (speed[ok_t] >= static_speed)
-        standing = ok & (speed[ok_t] < static_speed)
-        for row, e in ((0, along[ok_t]), (1, across[ok_t])):
-            ce = np.einsum("...i,...ij,...j->...", e, c, e)
-            re = np.einsum("...i,...i->...", r, e)
-            ratios[row][h].append((re**2 / np.where(moving, ce, 1.0))[moving])
-        m = np.einsum("...i,...ij,...j->...", r, np.linalg.inv(c + 1e-9 * np.eye(2)), r) / 2.0
-        ratios[2][h].append(m[standing])
+        n = tt.size * pos.shape[1]
+        ok = (seen[ok_t] & act[ff]).reshape(-1)
+        r = (pos[ff] - fc.mean[tt, :, h]).reshape(n, 1, 2)
+        c = fc.cov[tt, :, h].reshape(n, 1, 2, 2) + 1e-9 * np.eye(2)
+        along, across, iso = ml_scale_terms(r, c, frame[:n])
+        for row, part in enumerate((along[ok & moving[:n]], across[ok & moving[:n]], iso[ok & ~moving[:n]],
+                                    iso[ok])):
+            terms[row][h].append(part)
 
 
 def main() -> int:
@@ -71,7 +69,7 @@ def main() -> int:
     a, b = (int(x) for x in args.seeds.split(":"))
     predictor = MAIRLPredictor.with_default_weights(calibration="none")
     horizon = ForecastSetup().horizon
-    ratios: list[list[list[np.ndarray]]] = [[[] for _ in range(horizon)] for _ in range(3)]
+    terms: list[list[list[np.ndarray]]] = [[[] for _ in range(horizon)] for _ in range(4)]
     planner = make_planner("mpc")
     for name in SCENARIOS:
         scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml")
@@ -79,13 +77,11 @@ def main() -> int:
             forecaster = MairlForecaster("mairl", ForecastSetup(crowd="mairl", predictor=predictor))
             ep = run_episode(scenario, planner, make_crowd("mairl"), seed, predictor=forecaster,
                              planner_name="mpc", crowd_name="mairl", predictor_name="mairl")
-            residual_ratios(ep, ratios)
+            residual_terms(ep, terms)
             print(f"{name} seed {seed}: {ep.outcome.value}", flush=True)
-    pooled = [[np.concatenate(ratios[row][h]) for h in range(horizon)] for row in range(3)]
-    iso = [np.concatenate([pooled[0][h], pooled[1][h]]).mean() for h in range(horizon)]
-    scale = [[float(pooled[row][h].mean()) if pooled[row][h].size else float(iso[h]) for h in range(horizon)]
-             for row in range(3)]  # a row without pedestrians falls back to the pooled moving scale
-    counts = [int(pooled[row][0].size) for row in range(3)]
+    scale = np.concatenate([pooled_ml_scales(*(terms[row][h] for row in range(4))) for h in range(horizon)],
+                           axis=1).tolist()  # (3, H)
+    counts = [int(sum(x.size for x in terms[row][0])) for row in range(3)]
     args.out.write_text(json.dumps({"sim_cov_scale": scale, "counts_lead1": counts}, indent=1) + "\n")
     print(np.round(np.array(scale), 3))
     if args.write_weights:
