@@ -14,15 +14,26 @@ A suite is a TOML file (scenarios/regression.toml is the smoke suite of CI):
     seeds = [0]                                 # default [0]
     duration = 20.0                             # optional: override the scenario's time limit [s]
     counterfactual = true                       # default true (the ped_* metrics need it)
-    golden = true                               # default false: compare the trajectories bit for bit
+    golden = true                               # default false: compare the trajectories with the golden file
     [case.expected]                             # optional bands, added to (and overriding) the scenario's
     collisions = [0, 0]                         # [expected] block: column = [lo, hi], inclusive, inf allowed
 
 Checks per (case, seed): the job must not fail (socnav.batch failure column); a golden case's trajectories
 (GOLDEN_FIELDS: times, robot and pedestrian states, commands, presence, contacts, planned velocities, outcome)
-must equal the golden file GOLDEN_DIR/CASE__seedNNNN.npz exactly; every band must hold (NaN fails a band).
-`--update` rewrites the golden files from this run instead of comparing them (bands are still checked).
-Errors in the suite file name the file and the key, like scenario files.
+must match the golden file GOLDEN_DIR/CASE__seedNNNN.npz within GOLDEN_TOLERANCES; every band must hold (NaN fails
+a band; an edge is widened by BAND_RTOL so that rounding, e.g. a path efficiency of 1 + 2.2e-16, is no failure).
+
+Why a tolerance and not bit for bit: the same code and inputs give bit-identical episodes on one machine (tested:
+two processes; serial, process pool and Dask runs), but another CPU or BLAS build may reassociate floating-point
+sums (measured: 2.2e-16 in the corridor goldens on another x86-64 CPU with the same numpy). The tolerances of
+GOLDEN_TOLERANCES are far above that and far below any change of the simulation, planner or crowd (a change of
+behaviour moves positions by millimetres or more). Integer and categorical fields (presence, spawn ticks, contact
+ticks and bodies, outcome) must match exactly.
+
+`--update` rewrites the golden files that are missing or moved beyond the tolerance (a file within the tolerance
+is left as it is, so an update on another machine does not churn the repository); bands are still checked.
+Errors in the suite file, and in the scenario files it names, are SuiteError / ScenarioError naming the file and
+the key; a case name must be a plain file stem (no path), so no golden file is ever written outside golden_dir.
 """
 
 from __future__ import annotations
@@ -31,6 +42,7 @@ import dataclasses
 import io
 import math
 import os
+import re
 import time
 import tomllib
 import types
@@ -44,13 +56,55 @@ import numpy as np
 from socnav.batch import JobSpec, execute_job, file_sha256
 from socnav.episode import Episode
 from socnav.metrics import DEFAULT_THRESHOLDS, metric_names
-from socnav.scenario import Scenario, load_scenario
+from socnav.scenario import Scenario, ScenarioError, load_scenario
 from socnav.store import write_atomic
 
 GOLDEN_FIELDS = ("time", "robot_states", "robot_commands", "ped_states", "ped_active", "ped_commands",
                  "ped_spawn_tick", "contacts.tick", "contacts.a", "contacts.b", "contacts.impulse", "plans.velocity",
                  "outcome")
-"""Episode fields compared bit for bit in a golden case (dotted: a field of a field)."""
+"""Episode fields compared with the golden file in a golden case (dotted: a field of a field)."""
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """|got - golden| <= atol + rtol * |golden|, elementwise (numpy.isclose); atol = rtol = 0 means exact."""
+
+    atol: float
+    rtol: float
+
+    @property
+    def exact(self) -> bool:
+        return self.atol == 0.0 and self.rtol == 0.0
+
+
+GOLDEN_TOLERANCES: Mapping[str, Tolerance] = types.MappingProxyType({
+    # states [s, m, m/s]: times, robot and pedestrian states (px, py, vx, vy), planned velocities
+    "time": Tolerance(1e-9, 1e-9),
+    "robot_states": Tolerance(1e-6, 1e-6),
+    "ped_states": Tolerance(1e-6, 1e-6),
+    "plans.velocity": Tolerance(1e-6, 1e-6),
+    # commands [m/s]: desired velocities
+    "robot_commands": Tolerance(1e-6, 1e-6),
+    "ped_commands": Tolerance(1e-6, 1e-6),
+    # contacts: which bodies touched at which tick exactly; impulses [N s]
+    "contacts.tick": Tolerance(0.0, 0.0),
+    "contacts.a": Tolerance(0.0, 0.0),
+    "contacts.b": Tolerance(0.0, 0.0),
+    "contacts.impulse": Tolerance(1e-6, 1e-6),
+    # presence and outcome: exact
+    "ped_active": Tolerance(0.0, 0.0),
+    "ped_spawn_tick": Tolerance(0.0, 0.0),
+    "outcome": Tolerance(0.0, 0.0),
+})
+"""Per golden field: how far it may move across machines. States and commands: 1 micrometre (per m/s) absolute
+plus 1e-6 relative, about 1e9 times the cross-CPU rounding seen (2.2e-16) and a thousand times below the smallest
+behavioural change the suite should see (millimetres)."""
+
+BAND_RTOL = 1e-9
+"""A band edge is widened by BAND_RTOL * max(1, |edge|): values equal to an edge up to rounding pass."""
+
+CASE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
+"""A case name: a plain file stem (it names the golden files), no path separators, not starting with a dot."""
 
 BAND_COLUMNS_EXTRA = ("duration_s", "spawn_delayed", "num_pedestrians")
 """Non-metric columns a band may name."""
@@ -102,6 +156,33 @@ def _typed(value: Any, tp: type, source: str, key: str) -> Any:
     return value
 
 
+def _planner_error(name: str) -> str:
+    """Why `name` is not a planner (a registered name or a package.module:Class plug-in), or ''."""
+    from socnav.planners import is_plugin, planner_names
+
+    if is_plugin(name) or name in planner_names():
+        return ""
+    return f"unknown planner '{name}' (registered: {', '.join(planner_names())}; or a plug-in package.module:Class)"
+
+
+def _predictor_error(name: str) -> str:
+    from socnav.predictors import make_forecaster
+
+    if name == "oracle":
+        return ""
+    try:
+        make_forecaster(name)
+    except ValueError as e:
+        return str(e)
+    return ""
+
+
+def _crowd_error(name: str) -> str:
+    from socnav.crowd import crowd_names
+
+    return "" if name in crowd_names() else f"unknown crowd model '{name}' (registered: {', '.join(crowd_names())})"
+
+
 def is_suite_file(path: str | os.PathLike[str]) -> bool:
     """True for a TOML file with [[case]] tables and no [robot]: a suite, not a scenario (`socnav run DIR` skips
     these when it expands a directory). An unreadable file is not a suite (the scenario loader reports it)."""
@@ -143,15 +224,31 @@ def load_suite(path: str | os.PathLike[str]) -> Suite:
         for k in ("name", "scenario"):
             if k not in raw:
                 raise SuiteError(source, f"{at}.{k}", "missing field")
+        if not CASE_NAME.fullmatch(raw["name"]):
+            raise SuiteError(source, f"{at}.name", f"must be a plain name of letters, digits and ._+- (it names the "
+                             f"golden files), got {raw['name']!r}")
         if raw["name"] in names:
             raise SuiteError(source, f"{at}.name", f"duplicate case name '{raw['name']}'")
         names.add(raw["name"])
         scen = base / raw["scenario"]
         if not scen.is_file():
             raise SuiteError(source, f"{at}.scenario", f"no such file: {scen}")
+        try:
+            scenario = load_scenario(scen)
+        except ScenarioError as e:
+            raise SuiteError(source, f"{at}.scenario", str(e)) from None
+        for k, check_name in (("planner", _planner_error), ("predictor", _predictor_error), ("crowd", _crowd_error)):
+            if k in raw and raw[k]:
+                why = check_name(raw[k])
+                if why:
+                    raise SuiteError(source, f"{at}.{k}", why)
+        if "duration" in raw and not math.isfinite(raw["duration"]):
+            raise SuiteError(source, f"{at}.duration", f"must be a finite number of seconds, got {raw['duration']}")
         seeds = raw.get("seeds", [0])
         if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
             raise SuiteError(source, f"{at}.seeds", f"expected a non-empty array of integers, got {seeds!r}")
+        if any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
+            raise SuiteError(source, f"{at}.seeds", f"seeds must be distinct and >= 0, got {seeds!r}")
         if "duration" in raw and not raw["duration"] > 0:
             raise SuiteError(source, f"{at}.duration", f"must be > 0, got {raw['duration']}")
         bands: dict[str, tuple[float, float]] = {}
@@ -163,15 +260,20 @@ def load_suite(path: str | os.PathLike[str]) -> Suite:
             if not (isinstance(band, list) and len(band) == 2):
                 raise SuiteError(source, key, f"expected [lo, hi], got {band!r}")
             lo, hi = (_typed(b, float, source, key) for b in band)
+            if math.isnan(lo) or math.isnan(hi) or lo == math.inf or hi == -math.inf:
+                raise SuiteError(source, key, f"band edges must be numbers (lo < inf, hi > -inf), got {band!r}")
             if not lo <= hi:
                 raise SuiteError(source, key, f"band must be [lo, hi] with lo <= hi, got {band!r}")
             bands[col] = (lo, hi)
+        del scenario
         cases.append(SuiteCase(name=raw["name"], scenario=scen, planner=raw.get("planner", "goal_seek"),
                                predictor=raw.get("predictor", "none"), crowd=raw.get("crowd", ""),
                                seeds=tuple(seeds), duration=raw.get("duration"),
                                counterfactual=raw.get("counterfactual", True), golden=raw.get("golden", False),
                                expected=types.MappingProxyType(bands)))
     golden_dir = Path(os.path.normpath(base / table.get("golden_dir", "golden")))
+    if golden_dir.exists() and not golden_dir.is_dir():
+        raise SuiteError(source, "golden_dir", f"not a directory: {golden_dir}")
     return Suite(source=p, description=table.get("description", ""), golden_dir=golden_dir, cases=tuple(cases))
 
 
@@ -205,7 +307,14 @@ def golden_arrays(ep: Episode) -> dict[str, np.ndarray]:
 
 
 def golden_path(suite: Suite, case: SuiteCase, seed: int) -> Path:
-    return suite.golden_dir / f"{case.name}__seed{seed:04d}.npz"
+    """GOLDEN_DIR/CASE__seedNNNN.npz; ValueError if that would lie outside golden_dir (load_suite already rejects
+    case names that are paths; this guards suites built in code)."""
+    if not CASE_NAME.fullmatch(case.name):
+        raise ValueError(f"case name {case.name!r} is not a plain name (it names the golden files)")
+    path = suite.golden_dir / f"{case.name}__seed{seed:04d}.npz"
+    if not path.resolve().is_relative_to(suite.golden_dir.resolve()):
+        raise ValueError(f"golden file {path} lies outside golden_dir {suite.golden_dir}")
+    return path
 
 
 def write_golden(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
@@ -218,46 +327,69 @@ def _fmt(x: float) -> str:
     return f"{x:.4g}"
 
 
-def compare_golden(case: str, seed: int, got: Mapping[str, np.ndarray], path: Path) -> list[CheckResult]:
-    """Bit-for-bit comparison with a golden file: one failing result per field that moved, else one passing."""
+def _tolerance_text(tol: Tolerance) -> str:
+    return "exact" if tol.exact else f"within {_fmt(tol.atol)} + {_fmt(tol.rtol)} |golden|"
+
+
+def compare_golden(case: str, seed: int, got: Mapping[str, np.ndarray], path: Path,
+                   tolerances: Mapping[str, Tolerance] = GOLDEN_TOLERANCES) -> list[CheckResult]:
+    """Compare with a golden file within `tolerances` (per field, see GOLDEN_TOLERANCES): one failing result per
+    field that moved beyond its tolerance, else one passing result saying whether the episode was bit-identical
+    or how far it moved within the tolerance."""
     if not path.is_file():
         return [CheckResult(case, seed, "golden", f"file {path.name}", "missing", "run with --update", False)]
     with np.load(path, allow_pickle=False) as data:
         gold = {k: data[k] for k in data.files}
     out = []
+    largest = 0.0  # the largest difference that was within tolerance
     for name in GOLDEN_FIELDS:
         a, b = got[name], gold.get(name)
+        tol = tolerances[name]
         if b is None:
             out.append(CheckResult(case, seed, name, "in the golden file", "absent", "run with --update", False))
         elif a.shape != b.shape:
             out.append(CheckResult(case, seed, name, f"shape {b.shape}", f"shape {a.shape}",
                                    f"{a.shape[0] - b.shape[0]:+d} rows" if a.ndim and b.ndim else "", False))
-        elif not np.array_equal(a, b, equal_nan=a.dtype.kind == "f"):
-            if a.dtype.kind in "fiu" and a.ndim:
-                diff = np.abs(a.astype(float) - b.astype(float))  # same shape
-                diff = np.where(np.isnan(diff), np.inf, diff)
-                rows = np.flatnonzero(diff.reshape(diff.shape[0], -1).max(axis=1) > 0)
-                where = np.unravel_index(int(np.argmax(diff)), diff.shape)
-                moved = (f"max |d| {_fmt(float(diff.max()))} at index {tuple(int(i) for i in where)}; "
-                         f"first row {rows[0]}")
-                out.append(CheckResult(case, seed, name, "bit-identical", f"{rows.size} rows differ", moved, False))
-            else:
-                out.append(CheckResult(case, seed, name, str(b.tolist() if b.ndim == 0 else b.shape),
-                                       str(a.tolist() if a.ndim == 0 else "differs"), "changed", False))
+        elif np.array_equal(a, b, equal_nan=a.dtype.kind == "f"):
+            continue
+        elif a.dtype.kind in "fiub" and b.dtype.kind in "fiub" and a.ndim:
+            af, bf = a.astype(float), b.astype(float)
+            diff = np.abs(af - bf)  # (same shape)
+            both_nan = np.isnan(af) & np.isnan(bf)
+            ok = both_nan | (diff <= tol.atol + tol.rtol * np.abs(bf))
+            diff = np.where(both_nan, 0.0, np.where(np.isnan(diff), np.inf, diff))
+            if ok.all():
+                largest = max(largest, float(diff.max()))
+                continue
+            bad = ~ok
+            rows = np.flatnonzero(bad.reshape(bad.shape[0], -1).any(axis=1))
+            where = np.unravel_index(int(np.argmax(np.where(bad, diff, -1.0))), diff.shape)
+            moved = (f"max |d| {_fmt(float(diff[bad].max()))} at index {tuple(int(i) for i in where)}; "
+                     f"first row {rows[0]}")
+            out.append(CheckResult(case, seed, name, _tolerance_text(tol), f"{rows.size} rows differ", moved, False))
+        else:
+            out.append(CheckResult(case, seed, name, str(b.tolist() if b.ndim == 0 else b.shape),
+                                   str(a.tolist() if a.ndim == 0 else "differs"), "changed", False))
     if not out:
-        out.append(CheckResult(case, seed, "golden", "bit-identical", "bit-identical", "", True))
+        same = largest == 0.0
+        out.append(CheckResult(case, seed, "golden", "within tolerance", "bit-identical" if same else
+                               "within tolerance", "" if same else f"max |d| {_fmt(largest)}", True))
     return out
 
 
-def check_band(case: str, seed: int, column: str, band: tuple[float, float], value: Any) -> CheckResult:
+def check_band(case: str, seed: int, column: str, band: tuple[float, float], value: Any,
+               rtol: float = BAND_RTOL) -> CheckResult:
+    """lo <= value <= hi, each edge widened by rtol * max(1, |edge|) (rounding is no failure); NaN fails."""
     lo, hi = band
     expected = f"[{_fmt(lo)}, {_fmt(hi)}]"
-    if not isinstance(value, int | float) or math.isnan(value):
+    if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
         return CheckResult(case, seed, column, expected, str(value), "not a number", False)
     got = _fmt(value)
-    if value < lo:
+    slack_lo = rtol * max(1.0, abs(lo)) if math.isfinite(lo) else 0.0
+    slack_hi = rtol * max(1.0, abs(hi)) if math.isfinite(hi) else 0.0
+    if value < lo - slack_lo:
         return CheckResult(case, seed, column, expected, got, f"{_fmt(value - lo)} below lo", False)
-    if value > hi:
+    if value > hi + slack_hi:
         return CheckResult(case, seed, column, expected, got, f"+{_fmt(value - hi)} above hi", False)
     return CheckResult(case, seed, column, expected, got, "", True)
 
@@ -291,10 +423,11 @@ def run_case(suite: Suite, case: SuiteCase, update: bool = False,
             path = golden_path(suite, case, seed)
             if update:
                 before = compare_golden(case.name, seed, got, path)
-                write_golden(path, got)
                 changed = [r.check for r in before if not r.ok]
-                results.append(CheckResult(case.name, seed, "golden", "updated", path.name,
-                                           f"was: {', '.join(changed)}" if changed else "unchanged", True))
+                if changed:  # missing or moved beyond the tolerance
+                    write_golden(path, got)
+                results.append(CheckResult(case.name, seed, "golden", "updated" if changed else "kept", path.name,
+                                           f"was: {', '.join(changed)}" if changed else before[0].got, True))
             else:
                 results.extend(compare_golden(case.name, seed, got, path))
         for column, band in bands.items():
@@ -339,5 +472,5 @@ def run_suite(suite: Suite, update: bool = False, data_dir: str | os.PathLike[st
     return SuiteReport(tuple(results), time.perf_counter() - t0)
 
 
-__all__ = ["GOLDEN_FIELDS", "CheckResult", "Suite", "is_suite_file", "SuiteCase", "SuiteError", "SuiteReport",
-           "format_table", "load_suite", "run_case", "run_suite"]
+__all__ = ["BAND_RTOL", "GOLDEN_FIELDS", "GOLDEN_TOLERANCES", "CheckResult", "Suite", "SuiteCase", "SuiteError",
+           "SuiteReport", "Tolerance", "format_table", "is_suite_file", "load_suite", "run_case", "run_suite"]

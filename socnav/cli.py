@@ -306,8 +306,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _add_check(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("check", help="run a regression suite: golden episodes bit for bit and metric bands; print "
-                       "what moved and exit 1 on a failure")
+    p = sub.add_parser("check", help="run a regression suite: golden episodes (within stated tolerances) and metric "
+                       "bands; print what moved and exit 1 on a failure")
     p.add_argument("suite", metavar="SUITE", help="suite TOML file (e.g. scenarios/regression.toml)")
     p.add_argument("--update", action="store_true", help="rewrite the golden files from this run")
     p.add_argument("--case", default=None, help="comma list of case names to run (default: all)")
