@@ -201,6 +201,8 @@ def load_suite(path: str | os.PathLike[str]) -> Suite:
         table = tomllib.loads(p.read_text())
     except OSError as e:
         raise SuiteError(source, "", f"cannot read: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        raise SuiteError(source, "", f"not a UTF-8 text file (byte {e.start}): a suite is a TOML file") from None
     except tomllib.TOMLDecodeError as e:
         raise SuiteError(source, "", f"invalid TOML: {e}") from None
     for k, v in table.items():

@@ -169,6 +169,20 @@ def test_a_case_whose_scenario_is_invalid_is_one_line_naming_the_suite_key_the_s
     assert "Traceback" not in err
 
 
+@pytest.mark.parametrize(("content", "words"), [
+    (b"\x89PNG\r\n\x1a\n\x00\xff", "not a UTF-8 text file"), (b"case = [", "invalid TOML"),
+    (b"", "a suite needs at least one [[case]]")])
+def test_a_binary_broken_or_empty_suite_file_is_one_line_naming_it(content: bytes, words: str, tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    suite = tmp_path / "suite.toml"
+    suite.write_bytes(content)
+    with pytest.raises(SystemExit) as info:
+        main(["check", str(suite)])
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"{suite}:" in err and words in err
+
+
 def test_no_golden_file_is_ever_written_outside_golden_dir(tmp_path: Path) -> None:
     suite = load_suite(write_suite(tmp_path / "s"))
     evil = SuiteCase(name="../../escaped", scenario=suite.cases[0].scenario, crowd="cv", golden=True,
