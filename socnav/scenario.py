@@ -64,6 +64,18 @@ def _toml_key(name: str) -> dict[str, str]:
     return {"toml": name}
 
 
+ALLOW_INF = types.MappingProxyType({"allow_inf": True})
+"""Field metadata: this float field (or the floats inside it) may be +-inf in a file. Every other float must be
+finite, and nan is rejected everywhere."""
+
+DT_MIN = 0.01
+"""Smallest control period a scenario file may set [s]."""
+DT_MAX = 0.5
+"""Largest control period a scenario file may set [s]."""
+TUNNEL_MARGIN = 0.5
+"""A body may sink at most this fraction of the way to an obstacle's centre line (see check_timestep)."""
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # Configuration dataclasses (the schema). Every field has a default unless the file must give it.
 # ----------------------------------------------------------------------------------------------------------------
@@ -223,8 +235,8 @@ class FlowSpec:
     """[m]"""
     start_time: float = 0.0
     """First arrival not before this time [s]."""
-    end_time: float = math.inf
-    """No arrivals at or after this time [s] (default: the whole episode)."""
+    end_time: float = field(default=math.inf, metadata=ALLOW_INF)
+    """No arrivals at or after this time [s] (default: the whole episode; inf allowed)."""
     warmup: float = 0.0
     """Arrivals are simulated from start_time - warmup; those before t = 0 start part-way along their route [s]."""
 
@@ -385,13 +397,32 @@ class PhysicsSpec:
     """A spawn waits until no disc is within this surface distance of its start [m]."""
 
     def __post_init__(self) -> None:
-        _require(self.substeps >= 1, "substeps", "must be >= 1")
-        _require(self.iterations >= 1, "iterations", "must be >= 1")
+        _require(1 <= self.substeps <= 1000, "substeps", "must be in [1, 1000]")
+        _require(1 <= self.iterations <= 1000, "iterations", "must be in [1, 1000]")
         for name in ("collision_slop", "wall_radius", "spawn_clearance"):
             _require(getattr(self, name) >= 0.0, name, "must be >= 0")
         _require(0.0 < self.collision_bias < 1.0, "collision_bias", "must be in (0, 1)")
         for name in ("pedestrian_mass", "robot_mass"):
             _require(getattr(self, name) > 0.0, name, "must be > 0")
+
+
+@dataclass(frozen=True)
+class LimitsSpec:
+    """Caps that keep one episode's memory and run time bounded. They are checked when a file is loaded, from
+    expected values (deterministic, no sampling); a scenario that needs more raises them here, explicitly."""
+
+    max_pedestrians: int = 500
+    """Expected pedestrians per episode: explicit ones + per flow rate x (min(end_time, duration) - start_time +
+    warmup)."""
+    max_alive: int = 200
+    """Expected pedestrians in the world at once: explicit ones + per flow rate x min(walk time of its route at the
+    mean speed, its arrival window)."""
+    max_ticks: int = 36_000
+    """Control ticks per episode, duration / dt (and frames of a replay window): one hour at dt = 0.1 s."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _require(getattr(self, f.name) >= 1, f.name, "must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -414,14 +445,25 @@ class Scenario:
     replay: ReplaySpec | None = None
     crowd: CrowdSpec = CrowdSpec()
     physics: PhysicsSpec = PhysicsSpec()
-    expected: Mapping[str, tuple[float, float]] = field(default_factory=lambda: types.MappingProxyType({}))
-    """Metric bands for CI: metric name -> [lo, hi] (inclusive)."""
+    limits: LimitsSpec = LimitsSpec()
+    expected: Mapping[str, tuple[float, float]] = field(default_factory=lambda: types.MappingProxyType({}),
+                                                        metadata=ALLOW_INF)
+    """Metric bands for CI: metric name -> [lo, hi] (inclusive; inf allowed)."""
     source: str = field(default="", metadata={"toml": None})
     """File the scenario was loaded from (not a TOML key)."""
 
     def __post_init__(self) -> None:
         _require(self.dt > 0.0, "dt", "must be > 0")
         _require(self.duration > 0.0, "duration", "must be > 0")
+        if math.isfinite(self.dt) and math.isfinite(self.duration):
+            # the episode ends at tick num_ticks, time num_ticks x dt: that must be the time limit itself, so that no
+            # time (to goal) can exceed the duration
+            ticks = self.duration / self.dt
+            n = round(ticks)
+            _require(n >= 1 and abs(ticks - n) <= 1e-9 * max(1, n), "duration",
+                     f"{self.duration:g} s is not a whole number of ticks of dt = {self.dt:g} s ({ticks:.6g} ticks): "
+                     "the last tick would end after the time limit; use "
+                     + " or ".join(f"{k * self.dt:g}" for k in (math.floor(ticks), math.floor(ticks) + 1) if k >= 1))
         _require(len(self.seeds) >= 1, "seeds", "must list at least one seed")
         for k, band in self.expected.items():
             _require(band[0] <= band[1], f"expected.{k}", f"band must be [lo, hi] with lo <= hi, got {list(band)}")
@@ -460,16 +502,19 @@ def _type_name(tp: Any) -> str:
     return str(tp)
 
 
-def _convert(value: Any, tp: Any, path: str, source: str) -> Any:
-    """Convert one TOML value to type `tp`, raising ScenarioError(source, path, ...) on a mismatch."""
+def _convert(value: Any, tp: Any, path: str, source: str, allow_inf: bool = False) -> Any:
+    """Convert one TOML value to type `tp`, raising ScenarioError(source, path, ...) on a mismatch. Floats must be
+    finite (TOML can write inf and nan) unless `allow_inf` (field metadata ALLOW_INF); nan is never accepted."""
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if origin in (typing.Union, types.UnionType):
         inner = [a for a in args if a is not type(None)]
-        return _convert(value, inner[0], path, source)
+        return _convert(value, inner[0], path, source, allow_inf)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ScenarioError(source, path, f"expected a number, got {value!r}")
+        if math.isnan(value) or (math.isinf(value) and not allow_inf):
+            raise ScenarioError(source, path, f"expected a finite number, got {value!r}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -490,15 +535,16 @@ def _convert(value: Any, tp: Any, path: str, source: str) -> Any:
         if not isinstance(value, list):
             raise ScenarioError(source, path, f"expected an array, got {value!r}")
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], f"{path}[{i}]", source) for i, v in enumerate(value))
+            return tuple(_convert(v, args[0], f"{path}[{i}]", source, allow_inf) for i, v in enumerate(value))
         if len(value) != len(args):
             raise ScenarioError(source, path, f"expected an array of {len(args)} values, got {value!r}")
-        return tuple(_convert(v, a, f"{path}[{i}]", source) for i, (v, a) in enumerate(zip(value, args, strict=True)))
+        return tuple(_convert(v, a, f"{path}[{i}]", source, allow_inf)
+                     for i, (v, a) in enumerate(zip(value, args, strict=True)))
     if origin in (Mapping, dict):
         if not isinstance(value, dict):
             raise ScenarioError(source, path, f"expected a table, got {value!r}")
         return types.MappingProxyType(
-            {k: _convert(v, args[1], _join(path, k), source) for k, v in value.items()})
+            {k: _convert(v, args[1], _join(path, k), source, allow_inf) for k, v in value.items()})
     raise TypeError(f"unsupported schema type {tp!r} at {path}")  # a bug in the schema, not in the file
 
 
@@ -518,7 +564,8 @@ def _build(cls: type, table: Any, path: str, source: str) -> Any:
     kwargs = {}
     for key, f in by_key.items():
         if key in table:
-            kwargs[f.name] = _convert(table[key], hints[f.name], _join(path, key), source)
+            kwargs[f.name] = _convert(table[key], hints[f.name], _join(path, key), source,
+                                      bool(f.metadata.get("allow_inf", False)))
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise ScenarioError(source, _join(path, key), "missing field")
     try:
@@ -644,6 +691,144 @@ def validate_scenario(s: Scenario) -> None:
         r = s.replay.region
         if not (r[0] < r[1] and r[2] < r[3]):
             raise ScenarioError(src, "replay.region", "must be (xmin, xmax, ymin, ymax) with min < max")
+    check_timestep(s)
+    check_limits(s)
+
+
+def _smallest_pedestrian(s: Scenario) -> tuple[float, str] | None:
+    """The smallest pedestrian radius [m] of the scenario and the key that sets it, or None without pedestrians."""
+    radii = [(p.radius, f"pedestrians[{i}].radius") for i, p in enumerate(s.pedestrians)]
+    radii += [(f.radius, f"flows[{i}].radius") for i, f in enumerate(s.flows) if f.rate > 0.0]
+    if s.replay is not None:
+        radii.append((s.replay.radius, "replay.radius"))
+    return min(radii, key=lambda x: x[0]) if radii else None
+
+
+def sink_depth(speed: float, dt: float, physics: PhysicsSpec) -> float:
+    """How deep [m] a body driven at `speed` [m/s] into an obstacle sinks at steady state.
+
+    pymunk has no continuous collision detection, and each tick's new velocity command moves a body by
+    speed x dt / substeps in the first substep before the contact solver acts again; the solver's position correction
+    then removes a fraction 1 - collision_bias^dt of the overlap per tick. The overlap settles at
+    speed x (dt / substeps) / (1 - collision_bias^dt): measured in pymunk within 3% for dt 0.02-0.5 s, 1-10 substeps
+    and collision_bias 1e-6-0.5 (a disc passes a thin wall once this reaches radius + wall_radius)."""
+    return speed * dt / physics.substeps / (1.0 - physics.collision_bias ** dt)
+
+
+def check_timestep(s: Scenario) -> None:
+    """dt within [DT_MIN, DT_MAX], and no body can pass through a wall or another body (ScenarioError naming `dt`).
+
+    A disc of radius r passes a wall segment of half-thickness w once its overlap (sink_depth) reaches the wall's
+    centre line, r + w past first contact; two discs swap sides once their overlap reaches r_a + r_b (closing speed
+    v_a + v_b). Required: sink_depth <= TUNNEL_MARGIN x that distance, for the robot (robot.max_speed) and the
+    pedestrians (crowd.max_speed, the smallest pedestrian radius).
+    """
+    src, ph = s.source, s.physics
+    if not DT_MIN <= s.dt <= DT_MAX:
+        raise ScenarioError(src, "dt", f"must be in [{DT_MIN:g}, {DT_MAX:g}] s, got {s.dt:g}")
+    wr = ph.wall_radius
+    cases: list[tuple[float, str, float, str]] = []  # speed, whose, distance to the centre line, of what
+    wall = f"wall '{s.world.walls[0].name}'" if s.world.walls else ""
+    rv = s.robot.max_speed
+    if wall:
+        cases.append((rv, f"the robot (robot.max_speed {rv:g} m/s)", s.robot.radius + wr,
+                      f"{wall} (robot.radius + physics.wall_radius)"))
+    smallest = _smallest_pedestrian(s)
+    if smallest is not None:
+        r, key = smallest
+        pv = s.crowd.max_speed
+        if wall:
+            cases.append((pv, f"a pedestrian (crowd.max_speed {pv:g} m/s)", r + wr,
+                          f"{wall} ({key} + physics.wall_radius)"))
+        cases.append((rv + pv, f"the robot and a pedestrian closing at robot.max_speed + crowd.max_speed = "
+                      f"{rv + pv:g} m/s", s.robot.radius + r, f"each other (robot.radius + {key})"))
+        cases.append((2.0 * pv, f"two pedestrians closing at 2 x crowd.max_speed = {2.0 * pv:g} m/s", 2.0 * r,
+                      f"each other (2 x {key})"))
+    for speed, whose, reach, what in cases:
+        depth, allowed = sink_depth(speed, s.dt, ph), TUNNEL_MARGIN * reach
+        if depth <= allowed:
+            continue
+        per_tick = speed * s.dt / (1.0 - ph.collision_bias ** s.dt)
+        substeps = math.ceil(per_tick / allowed)
+        fixes = [f"physics.substeps >= {substeps}"] if substeps <= 1000 else []
+        lo, hi = 0.0, s.dt  # the largest safe dt at these substeps, if any (sink_depth grows with dt)
+        if sink_depth(speed, DT_MIN, ph) <= allowed:
+            lo = DT_MIN
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if sink_depth(speed, mid, ph) <= allowed else (lo, mid)
+            fixes.insert(0, f"dt <= {math.floor(lo * 1000.0) / 1000.0:g}")
+        raise ScenarioError(src, "dt", f"{s.dt:g} s is unsafe for the physics: {whose}: "
+                            f"{speed * s.dt / ph.substeps:.3g} m per substep (dt / physics.substeps), sinking "
+                            f"{depth:.3g} m into {what}, more than {TUNNEL_MARGIN:g} x {reach:.3g} m, so they can pass "
+                            f"through; use {' or '.join(fixes) or 'a lower speed limit'}")
+
+
+def _flow_window(s: Scenario, fl: FlowSpec) -> float:
+    """Length of a flow's arrival window [s] (warmup included), see expand_pedestrians."""
+    return max(0.0, min(fl.end_time, s.duration) - fl.start_time + fl.warmup)
+
+
+def check_limits(s: Scenario) -> None:
+    """The caps of s.limits (ScenarioError naming the key that exceeds one, the number and the cap)."""
+    src, lim = s.source, s.limits
+    if s.num_ticks > lim.max_ticks:
+        raise ScenarioError(src, "duration", f"{s.duration:g} s at dt = {s.dt:g} s is {s.num_ticks} ticks, more than "
+                            f"limits.max_ticks = {lim.max_ticks} (raise limits.max_ticks to allow it)")
+    if s.replay is not None:
+        frames = round(s.replay.duration / SPEEDWAY_FRAME_DT)
+        if frames > lim.max_ticks:
+            raise ScenarioError(src, "replay.duration", f"{s.replay.duration:g} s is {frames} frames, more than "
+                                f"limits.max_ticks = {lim.max_ticks} (raise limits.max_ticks to allow it)")
+    explicit = len(s.pedestrians)
+    total = [fl.rate * _flow_window(s, fl) for fl in s.flows]  # expected arrivals per flow
+    alive = []
+    for fl in s.flows:
+        route = flow_route(s.world, fl, 0.0)
+        walk = float(np.sum(np.linalg.norm(np.diff(route, axis=0), axis=1))) / fl.speed.mean
+        alive.append(fl.rate * min(walk, _flow_window(s, fl)))
+    for per_flow, cap, name, what in ((total, lim.max_pedestrians, "max_pedestrians", "pedestrians per episode"),
+                                      (alive, lim.max_alive, "max_alive", "pedestrians in the world at once")):
+        n = explicit + sum(per_flow)
+        if n <= cap:
+            continue
+        if per_flow and max(per_flow) > explicit:
+            i = int(np.argmax(per_flow))
+            key = f"flows[{i}].rate"
+            detail = (f"flows[{i}] alone {per_flow[i]:.0f} at rate {s.flows[i].rate:g} /s over "
+                      f"{_flow_window(s, s.flows[i]):g} s" + (" (walk time)" if per_flow is alive and
+                                                                 per_flow[i] < total[i] else ""))
+        else:
+            key, detail = "pedestrians", f"{explicit} explicit pedestrians"
+        raise ScenarioError(src, key, f"expected {n:.0f} {what} ({detail}), more than limits.{name} = {cap} "
+                            f"(lower it, or raise limits.{name} to allow it)")
+
+
+def scenario_paths(s: Scenario) -> list[tuple[str, str]]:
+    """The file paths a scenario names, as (key, path): replay.file, crowd.mairl.weights (when set)."""
+    out = [("replay.file", s.replay.file)] if s.replay is not None else []
+    return out + ([("crowd.mairl.weights", s.crowd.mairl.weights)] if s.crowd.mairl.weights else [])
+
+
+def _inside(path: str | os.PathLike[str], root: str | os.PathLike[str]) -> bool:
+    """Lexically (after os.path.abspath, without following symlinks): is `path` `root` or below it?"""
+    p, r = os.path.abspath(path), os.path.abspath(root)
+    return os.path.commonpath([p, r]) == r
+
+
+def check_scenario_paths(s: Scenario, data_dir: str | os.PathLike[str] | None = None) -> None:
+    """Every path the scenario names must lie inside the scenario file's directory or the data directory
+    (resolve_data_dir(data_dir): --data-dir, else env SOCNAV_DATA, else the default), where they are resolved:
+    replay.file relative to the data directory, else the scenario's directory; crowd.mairl.weights relative to the
+    scenario's directory. An absolute path, or one whose `..` leads out of them, is a ScenarioError naming the file and
+    the key (the command line's --allow-outside-paths skips this check)."""
+    roots = [resolve_data_dir(data_dir)] + ([Path(s.source).parent] if s.source else [])
+    for key, text in scenario_paths(s):
+        bases = roots if key == "replay.file" else roots[1:]
+        if not any(_inside(os.path.join(base, text), root) for base in bases or [Path.cwd()] for root in roots):
+            where = " and ".join(f"'{os.path.abspath(r)}'" for r in roots)
+            raise ScenarioError(s.source, key, f"'{text}' is outside {where} (the data and the scenario's directory; "
+                                "pass --allow-outside-paths to use it anyway)")
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -855,6 +1040,8 @@ def _replay_tracks(scenario: Scenario, data_dir: Path) -> _ReplayTracks:
     rep = scenario.replay
     assert rep is not None
     path = data_dir / rep.file
+    if not path.is_file() and scenario.source and (Path(scenario.source).parent / rep.file).is_file():
+        path = Path(scenario.source).parent / rep.file
     if not path.is_file():
         raise ScenarioError(scenario.source, "replay.file",
                             f"recording not found: {path} (set --data-dir or SOCNAV_DATA)")
