@@ -85,7 +85,28 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="wall-clock limit per job [s]; a job over it is recorded as failure wall_clock (default: none)")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.add_argument("--data-dir", default=None, help="real-data directory (default: $SOCNAV_DATA or ../shared/data)")
+    _add_allow_outside_paths(p)
     p.set_defaults(func=_cmd_run, parser=p)
+
+
+def _add_allow_outside_paths(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--allow-outside-paths", action="store_true",
+                   help="let scenarios name files (replay.file, crowd.mairl.weights) outside their own directory and "
+                   "the data directory (default: such a path is an error)")
+
+
+def _check_scenario_paths(parser: argparse.ArgumentParser, args: argparse.Namespace, files: list) -> None:
+    """parser.error naming the file and key when a scenario names a path outside its directory and the data
+    directory, unless --allow-outside-paths (socnav.scenario.check_scenario_paths)."""
+    from socnav.scenario import ScenarioError, check_scenario_paths, load_scenario
+
+    if args.allow_outside_paths:
+        return
+    for f in dict.fromkeys(str(x) for x in files):
+        try:
+            check_scenario_paths(load_scenario(f), args.data_dir)
+        except ScenarioError as e:
+            parser.error(str(e))
 
 
 def _option_list(pairs: list[tuple[str, str | None]], default: str) -> list[tuple[str, str]]:
@@ -172,6 +193,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         parser.error(str(e))
     except ValueError as e:
         parser.error(f"argument SCENARIO: {e}")
+    _check_scenario_paths(parser, args, files)
     for s in specs:
         if s.crowd not in crowd_names():
             parser.error(f"{s.scenario_path}: crowd.model: unknown crowd model '{s.crowd}' "
@@ -312,6 +334,7 @@ def _add_check(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--update", action="store_true", help="rewrite the golden files from this run")
     p.add_argument("--case", default=None, help="comma list of case names to run (default: all)")
     p.add_argument("--data-dir", default=None, help="real-data directory (default: $SOCNAV_DATA or ../shared/data)")
+    _add_allow_outside_paths(p)
     p.set_defaults(func=_cmd_check, parser=p)
 
 
@@ -326,6 +349,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
         suite = load_suite(args.suite)
     except (SuiteError, ScenarioError) as e:
         parser.error(f"argument SUITE: {e}")
+    _check_scenario_paths(parser, args, [c.scenario for c in suite.cases])
     if args.case:
         wanted = [c for c in args.case.split(",") if c]
         unknown = [c for c in wanted if c not in {case.name for case in suite.cases}]

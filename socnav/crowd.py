@@ -428,15 +428,16 @@ def route_lookahead(position: np.ndarray, route: np.ndarray, index: np.ndarray, 
 
 
 def load_weight_population(path: str, scenario_source: str = "") -> WeightPopulation:
-    """The crowd's weight population: `path` (working directory first, then the scenario file's directory) or,
-    when empty, mairl's default population (the shipped learned weights, else the hand-set prior)."""
+    """The crowd's weight population: `path` (absolute, or relative to the scenario file's directory; relative to
+    the working directory for a scenario built in code, without a source file) or, when empty, mairl's default
+    population (the shipped learned weights, else the hand-set prior)."""
     if not path:
         return load_default_population()
     p = Path(path)
-    if not p.is_absolute() and not p.is_file() and scenario_source:
+    if not p.is_absolute() and scenario_source:
         p = Path(scenario_source).parent / path
     if not p.is_file():
-        raise ValueError(f"{scenario_source or '<scenario>'}: crowd.mairl.weights: no such file: '{path}'")
+        raise ValueError(f"{scenario_source or '<scenario>'}: crowd.mairl.weights: no such file: '{p}'")
     return WeightPopulation.load(p)
 
 

@@ -254,7 +254,8 @@ class ReplaySpec:
     """A window of a Speedway recording (CSV: frame, agent_id, agent_class, x_m, y_m, speed_kmh, ...) at 10 Hz."""
 
     file: str
-    """Path relative to the data directory (CLI --data-dir, env SOCNAV_DATA, default <repo>/../shared/data)."""
+    """Path relative to the data directory (CLI --data-dir, env SOCNAV_DATA, default <repo>/../shared/data), else to
+    the scenario file's directory; outside both only with --allow-outside-paths."""
     duration: float
     """Length of the window [s]."""
     start_frame: int = 0
@@ -336,7 +337,7 @@ class MairlCrowdParams:
     """Game solver iteration budget per solve (GameSolverConfig.max_iterations); unconverged solves are counted."""
     weights: str = ""
     """Path of a weights JSON (mairl fit); empty: the weights shipped with the package. A relative path is taken
-    from the working directory, else from the scenario file's directory."""
+    from the scenario file's directory; outside it and the data directory only with --allow-outside-paths."""
 
     def __post_init__(self) -> None:
         _require(self.replan_every >= 1, "replan_every", "must be >= 1")
@@ -759,8 +760,8 @@ def check_timestep(s: Scenario) -> None:
                 lo, hi = (mid, hi) if sink_depth(speed, mid, ph) <= allowed else (lo, mid)
             fixes.insert(0, f"dt <= {math.floor(lo * 1000.0) / 1000.0:g}")
         raise ScenarioError(src, "dt", f"{s.dt:g} s is unsafe for the physics: {whose}: "
-                            f"{speed * s.dt / ph.substeps:.3g} m per substep (dt / physics.substeps), sinking "
-                            f"{depth:.3g} m into {what}, more than {TUNNEL_MARGIN:g} x {reach:.3g} m, so they can pass "
+                            f"{speed * s.dt / ph.substeps:.4g} m per substep (dt / physics.substeps), sinking "
+                            f"{depth:.4g} m into {what}, more than {TUNNEL_MARGIN:g} x {reach:.3g} m, so they can pass "
                             f"through; use {' or '.join(fixes) or 'a lower speed limit'}")
 
 
@@ -781,27 +782,27 @@ def check_limits(s: Scenario) -> None:
             raise ScenarioError(src, "replay.duration", f"{s.replay.duration:g} s is {frames} frames, more than "
                                 f"limits.max_ticks = {lim.max_ticks} (raise limits.max_ticks to allow it)")
     explicit = len(s.pedestrians)
-    total = [fl.rate * _flow_window(s, fl) for fl in s.flows]  # expected arrivals per flow
-    alive = []
+    window = [_flow_window(s, fl) for fl in s.flows]  # arrival window per flow [s]
+    walk = []  # walk time of each flow's (centre-lane) route at the mean speed [s]
     for fl in s.flows:
         route = flow_route(s.world, fl, 0.0)
-        walk = float(np.sum(np.linalg.norm(np.diff(route, axis=0), axis=1))) / fl.speed.mean
-        alive.append(fl.rate * min(walk, _flow_window(s, fl)))
-    for per_flow, cap, name, what in ((total, lim.max_pedestrians, "max_pedestrians", "pedestrians per episode"),
-                                      (alive, lim.max_alive, "max_alive", "pedestrians in the world at once")):
+        walk.append(float(np.sum(np.linalg.norm(np.diff(route, axis=0), axis=1))) / fl.speed.mean)
+    total = [(w, "arrival window") for w in window]
+    alive = [(w, "walk") if w < win else (win, "arrival window") for w, win in zip(walk, window, strict=True)]
+    for times, cap, name, what in ((total, lim.max_pedestrians, "max_pedestrians", "pedestrians per episode"),
+                                   (alive, lim.max_alive, "max_alive", "pedestrians in the world at once")):
+        per_flow = [fl.rate * t for fl, (t, _) in zip(s.flows, times, strict=True)]
         n = explicit + sum(per_flow)
         if n <= cap:
             continue
         if per_flow and max(per_flow) > explicit:
             i = int(np.argmax(per_flow))
-            key = f"flows[{i}].rate"
-            detail = (f"flows[{i}] alone {per_flow[i]:.0f} at rate {s.flows[i].rate:g} /s over "
-                      f"{_flow_window(s, s.flows[i]):g} s" + (" (walk time)" if per_flow is alive and
-                                                                 per_flow[i] < total[i] else ""))
+            key, fix = f"flows[{i}].rate", "lower the rate"
+            detail = f"flows[{i}] alone {per_flow[i]:.0f}: {s.flows[i].rate:g} /s x {times[i][0]:.3g} s {times[i][1]}"
         else:
-            key, detail = "pedestrians", f"{explicit} explicit pedestrians"
+            key, fix, detail = "pedestrians", "use fewer", f"{explicit} explicit pedestrians"
         raise ScenarioError(src, key, f"expected {n:.0f} {what} ({detail}), more than limits.{name} = {cap} "
-                            f"(lower it, or raise limits.{name} to allow it)")
+                            f"({fix}, or raise limits.{name} to allow it)")
 
 
 def scenario_paths(s: Scenario) -> list[tuple[str, str]]:
