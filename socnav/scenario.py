@@ -454,6 +454,15 @@ class Scenario:
     """File the scenario was loaded from (not a TOML key)."""
 
     def __post_init__(self) -> None:
+        try:
+            self._check()
+        except _FieldError as e:
+            if not self.source:
+                raise
+            # a loaded scenario changed in code (dataclasses.replace, e.g. a suite case's duration): name its file
+            raise ScenarioError(self.source, e.field, e.message) from None
+
+    def _check(self) -> None:
         _require(self.dt > 0.0, "dt", "must be > 0")
         _require(self.duration > 0.0, "duration", "must be > 0")
         if math.isfinite(self.dt) and math.isfinite(self.duration):
@@ -584,7 +593,11 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     """Parse a scenario TOML file into a validated, frozen `Scenario`.
 
     Raises ScenarioError naming the file and the key path for unreadable TOML, unknown keys, wrong types, missing
-    fields, bad values, unknown arms, starts or goals inside (or within a radius of) a wall, and overlapping agents.
+    fields, non-finite numbers (inf only where a field allows it: ALLOW_INF), bad values, a dt outside
+    [DT_MIN, DT_MAX] or one at which bodies can pass through walls or each other (check_timestep), a duration that is
+    not a whole number of ticks, the caps of [limits] (check_limits), unknown arms, starts or goals inside (or within
+    a radius of) a wall, and overlapping agents. The paths the file names are checked separately, by
+    check_scenario_paths (the command line does it unless --allow-outside-paths).
     """
     p = Path(path)
     source = str(path)

@@ -12,6 +12,7 @@ import copy
 import dataclasses
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -340,6 +341,10 @@ def test_a_duration_that_is_not_a_whole_number_of_ticks_is_an_error_naming_durat
     # with num_ticks = ceil(duration / dt) the last tick of 10.05 s at dt 0.1 would end at 10.1 s
     expect(tmp_path, put(plaza(), ("duration",), 10.05), "duration", "not a whole number of ticks", "10 or 10.1")
     expect(tmp_path, put(plaza(), ("duration",), 0.05), "duration", "use 0.1")
+    # the same for a loaded scenario changed in code (a suite case's duration): the error names its file
+    path = write(tmp_path, plaza())
+    with pytest.raises(ScenarioError, match=rf"^{re.escape(str(path))}: duration: 3.05 s is not a whole number"):
+        dataclasses.replace(load_scenario(path), duration=3.05)
 
 
 def test_the_time_to_goal_and_the_episode_end_never_pass_the_duration(tmp_path: Path) -> None:
