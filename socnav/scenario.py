@@ -763,8 +763,8 @@ def check_timestep(s: Scenario) -> None:
         if depth <= allowed:
             continue
         per_tick = speed * s.dt / (1.0 - ph.collision_bias ** s.dt)
-        substeps = math.ceil(per_tick / allowed)
-        fixes = [f"physics.substeps >= {substeps}"] if substeps <= 1000 else []
+        substeps = per_tick / allowed
+        fixes = [f"physics.substeps >= {math.ceil(substeps)}"] if substeps <= 1000 else []
         lo, hi = 0.0, s.dt  # the largest safe dt at these substeps, if any (sink_depth grows with dt)
         if sink_depth(speed, DT_MIN, ph) <= allowed:
             lo = DT_MIN
@@ -781,6 +781,10 @@ def check_timestep(s: Scenario) -> None:
 def _flow_window(s: Scenario, fl: FlowSpec) -> float:
     """Length of a flow's arrival window [s] (warmup included), see expand_pedestrians."""
     return max(0.0, min(fl.end_time, s.duration) - fl.start_time + fl.warmup)
+
+
+def _count(n: float) -> str:
+    return f"{n:.0f}" if n < 1e9 else f"{n:.3g}"
 
 
 def check_limits(s: Scenario) -> None:
@@ -811,10 +815,11 @@ def check_limits(s: Scenario) -> None:
         if per_flow and max(per_flow) > explicit:
             i = int(np.argmax(per_flow))
             key, fix = f"flows[{i}].rate", "lower the rate"
-            detail = f"flows[{i}] alone {per_flow[i]:.0f}: {s.flows[i].rate:g} /s x {times[i][0]:.3g} s {times[i][1]}"
+            detail = (f"flows[{i}] alone {_count(per_flow[i])}: {s.flows[i].rate:g} /s x {times[i][0]:.3g} s "
+                      f"{times[i][1]}")
         else:
             key, fix, detail = "pedestrians", "use fewer", f"{explicit} explicit pedestrians"
-        raise ScenarioError(src, key, f"expected {n:.0f} {what} ({detail}), more than limits.{name} = {cap} "
+        raise ScenarioError(src, key, f"expected {_count(n)} {what} ({detail}), more than limits.{name} = {cap} "
                             f"({fix}, or raise limits.{name} to allow it)")
 
 
