@@ -29,13 +29,12 @@ from socnav.scenario import (
     DT_MAX,
     DT_MIN,
     TUNNEL_MARGIN,
+    Scenario,
     ScenarioError,
-    _build,
     check_scenario_paths,
     load_scenario,
     sink_depth,
 )
-from socnav.scenario import Scenario as ScenarioClass
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "scenarios"
@@ -225,7 +224,7 @@ def test_every_float_of_the_schema_is_in_the_parametrization_or_declared_inf_abl
                 out.append((f"{prefix}{key}", bool(f.metadata.get("allow_inf"))))
         return out
 
-    fields = floats(ScenarioClass, "")
+    fields = floats(Scenario, "")
     covered = {".".join(part.split("[")[0] for part in k.split(".")) for _, k in FINITE_KEYS}
     assert sorted(k for k, inf_ok in fields if not inf_ok and k not in covered) == []
     assert sorted(k for k, inf_ok in fields if inf_ok) == ["expected", "flows.end_time"]
@@ -272,15 +271,14 @@ def test_the_robot_tunnels_through_a_fence_at_a_long_substep_and_such_a_scenario
     d = fence_run()  # dt = 0.5 s in one substep: the robot moves 0.75 m per substep, the fence is 2 x 0.05 m thick
     err = expect(tmp_path, d, "dt", "wall 'fence'", "robot.max_speed 1.5 m/s", "robot.radius + physics.wall_radius",
                  "physics.substeps >= ", "dt <= ")
-    # the physics really does let it through: built in code (no load-time check), the episode "succeeds"
-    s = _build(ScenarioClass, d, "", "")
-    ep = run_episode(s, make_planner("goal_seek"), make_crowd("cv"), seed=0)
-    assert ep.outcome is Outcome.SUCCESS and ep.robot_states[-1, 1] > 2.5  # on the far side of the fence
     # the fix the message proposes loads, and there the fence holds
     substeps = int(str(err).split("physics.substeps >= ")[1].split()[0])
-    fixed = put(d, ("physics", "substeps"), substeps)
-    s = load_scenario(write(tmp_path, fixed, "fixed.toml"))
+    s = load_scenario(write(tmp_path, put(d, ("physics", "substeps"), substeps), "fixed.toml"))
     assert sink_depth(1.5, 0.5, s.physics) <= TUNNEL_MARGIN * (0.3 + 0.05)
+    # the rejected scenario, made in code (no load-time check): the robot really passes the fence and "succeeds"
+    unsafe = dataclasses.replace(s, physics=dataclasses.replace(s.physics, substeps=1))
+    ep = run_episode(unsafe, make_planner("goal_seek"), make_crowd("cv"), seed=0)
+    assert ep.outcome is Outcome.SUCCESS and ep.robot_states[-1, 1] > 2.5  # on the far side of the fence
     ep = run_episode(s, make_planner("goal_seek"), make_crowd("cv"), seed=0)
     assert ep.outcome is Outcome.TIMEOUT
     face = -(s.robot.radius + s.physics.wall_radius)
@@ -304,7 +302,7 @@ def test_at_an_accepted_dt_a_robot_driven_into_a_wall_at_its_speed_limit_never_p
     assert ep.outcome is Outcome.TIMEOUT and ep.num_ticks == s.num_ticks
     y = ep.robot_states[:, 1]
     assert y.max() < -reach + TUNNEL_MARGIN * reach + 1e-3  # never deeper than the margin allows
-    # one substep more speed than accepted is rejected
+    # 2% above the speed limit the check accepts at this dt and substeps is rejected
     expect(tmp_path, put(put(d, ("robot", "max_speed"), 1.02 * v / speed_factor), ("robot", "preferred_speed"), v),
            "dt", "wall 'fence'")
 
@@ -363,7 +361,7 @@ def test_the_time_to_goal_and_the_episode_end_never_pass_the_duration(tmp_path: 
     # every accepted (dt, duration) ends its last tick at the duration
     for dt in (0.01, 0.03, 0.1, 0.25, 0.3, 0.5):
         for n in (1, 7, 100, 333, 3600):
-            sc = ScenarioClass(robot=s.robot, dt=dt, duration=n * dt)
+            sc = Scenario(robot=s.robot, dt=dt, duration=n * dt)
             assert sc.num_ticks == n and sc.num_ticks * sc.dt == pytest.approx(sc.duration, rel=1e-12)
 
 
