@@ -724,8 +724,10 @@ def sink_depth(speed: float, dt: float, physics: PhysicsSpec) -> float:
     pymunk has no continuous collision detection, and each tick's new velocity command moves a body by
     speed x dt / substeps in the first substep before the contact solver acts again; the solver's position correction
     then removes a fraction 1 - collision_bias^dt of the overlap per tick. The overlap settles at
-    speed x (dt / substeps) / (1 - collision_bias^dt): measured in pymunk within 3% for dt 0.02-0.5 s, 1-10 substeps
-    and collision_bias 1e-6-0.5 (a disc passes a thin wall once this reaches radius + wall_radius)."""
+    speed x (dt / substeps) / (1 - collision_bias^dt), and a disc passes a thin wall once that reaches
+    radius + wall_radius. Measured in pymunk (a disc of 0.25 m driven into a segment of half-thickness 0.05 m, 17
+    phases, dt 0.02-0.5 s, 1-10 substeps, collision_bias 1e-6-0.5): the speed at which discs start to pass is 0.8-1.05
+    times the one this predicts (exact with 1 substep); at 0.5 times (TUNNEL_MARGIN) none passed."""
     return speed * dt / physics.substeps / (1.0 - physics.collision_bias ** dt)
 
 
