@@ -727,7 +727,8 @@ def sink_depth(speed: float, dt: float, physics: PhysicsSpec) -> float:
     speed x (dt / substeps) / (1 - collision_bias^dt), and a disc passes a thin wall once that reaches
     radius + wall_radius. Measured in pymunk (a disc of 0.25 m driven into a segment of half-thickness 0.05 m, 17
     phases, dt 0.02-0.5 s, 1-10 substeps, collision_bias 1e-6-0.5): the speed at which discs start to pass is 0.8-1.05
-    times the one this predicts (exact with 1 substep); at 0.5 times (TUNNEL_MARGIN) none passed."""
+    times the one this predicts (exact with 1 substep), for two discs of 0.25 m head-on 0.95-1.05 times; at 0.5
+    times (TUNNEL_MARGIN) none passed."""
     return speed * dt / physics.substeps / (1.0 - physics.collision_bias ** dt)
 
 
