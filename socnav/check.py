@@ -244,8 +244,14 @@ def load_suite(path: str | os.PathLike[str]) -> Suite:
                 why = check_name(raw[k])
                 if why:
                     raise SuiteError(source, f"{at}.{k}", why)
-        if "duration" in raw and not math.isfinite(raw["duration"]):
-            raise SuiteError(source, f"{at}.duration", f"must be a finite number of seconds, got {raw['duration']}")
+        if "duration" in raw:
+            if not math.isfinite(raw["duration"]):
+                raise SuiteError(source, f"{at}.duration", f"must be a finite number of seconds, got "
+                                 f"{raw['duration']}")
+            try:  # the override must make a valid scenario too (e.g. a whole number of ticks)
+                dataclasses.replace(scenario, duration=raw["duration"])
+            except (ScenarioError, ValueError) as e:
+                raise SuiteError(source, f"{at}.duration", str(e)) from None
         seeds = raw.get("seeds", [0])
         if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
             raise SuiteError(source, f"{at}.seeds", f"expected a non-empty array of integers, got {seeds!r}")

@@ -144,6 +144,7 @@ def test_a_metric_outside_its_band_fails_with_how_far_it_moved(tmp_path: Path,
     (("crowd = \"cv\"\ngolden", "crowd = \"crowdz\"\ngolden"), "suite.toml: case[0].crowd: unknown crowd model"),
     (("seeds = [0, 1]", "seeds = [1, 1]"), "suite.toml: case[1].seeds: seeds must be distinct and >= 0"),
     (("duration = 20.0", "duration = inf"), "suite.toml: case[1].duration: must be a finite number"),
+    (("duration = 20.0", "duration = 20.05"), "suite.toml: case[1].duration:"),
     (("[10.0, 20.0]", "[nan, 20.0]"), "suite.toml: case[1].expected.time_to_goal_s: band edges must be numbers"),
 ])
 def test_suite_file_errors_name_the_file_and_the_key(change: tuple[str, str], words: str, tmp_path: Path,
