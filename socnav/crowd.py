@@ -30,7 +30,8 @@ from mairl import DoubleIntegrator, Game, GameSolverConfig, solve_game
 from mairl.features import FeatureParams
 from mairl.population import WeightPopulation, load_default_population
 from socnav.episode import RobotState, WorldState
-from socnav.scenario import SOURCE_REPLAY, Pedestrians, Scenario, SocialForceParams, point_segment_distance
+from socnav.geometry import point_segment_distance
+from socnav.scenario import SOURCE_REPLAY, Pedestrians, Scenario, SocialForceParams
 
 
 @runtime_checkable

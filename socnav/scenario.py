@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from socnav.geometry import point_in_polygon, point_segment_distance, polygon_segments
+
 Vec2 = tuple[float, float]
 Bounds = tuple[float, float, float, float]
 
@@ -98,10 +100,7 @@ class Wall:
 
     def segments(self) -> np.ndarray:
         """Edges as an array (S, 2, 2) [m]: segment s goes from [s, 0] to [s, 1]."""
-        p = np.asarray(self.points, dtype=float)
-        q = np.roll(p, -1, axis=0) if self.closed else p[1:]
-        p = p if self.closed else p[:-1]
-        return np.stack([p, q], axis=1)
+        return polygon_segments(np.asarray(self.points, dtype=float), self.closed)
 
 
 @dataclass(frozen=True)
@@ -617,31 +616,6 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
 # ----------------------------------------------------------------------------------------------------------------
 # Geometry checks
 # ----------------------------------------------------------------------------------------------------------------
-
-
-def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distance from each point to each segment, and the closest points.
-
-    points (P, 2) [m]; segments (S, 2, 2) [m] -> distance (P, S) [m], closest (P, S, 2) [m].
-    """
-    a = segments[None, :, 0, :]  # (1, S, 2)
-    ab = segments[None, :, 1, :] - a  # (1, S, 2)
-    ap = points[:, None, :] - a  # (P, S, 2)
-    denom = np.maximum(np.sum(ab * ab, axis=-1), 1e-18)  # (1, S)
-    u = np.clip(np.sum(ap * ab, axis=-1) / denom, 0.0, 1.0)  # (P, S)
-    closest = a + u[..., None] * ab  # (P, S, 2)
-    return np.linalg.norm(points[:, None, :] - closest, axis=-1), closest
-
-
-def point_in_polygon(point: np.ndarray, polygon: np.ndarray) -> bool:
-    """Even-odd rule; point (2,), polygon (V, 2)."""
-    x, y = point
-    xi, yi = polygon[:, 0], polygon[:, 1]
-    xj, yj = np.roll(xi, 1), np.roll(yi, 1)
-    crosses = (yi > y) != (yj > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_at = xi + (y - yi) * (xj - xi) / (yj - yi)
-    return bool(np.count_nonzero(crosses & (x < x_at)) % 2)
 
 
 def _wall_conflict(world: WorldSpec, point: Vec2, clearance: float, wall_radius: float) -> str | None:

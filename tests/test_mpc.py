@@ -10,13 +10,13 @@ import pytest
 from scipy.stats import norm
 
 from socnav.episode import Forecast, Observation, RobotState, WorldState
+from socnav.geometry import segment_distances
 from socnav.planners import make_planner
 from socnav.planners.mpc import (
     MPCConfig,
     MPCPlanner,
     pedestrian_halfspaces,
     resample_forecast,
-    segment_distances,
     segments_cross,
 )
 from socnav.scenario import PhysicsSpec, RobotSpec, Scenario

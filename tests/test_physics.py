@@ -11,6 +11,7 @@ import pytest
 
 from socnav.crowd import make_crowd
 from socnav.episode import ROBOT, WALL
+from socnav.geometry import point_in_polygon, point_segment_distance
 from socnav.physics import World, clip_velocity
 from socnav.planners import make_planner
 from socnav.rollout import run_episode
@@ -21,8 +22,6 @@ from socnav.scenario import (
     Wall,
     WorldSpec,
     load_scenario,
-    point_in_polygon,
-    point_segment_distance,
 )
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from socnav.check import is_suite_file
+from socnav.geometry import point_in_polygon
 from socnav.scenario import (
     SOURCE_REPLAY,
     FlowSpec,
@@ -19,7 +20,6 @@ from socnav.scenario import (
     expand_pedestrians,
     flow_route,
     load_scenario,
-    point_in_polygon,
     resolve_data_dir,
 )
 

@@ -74,6 +74,7 @@ from typing import Any
 import numpy as np
 
 from socnav.episode import Forecast, Observation, PlanOutput
+from socnav.geometry import closest_points, segment_distances
 from socnav.scenario import Scenario
 
 STATUS_CODES: dict[str, int] = {
@@ -246,16 +247,6 @@ def pedestrian_halfspaces(path: np.ndarray, mean: np.ndarray, cov: np.ndarray, c
     return n, b
 
 
-def closest_points(points: np.ndarray, segments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closest point of each segment to each point: points (P, 2), segments (S, 2, 2) [m] -> points (S, P, 2) [m]
-    and their parameters u (S, P) in [0, 1] along the segments (0: first end, 1: second end)."""
-    a = segments[:, None, 0]  # (S, 1, 2)
-    ab = segments[:, None, 1] - a  # (S, 1, 2)
-    denom = np.maximum(np.sum(ab * ab, axis=-1), _TINY)  # (S, 1)
-    u = np.clip(np.sum((points[None] - a) * ab, axis=-1) / denom, 0.0, 1.0)  # (S, P)
-    return a + u[..., None] * ab, u
-
-
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
@@ -394,12 +385,6 @@ def wall_halfspaces(position: np.ndarray, path: np.ndarray, segments: np.ndarray
 def nearest_rows(distance: np.ndarray, count: int) -> np.ndarray:
     """Indices of the `count` smallest entries of distance (M,), nearest first, ties by index."""
     return np.argsort(distance, kind="stable")[:count]
-
-
-def segment_distances(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
-    """Minimum distance from any of points (P, 2) to each segment (S, 2, 2): (S,) [m]."""
-    q, _ = closest_points(points, segments)  # (S, P, 2)
-    return np.min(np.linalg.norm(points[None] - q, axis=-1), axis=1)
 
 
 def _velocity_at(x: np.ndarray, dt: float, t: float) -> np.ndarray:
