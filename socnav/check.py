@@ -58,6 +58,7 @@ from socnav.episode import Episode
 from socnav.metrics import DEFAULT_THRESHOLDS, metric_names
 from socnav.scenario import Scenario, ScenarioError, load_scenario
 from socnav.store import write_atomic
+from socnav.toml_config import ALLOW_INF, ConfigError, build_dataclass, read_toml, require
 
 GOLDEN_FIELDS = ("time", "robot_states", "robot_commands", "ped_states", "ped_active", "ped_commands",
                  "ped_spawn_tick", "contacts.tick", "contacts.a", "contacts.b", "contacts.impulse", "plans.velocity",
@@ -110,11 +111,51 @@ BAND_COLUMNS_EXTRA = ("duration_s", "spawn_delayed", "num_pedestrians")
 """Non-metric columns a band may name."""
 
 
-class SuiteError(ValueError):
+class SuiteError(ConfigError):
     """A suite file is invalid; the message names the file and the key."""
 
-    def __init__(self, source: str, key: str, message: str) -> None:
-        super().__init__(f"{source}: {key}: {message}" if key else f"{source}: {message}")
+
+@dataclass(frozen=True)
+class CaseTable:
+    """One [[case]] table as written (parsed by socnav.toml_config, the scenario files' converter)."""
+
+    name: str
+    scenario: str
+    """Scenario file, relative to the suite file."""
+    planner: str = "goal_seek"
+    predictor: str = "none"
+    crowd: str = ""
+    seeds: tuple[int, ...] = (0,)
+    duration: float | None = None
+    counterfactual: bool = True
+    golden: bool = False
+    expected: Mapping[str, tuple[float, float]] = field(default_factory=lambda: types.MappingProxyType({}),
+                                                        metadata=ALLOW_INF)
+
+    def __post_init__(self) -> None:
+        require(bool(CASE_NAME.fullmatch(self.name)), "name", "must be a plain name of letters, digits and ._+- (it "
+                f"names the golden files), got {self.name!r}")
+        require(len(self.seeds) >= 1, "seeds", "must list at least one seed")
+        require(all(s >= 0 for s in self.seeds) and len(set(self.seeds)) == len(self.seeds), "seeds",
+                f"seeds must be distinct and >= 0, got {list(self.seeds)}")
+        require(self.duration is None or self.duration > 0, "duration", f"must be > 0, got {self.duration}")
+        for col, (lo, hi) in self.expected.items():
+            require(lo < math.inf and hi > -math.inf, f"expected.{col}",
+                    f"band edges must be numbers (lo < inf, hi > -inf), got {[lo, hi]}")
+            require(lo <= hi, f"expected.{col}", f"band must be [lo, hi] with lo <= hi, got {[lo, hi]}")
+
+
+@dataclass(frozen=True)
+class SuiteTable:
+    """A suite file as written."""
+
+    case: tuple[CaseTable, ...] = ()
+    description: str = ""
+    golden_dir: str = "golden"
+    """Where golden episodes live, relative to the suite file."""
+
+    def __post_init__(self) -> None:
+        require(len(self.case) >= 1, "case", "a suite needs at least one [[case]]")
 
 
 @dataclass(frozen=True)
@@ -139,21 +180,6 @@ class Suite:
     description: str
     golden_dir: Path
     cases: tuple[SuiteCase, ...]
-
-
-_CASE_KEYS = {"name": str, "scenario": str, "planner": str, "predictor": str, "crowd": str, "seeds": list,
-              "duration": float, "counterfactual": bool, "golden": bool, "expected": dict}
-_TOP_KEYS = {"description": str, "golden_dir": str, "case": list}
-
-
-def _typed(value: Any, tp: type, source: str, key: str) -> Any:
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise SuiteError(source, key, f"expected a number, got {value!r}")
-        return float(value)
-    if not isinstance(value, tp) or (tp is not bool and isinstance(value, bool)):
-        raise SuiteError(source, key, f"expected {tp.__name__}, got {value!r}")
-    return value
 
 
 def _planner_error(name: str) -> str:
@@ -194,45 +220,21 @@ def is_suite_file(path: str | os.PathLike[str]) -> bool:
 
 
 def load_suite(path: str | os.PathLike[str]) -> Suite:
-    """Parse and check a suite file (SuiteError naming the file and key; ScenarioError for a bad scenario)."""
+    """Parse and check a suite file with the scenario files' converter (socnav.toml_config): SuiteError naming the
+    file and the key, also for a case whose scenario file is invalid (the scenario's own error is quoted)."""
     p = Path(path)
     source = str(path)
-    try:
-        table = tomllib.loads(p.read_text())
-    except OSError as e:
-        raise SuiteError(source, "", f"cannot read: {e.strerror}") from None
-    except UnicodeDecodeError as e:
-        raise SuiteError(source, "", f"not a UTF-8 text file (byte {e.start}): a suite is a TOML file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise SuiteError(source, "", f"invalid TOML: {e}") from None
-    for k, v in table.items():
-        if k not in _TOP_KEYS:
-            raise SuiteError(source, k, f"unknown key (allowed: {', '.join(_TOP_KEYS)})")
-        _typed(v, _TOP_KEYS[k], source, k)
-    if not table.get("case"):
-        raise SuiteError(source, "case", "a suite needs at least one [[case]]")
+    table = build_dataclass(SuiteTable, read_toml(p, SuiteError), source, error=SuiteError)
     base = p.parent
     cases = []
     names: set[str] = set()
     columns = set(metric_names()) | set(BAND_COLUMNS_EXTRA)
-    for i, raw in enumerate(table["case"]):
+    for i, raw in enumerate(table.case):
         at = f"case[{i}]"
-        if not isinstance(raw, dict):
-            raise SuiteError(source, at, "expected a table")
-        for k, v in raw.items():
-            if k not in _CASE_KEYS:
-                raise SuiteError(source, f"{at}.{k}", f"unknown key (allowed: {', '.join(_CASE_KEYS)})")
-            raw[k] = _typed(v, _CASE_KEYS[k], source, f"{at}.{k}")
-        for k in ("name", "scenario"):
-            if k not in raw:
-                raise SuiteError(source, f"{at}.{k}", "missing field")
-        if not CASE_NAME.fullmatch(raw["name"]):
-            raise SuiteError(source, f"{at}.name", f"must be a plain name of letters, digits and ._+- (it names the "
-                             f"golden files), got {raw['name']!r}")
-        if raw["name"] in names:
-            raise SuiteError(source, f"{at}.name", f"duplicate case name '{raw['name']}'")
-        names.add(raw["name"])
-        scen = base / raw["scenario"]
+        if raw.name in names:
+            raise SuiteError(source, f"{at}.name", f"duplicate case name '{raw.name}'")
+        names.add(raw.name)
+        scen = base / raw.scenario
         if not scen.is_file():
             raise SuiteError(source, f"{at}.scenario", f"no such file: {scen}")
         try:
@@ -240,49 +242,25 @@ def load_suite(path: str | os.PathLike[str]) -> Suite:
         except ScenarioError as e:
             raise SuiteError(source, f"{at}.scenario", str(e)) from None
         for k, check_name in (("planner", _planner_error), ("predictor", _predictor_error), ("crowd", _crowd_error)):
-            if k in raw and raw[k]:
-                why = check_name(raw[k])
-                if why:
-                    raise SuiteError(source, f"{at}.{k}", why)
-        if "duration" in raw:
-            if not math.isfinite(raw["duration"]):
-                raise SuiteError(source, f"{at}.duration", f"must be a finite number of seconds, got "
-                                 f"{raw['duration']}")
+            why = check_name(getattr(raw, k)) if getattr(raw, k) else ""
+            if why:
+                raise SuiteError(source, f"{at}.{k}", why)
+        if raw.duration is not None:
             try:  # the override must make a valid scenario too (e.g. a whole number of ticks)
-                dataclasses.replace(scenario, duration=raw["duration"])
+                dataclasses.replace(scenario, duration=raw.duration)
             except (ScenarioError, ValueError) as e:
                 raise SuiteError(source, f"{at}.duration", str(e)) from None
-        seeds = raw.get("seeds", [0])
-        if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
-            raise SuiteError(source, f"{at}.seeds", f"expected a non-empty array of integers, got {seeds!r}")
-        if any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
-            raise SuiteError(source, f"{at}.seeds", f"seeds must be distinct and >= 0, got {seeds!r}")
-        if "duration" in raw and not raw["duration"] > 0:
-            raise SuiteError(source, f"{at}.duration", f"must be > 0, got {raw['duration']}")
-        bands: dict[str, tuple[float, float]] = {}
-        for col, band in raw.get("expected", {}).items():
-            key = f"{at}.expected.{col}"
+        for col in raw.expected:
             if col not in columns:
-                raise SuiteError(source, key, "unknown column (a metric name or one of "
+                raise SuiteError(source, f"{at}.expected.{col}", "unknown column (a metric name or one of "
                                  f"{', '.join(BAND_COLUMNS_EXTRA)})")
-            if not (isinstance(band, list) and len(band) == 2):
-                raise SuiteError(source, key, f"expected [lo, hi], got {band!r}")
-            lo, hi = (_typed(b, float, source, key) for b in band)
-            if math.isnan(lo) or math.isnan(hi) or lo == math.inf or hi == -math.inf:
-                raise SuiteError(source, key, f"band edges must be numbers (lo < inf, hi > -inf), got {band!r}")
-            if not lo <= hi:
-                raise SuiteError(source, key, f"band must be [lo, hi] with lo <= hi, got {band!r}")
-            bands[col] = (lo, hi)
-        del scenario
-        cases.append(SuiteCase(name=raw["name"], scenario=scen, planner=raw.get("planner", "goal_seek"),
-                               predictor=raw.get("predictor", "none"), crowd=raw.get("crowd", ""),
-                               seeds=tuple(seeds), duration=raw.get("duration"),
-                               counterfactual=raw.get("counterfactual", True), golden=raw.get("golden", False),
-                               expected=types.MappingProxyType(bands)))
-    golden_dir = Path(os.path.normpath(base / table.get("golden_dir", "golden")))
+        cases.append(SuiteCase(name=raw.name, scenario=scen, planner=raw.planner, predictor=raw.predictor,
+                               crowd=raw.crowd, seeds=raw.seeds, duration=raw.duration,
+                               counterfactual=raw.counterfactual, golden=raw.golden, expected=raw.expected))
+    golden_dir = Path(os.path.normpath(base / table.golden_dir))
     if golden_dir.exists() and not golden_dir.is_dir():
         raise SuiteError(source, "golden_dir", f"not a directory: {golden_dir}")
-    return Suite(source=p, description=table.get("description", ""), golden_dir=golden_dir, cases=tuple(cases))
+    return Suite(source=p, description=table.description, golden_dir=golden_dir, cases=tuple(cases))
 
 
 # ----------------------------------------------------------------------------------------------------------------

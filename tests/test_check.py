@@ -131,7 +131,7 @@ def test_a_metric_outside_its_band_fails_with_how_far_it_moved(tmp_path: Path,
 
 
 @pytest.mark.parametrize(("change", "words"), [
-    (("golden = true", "golden = 1"), "suite.toml: case[0].golden: expected bool, got 1"),
+    (("golden = true", "golden = 1"), "suite.toml: case[0].golden: expected true or false, got 1"),
     (("crowd = \"cv\"\ngolden", "colour = 3\ngolden"), "suite.toml: case[0].colour: unknown key (allowed: name,"),
     (("[0, 0]", "[1, 0]"), "suite.toml: case[1].expected.collisions: band must be [lo, hi] with lo <= hi"),
     (("collisions =", "colisions ="), "suite.toml: case[1].expected.colisions: unknown column"),
@@ -143,9 +143,12 @@ def test_a_metric_outside_its_band_fails_with_how_far_it_moved(tmp_path: Path,
      "suite.toml: case[0].planner: unknown planner 'teleport'"),
     (("crowd = \"cv\"\ngolden", "crowd = \"crowdz\"\ngolden"), "suite.toml: case[0].crowd: unknown crowd model"),
     (("seeds = [0, 1]", "seeds = [1, 1]"), "suite.toml: case[1].seeds: seeds must be distinct and >= 0"),
-    (("duration = 20.0", "duration = inf"), "suite.toml: case[1].duration: must be a finite number"),
+    (("duration = 20.0", "duration = inf"), "suite.toml: case[1].duration: expected a finite number, got inf"),
     (("duration = 20.0", "duration = 20.05"), "suite.toml: case[1].duration:"),
-    (("[10.0, 20.0]", "[nan, 20.0]"), "suite.toml: case[1].expected.time_to_goal_s: band edges must be numbers"),
+    (("[10.0, 20.0]", "[inf, inf]"), "suite.toml: case[1].expected.time_to_goal_s: band edges must be numbers"),
+    (("[10.0, 20.0]", "[10.0]"), "suite.toml: case[1].expected.time_to_goal_s: expected an array of 2 values"),
+    (("[10.0, 20.0]", "[nan, 20.0]"),
+     "suite.toml: case[1].expected.time_to_goal_s[0]: expected a finite number, got nan"),
 ])
 def test_suite_file_errors_name_the_file_and_the_key(change: tuple[str, str], words: str, tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
