@@ -187,52 +187,72 @@ def make_windows(
     empty = WindowSet((), (WindowSummary(recording.source, 0, 0, 0, 0, 0),))
     if recording.n_rows == 0:
         return empty
-    # Dense grid: agents x steps.
+    # Sparse indexing: memory and time are proportional to the rows, never to the frame-id range (a file with
+    # frame ids 0, 10 and 10**12 is three steps of data, not 10**11). Step s of the recording is frame
+    # f0 + s * frame_step; candidate starts are the multiples of ``stride`` in [lo, hi].
+    fs = int(recording.frame_step)
     f0 = int(recording.frame.min())
-    step = (recording.frame - f0) // recording.frame_step  # (M,)
+    step = (recording.frame - f0) // fs  # (M,) int64
     n_steps = int(step.max()) + 1
-    ids, a_idx = np.unique(recording.agent, return_inverse=True)
-    present = np.zeros((ids.size, n_steps), dtype=bool)  # (A, S)
-    present[a_idx, step] = True
-    pos = np.full((ids.size, n_steps, 2), np.nan)  # (A, S, 2)
-    pos[a_idx, step] = recording.xy
     if n_steps < t_win:
         return empty
-    # Agents present at every step of the window starting at s: sliding sums of the presence mask.
-    csum = np.concatenate([np.zeros((ids.size, 1), dtype=np.int64), np.cumsum(present, axis=1)], axis=1)
-    counts = csum[:, t_win:] - csum[:, : n_steps - t_win + 1]  # (A, S - T + 1)
-    complete = counts == t_win
-    partial = (counts > 0) & ~complete
-    starts = np.arange(0, n_steps - t_win + 1, stride)
-    start_frame = f0 + starts * recording.frame_step
-    end_frame = start_frame + (t_win - 1) * recording.frame_step
-    inside = np.ones(starts.shape, dtype=bool)
+    lo, hi = 0, n_steps - t_win
     if first_frame is not None:
-        inside &= start_frame >= first_frame
+        lo = max(lo, -((f0 - int(first_frame)) // fs))  # start_frame >= first_frame
     if last_frame is not None:
-        inside &= end_frame <= last_frame
-    starts = starts[inside]
-    n_complete = complete[:, starts].sum(axis=0)  # (n_starts,)
-    kept = starts[n_complete >= min_agents]
+        hi = min(hi, (int(last_frame) - f0) // fs - (t_win - 1))  # end_frame <= last_frame
+    ids, a_idx = np.unique(recording.agent, return_inverse=True)
+    order = np.lexsort((step, a_idx))  # rows by (agent, step)
+    sa, ss, xy = a_idx[order], step[order], recording.xy[order]  # (M,), (M,), (M, 2)
+    m = ss.size
+    # Runs of consecutive steps of one agent: an agent is complete in the window starting at s iff one run
+    # covers s .. s + T - 1.
+    new_run = np.concatenate([[True], (sa[1:] != sa[:-1]) | (ss[1:] != ss[:-1] + 1)])
+    r0 = np.flatnonzero(new_run)  # (R,) first sorted row of each run
+    r_len = np.diff(np.append(r0, m))  # (R,)
+    n_pairs = np.maximum(r_len - t_win + 1, 0)  # (R,) complete starts per run
+    run = np.repeat(np.arange(r0.size), n_pairs)  # (K,), K <= M
+    offset = np.arange(run.size) - np.repeat(np.cumsum(n_pairs) - n_pairs, n_pairs)
+    c_start = ss[r0[run]] + offset  # (K,) start step of each complete (agent, start) pair
+    c_row = r0[run] + offset  # (K,) sorted row of its first step
+    c_agent = sa[r0[run]]  # (K,)
+    ok = (c_start >= lo) & (c_start <= hi) & (c_start % stride == 0)
+    c_start, c_row, c_agent = c_start[ok], c_row[ok], c_agent[ok]
+    by_start = np.lexsort((c_agent, c_start))
+    c_start, c_row, c_agent = c_start[by_start], c_row[by_start], c_agent[by_start]
+    u_start, u_first, u_count = np.unique(c_start, return_index=True, return_counts=True)
     windows = []
-    for s in kept:
-        members = np.flatnonzero(complete[:, s])
+    offsets = np.arange(t_win)
+    for s, first, count in zip(u_start, u_first, u_count, strict=True):
+        if count < min_agents:
+            continue
+        rows = c_row[first : first + count]
         windows.append(
             Window(
-                xy=pos[members, s : s + t_win].copy(),
-                agent=ids[members],
-                frame=f0 + (s + np.arange(t_win)) * recording.frame_step,
+                xy=xy[rows[:, None] + offsets[None, :]],  # (n, T, 2), agents ascending
+                agent=ids[c_agent[first : first + count]],
+                frame=f0 + (int(s) + offsets) * fs,
                 dt=recording.dt,
                 n_obs=n_obs,
                 source=recording.source,
             )
         )
+    # Agent-windows with the agent present at some but not all steps: (agent, candidate start) pairs whose
+    # window meets the agent's steps, minus the complete ones. The starts whose window meets step t are
+    # t - T + 1 .. t; those of one agent merge into intervals where its steps are at most T apart.
+    new_group = np.concatenate([[True], (sa[1:] != sa[:-1]) | (ss[1:] - ss[:-1] > t_win)])
+    g0 = np.flatnonzero(new_group)
+    g1 = np.append(g0[1:], m) - 1
+    a = np.maximum(ss[g0] - t_win + 1, lo)
+    b = np.minimum(ss[g1], hi)
+    meets = np.where(a <= b, b // stride - (-(-a // stride)) + 1, 0)
+    n_starts = max(hi // stride - (-(-lo // stride)) + 1, 0) if lo <= hi else 0
     summary = WindowSummary(
         source=recording.source,
-        n_starts=int(starts.size),
+        n_starts=int(n_starts),
         n_windows=len(windows),
-        n_starts_few_agents=int((n_complete < min_agents).sum()),
+        n_starts_few_agents=int(n_starts - len(windows)),
         n_agent_windows=int(sum(w.n_agents for w in windows)),
-        n_agent_windows_partial=int(partial[:, starts].sum()),
+        n_agent_windows_partial=int(meets.sum() - c_start.size),
     )
     return WindowSet(tuple(windows), (summary,))
