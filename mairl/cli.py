@@ -13,6 +13,60 @@ import numpy as np
 
 from mairl import __version__
 
+# ---- argument types: a bad value is a usage error (exit 2) naming the argument --------------------------------
+
+
+def _int_at_least(low: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (np.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    return value
+
+
+_positive_int = _int_at_least(1)
+_seed = _int_at_least(0)
+
+
+def _check_out_dir(parser: argparse.ArgumentParser, path: Path, flag: str = "--out") -> None:
+    """An output directory: it, and every existing ancestor, must be a directory (or not exist yet)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        parser.error(f"argument {flag}: {path} exists and is not a directory")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                parser.error(f"argument {flag}: {parent} is a file, so {path} cannot be created")
+            break
+
+
+def _check_out_file(parser: argparse.ArgumentParser, path: Path, flag: str = "--out") -> None:
+    """An output file: not an existing directory, and its directory can be created."""
+    path = Path(path)
+    if path.is_dir():
+        parser.error(f"argument {flag}: {path} is a directory, expected a file to write")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                parser.error(f"argument {flag}: {parent} is a file, so {path} cannot be created")
+            break
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -32,8 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_solve(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("solve", help="solve a built-in max-ent game and print a summary")
     p.add_argument("--scene", choices=["crossing", "head_on"], default="crossing")
-    p.add_argument("--horizon", type=int, default=40, help="number of steps T")
-    p.add_argument("--dt", type=float, default=0.2, help="time step [s]")
+    p.add_argument("--horizon", type=_positive_int, default=40, help="number of steps T")
+    p.add_argument("--dt", type=_positive_float, default=0.2, help="time step [s]")
     p.set_defaults(func=_cmd_solve)
 
 
@@ -81,14 +135,14 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--test", type=Path, nargs="+", default=None, metavar="PATH",
                    help="sgan: test files or directories (standard format)")
     p.add_argument("--name", default=None, help="sgan: scene name (default: from the first --test path)")
-    p.add_argument("--frame-step", type=int, default=10, help="sgan: frame ids per step (default 10)")
-    p.add_argument("--dt", type=float, default=0.4, help="sgan: seconds per step (default 0.4)")
+    p.add_argument("--frame-step", type=_positive_int, default=10, help="sgan: frame ids per step (default 10)")
+    p.add_argument("--dt", type=_positive_float, default=0.4, help="sgan: seconds per step (default 0.4)")
     p.add_argument("--scenes", default=None, help="ethucy: comma-separated subset of eth,hotel,univ,zara1,zara2")
     p.add_argument("--predictors", type=_predictor_list, default=["cv"],
                    help="comma-separated registered predictor names (default: cv)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
-    p.add_argument("--k", type=int, default=20, help="samples per forecast for minADE/minFDE (default 20)")
+    p.add_argument("--seed", type=_seed, default=0, help="evaluation seed (default 0)")
+    p.add_argument("--k", type=_positive_int, default=20, help="samples per forecast for minADE/minFDE (default 20)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate, _parser=p)
@@ -142,9 +196,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             args.data_dir = Path(root) / args.dataset
     if args.scenes and args.dataset != "ethucy":
         parser.error("--scenes is for --dataset ethucy")
+    _check_out_dir(parser, args.out)
     splits = _load_splits(args, parser)
-    if splits is None:
-        return 1
+    for sp in splits:
+        for part in ("train", "test"):
+            if not len(getattr(sp, part)):
+                parser.error(f"scene {sp.name}: no {part} windows in {_sources(getattr(sp, part))} "
+                             f"(each needs {_WINDOW_NEED})")
     evaluation = evaluate_with_progress(
         args.predictors, splits, seed=args.seed, k=args.k, show=not args.no_progress
     )
@@ -159,9 +217,18 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+_WINDOW_NEED = "8 + 12 consecutive steps with at least 2 agents present at all of them"
+
+
+def _sources(windows) -> str:
+    """The files a window set was cut from (for messages)."""
+    names = [s.source for s in windows.summaries]
+    return ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "") if names else "(no files)"
+
+
 def _load_splits(args: argparse.Namespace, parser: argparse.ArgumentParser):
-    """The scene splits named by --dataset/--data-dir/--train/--test/--scenes, or None after printing an error."""
-    from mairl.data import DataFormatError, ethucy_splits, speedway_splits, standard_split
+    """The scene splits named by --dataset/--data-dir/--train/--test/--scenes; a data error is a usage error."""
+    from mairl.data import DataError, ethucy_splits, speedway_splits, standard_split
 
     try:
         if args.dataset == "ethucy":
@@ -177,9 +244,8 @@ def _load_splits(args: argparse.Namespace, parser: argparse.ArgumentParser):
         else:
             name = args.name or _sgan_scene_name(args.test[0])
             splits = (standard_split(name, args.train, args.test, frame_step=args.frame_step, dt=args.dt),)
-    except (DataFormatError, FileNotFoundError) as exc:
-        print(f"mairl {args.command}: error: {exc}", file=sys.stderr)
-        return None
+    except (DataError, OSError, ValueError) as exc:
+        parser.error(str(exc))
     if args.command == "fit" and args.scenes:
         wanted = [s.strip() for s in args.scenes.split(",")]
         known = [sp.name for sp in splits]
@@ -203,8 +269,8 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--test", type=Path, nargs="+", default=None, metavar="PATH",
                    help="sgan: test files (only to build the split; never used for fitting)")
     p.add_argument("--name", default=None)
-    p.add_argument("--frame-step", type=int, default=10)
-    p.add_argument("--dt", type=float, default=0.4)
+    p.add_argument("--frame-step", type=_positive_int, default=10)
+    p.add_argument("--dt", type=_positive_float, default=0.4)
     p.add_argument("--scenes", default=None, help="comma-separated scenes whose training windows are used "
                    "(ethucy: eth,hotel,univ,zara1,zara2; speedway: dense,small); default all")
     p.add_argument("--predictor", choices=["mairl", "maxent"], default="mairl")
@@ -230,19 +296,20 @@ def _add_paper(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data-dir", type=Path, default=None,
                    help="the speedway folder holding paper_tracks.csv (default: $SOCNAV_DATA/speedway)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--horizon", type=int, default=None, help="predicted steps (default 18 = 7.2 s)")
-    p.add_argument("--stride", type=int, default=None, help="frames per game step at 10 Hz (default 4 = 0.4 s)")
-    p.add_argument("--seed", type=int, default=None, help="seed of the split and the IRL rollouts (default 0)")
-    p.add_argument("--iterations", type=int, default=None, help="IRL sweeps of MaxEnt (default 3)")
+    p.add_argument("--horizon", type=_int_at_least(2), default=None, help="predicted steps (default 18 = 7.2 s)")
+    p.add_argument("--stride", type=_positive_int, default=None,
+                   help="frames per game step at 10 Hz (default 4 = 0.4 s)")
+    p.add_argument("--seed", type=_seed, default=None, help="seed of the split and the IRL rollouts (default 0)")
+    p.add_argument("--iterations", type=_positive_int, default=None, help="IRL sweeps of MaxEnt (default 3)")
     p.add_argument("--mairl-init", choices=["maxent", "unit"], default=None,
                    help="MAIRL start: the category's MaxEnt weights (default) or unit weights (then --iterations)")
-    p.add_argument("--mairl-iterations", type=int, default=None,
+    p.add_argument("--mairl-iterations", type=_positive_int, default=None,
                    help="MAIRL sweeps after the MaxEnt start (default 2)")
     p.add_argument("--objective", choices=["likelihood", "feature_matching"], default=None,
                    help="IRL objective (default likelihood)")
-    p.add_argument("--fit-demos", type=int, default=None,
+    p.add_argument("--fit-demos", type=_positive_int, default=None,
                    help="fit on a seeded subsample of this many training demos (default: all 75)")
-    p.add_argument("--workers", type=int, default=None, help="processes (default min(2, cores))")
+    p.add_argument("--workers", type=_positive_int, default=None, help="processes (default min(2, cores))")
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle-goal upper bound")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -286,13 +353,12 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         if not root:
             parser.error(f"--dataset {args.dataset} needs --data-dir (or $SOCNAV_DATA)")
         args.data_dir = Path(root) / args.dataset
+    _check_out_file(parser, args.out)
     splits = _load_splits(args, parser)
-    if splits is None:
-        return 1
     train = [w for sp in splits for w in sp.train.windows]
     if not train:
-        print("mairl fit: error: no training windows in the chosen scenes", file=sys.stderr)
-        return 1
+        parser.error(f"no training windows in {', '.join(_sources(sp.train) for sp in splits)} "
+                     f"(each needs {_WINDOW_NEED})")
     t0 = time.perf_counter()
     model = get_predictor(args.predictor)
     from mairl.predict_game import SHIPPED_CONFIG

@@ -32,6 +32,7 @@ and kept out of the headline table.
 from __future__ import annotations
 
 import csv
+import io
 import itertools
 import json
 import math
@@ -46,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from mairl import __version__
-from mairl.data.readers import DataFormatError, parse_float, parse_int
+from mairl.data.readers import DataFormatError, parse_float, parse_int, read_text
 from mairl.features import DEFAULT_FEATURES
 from mairl.irl import Demonstration, IRLConfig, IRLResult, fit_mairl, fit_maxent_irl, single_agent_demo
 from mairl.solver import Game, GameSolverConfig, solve_game
@@ -263,7 +264,7 @@ def load_paper_tracks(path: str | Path) -> PaperData:
         raise FileNotFoundError(f"no such file: {path}")
     rows: dict[int, dict] = {}
     n_rows = 0
-    with path.open(newline="") as fh:
+    with io.StringIO(read_text(path), newline="") as fh:
         reader = csv.reader(fh)
         header = next(reader, None)
         if header is None:
@@ -1217,23 +1218,45 @@ def config_from_args(args) -> PaperConfig:
 
 
 def cmd_paper(args) -> int:
-    """``mairl paper``: run the experiment and write the outputs (see the module docstring)."""
+    """``mairl paper``: run the experiment and write the outputs (see the module docstring).
+
+    A user error (no data directory, a bad or missing file, a horizon the tracks are too short for, an --out that
+    is a file) is one line on stderr and exit code 2 (``parser.error`` when the CLI's parser is at hand).
+    """
+    parser = getattr(args, "_parser", None)
+
+    def fail(message: str) -> int:
+        if parser is not None:
+            parser.error(message)  # exits 2
+        print(f"mairl paper: error: {message}", file=sys.stderr)
+        return 2
+
     t0 = time.perf_counter()
     if args.data_dir is None:
         root = os.environ.get("SOCNAV_DATA")
         if not root:
-            print("mairl paper: error: give --data-dir (the speedway folder) or set $SOCNAV_DATA", file=sys.stderr)
-            return 2
+            return fail("give --data-dir (the speedway folder) or set $SOCNAV_DATA")
         args.data_dir = Path(root) / "speedway"
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        return fail(f"argument --out: {out} exists and is not a directory")
+    blocking = next((q for q in out.parents if q.exists() and not q.is_dir()), None)
+    if blocking is not None:
+        return fail(f"argument --out: {blocking} is a file, so {out} cannot be created")
     try:
         config = config_from_args(args)
         data = load_paper_tracks(args.data_dir)
         for g in GROUPS:  # fail early, naming the track, when a track is too short for the horizon
             for t in data.tracks[g]:
                 resample_track(t, config)
-    except (DataFormatError, FileNotFoundError, ValueError) as exc:
-        print(f"mairl paper: error: {exc}", file=sys.stderr)
-        return 1
+    except (OSError, ValueError) as exc:  # DataError / DataFormatError are ValueErrors
+        return fail(str(exc))
+    for key, category in enumerate(CATEGORIES):  # an empty training or test set is a data error, not a crash
+        n = math.prod(len(data.tracks[g]) for g in category.groups)
+        train_idx, test_idx = split_demos(n, config.train_fraction, config.seed, key)
+        if not train_idx.size or not test_idx.size:
+            return fail(f"{data.source}: category {category.name} has {n} demo(s) ({train_idx.size} to train, "
+                        f"{test_idx.size} to test); every group needs more tracks")
     from tqdm import tqdm
 
     workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)

@@ -209,9 +209,10 @@ def test_cli_sgan_evaluates_bring_your_own_standard_files(tmp_path, capsys):
 
 def test_cli_bad_data_file_is_reported_with_file_line_and_column(tmp_path, capsys):
     (tmp_path / "bad.txt").write_text("0\t1\t0.0\t0.0\n10\t1\tx\t0.0\n")
-    rc = main(["evaluate", "--dataset", "sgan", "--train", str(tmp_path / "bad.txt"), "--test",
-               str(tmp_path / "bad.txt"), "--out", str(tmp_path / "o"), "--no-progress"])
-    assert rc == 1
+    with pytest.raises(SystemExit) as info:
+        main(["evaluate", "--dataset", "sgan", "--train", str(tmp_path / "bad.txt"), "--test",
+              str(tmp_path / "bad.txt"), "--out", str(tmp_path / "o"), "--no-progress"])
+    assert info.value.code == 2
     assert f"{tmp_path / 'bad.txt'}: line 2, column 3 (x): non-numeric" in capsys.readouterr().err
 
 

@@ -244,8 +244,9 @@ def test_tiny_run_writes_every_output(tmp_path, synthetic):
 def test_cli_defaults_are_the_config_defaults_and_errors_are_reported(tmp_path, capsys):
     args = build_parser().parse_args(["paper", "--out", str(tmp_path)])
     assert config_from_args(args) == PaperConfig()
-    code = main(["paper", "--data-dir", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o"), "--no-progress"])
-    assert code == 1
+    with pytest.raises(SystemExit) as info:
+        main(["paper", "--data-dir", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o"), "--no-progress"])
+    assert info.value.code == 2
     assert "no such file" in capsys.readouterr().err
 
 

@@ -16,6 +16,7 @@ from mairl.data.protocols import (
 from mairl.data.readers import (
     SPEEDWAY_COLUMNS,
     STANDARD_COLUMNS,
+    DataError,
     DataFormatError,
     ReadSummary,
     Recording,
@@ -26,6 +27,7 @@ from mairl.data.readers import (
 from mairl.data.windows import Window, WindowSet, WindowSummary, make_windows, resample
 
 __all__ = [
+    "DataError",
     "DataFormatError",
     "ETHUCY_DEV_FILES",
     "ETHUCY_SCENES",

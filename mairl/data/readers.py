@@ -2,7 +2,10 @@
 
 Both return a :class:`Recording`: the rows of one file on one shared clock, validated, with a
 :class:`ReadSummary` that counts everything the reader filtered out (other classes, short tracks) — nothing is
-dropped silently. Malformed input raises :class:`DataFormatError`, which names the file, the line and the column.
+dropped silently. A file that cannot be used raises :class:`DataError` (a ValueError) naming the file and, where
+there is one, the line: binary or non-UTF-8 content, no data rows; a malformed cell raises its subclass
+:class:`DataFormatError`, which also names the column. Frame and agent ids must lie within +-2**53 (they are
+exact in a float and their differences fit in int64); nothing downstream allocates by the frame-id range.
 
 Standard format (ETH/UCY as redistributed with Social-GAN, and "bring your own data"): whitespace-separated
 ``frame_id ped_id x y`` per line, positions in metres, rows sorted by frame; frame ids lie on a grid of
@@ -15,6 +18,7 @@ Speedway CSV: header ``frame,agent_id,agent_class,x_m,y_m,speed_kmh,...`` (extra
 from __future__ import annotations
 
 import csv
+import io
 import math
 from collections import Counter
 from collections.abc import Sequence
@@ -24,7 +28,9 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
+    "DataError",
     "DataFormatError",
+    "ID_LIMIT",
     "ReadSummary",
     "Recording",
     "SPEEDWAY_COLUMNS",
@@ -42,8 +48,21 @@ SPEEDWAY_COLUMNS = ("frame", "agent_id", "agent_class", "x_m", "y_m", "speed_kmh
 
 KMH_TO_MS = 1.0 / 3.6
 
+ID_LIMIT = 2**53
+"""Largest magnitude of a frame or agent id: exact as a float, and differences of two ids fit in int64."""
 
-class DataFormatError(ValueError):
+
+class DataError(ValueError):
+    """A data file that cannot be used: names the file and the 1-based line (None when it is the whole file)."""
+
+    def __init__(self, path: str | Path, problem: str, line: int | None = None) -> None:
+        self.path = str(path)
+        self.line = line
+        self.problem = problem
+        super().__init__(f"{self.path}: line {line}: {problem}" if line is not None else f"{self.path}: {problem}")
+
+
+class DataFormatError(DataError):
     """A malformed data file: names the file, the 1-based line and the 1-based column (with its name)."""
 
     def __init__(self, path: str | Path, line: int, column: int, column_name: str, problem: str) -> None:
@@ -52,7 +71,27 @@ class DataFormatError(ValueError):
         self.column = column
         self.column_name = column_name
         self.problem = problem
-        super().__init__(f"{self.path}: line {line}, column {column} ({column_name}): {problem}")
+        ValueError.__init__(self, f"{self.path}: line {line}, column {column} ({column_name}): {problem}")
+
+
+def read_text(path: str | Path) -> str:
+    """The text of a data file (UTF-8, a leading byte-order mark dropped).
+
+    Raises:
+        FileNotFoundError / IsADirectoryError / PermissionError: as ``open`` does.
+        DataError: a NUL byte (a binary file) or bytes that are not UTF-8, naming the line.
+    """
+    path = Path(path)
+    data = path.read_bytes()
+    nul = data.find(b"\0")
+    if nul >= 0:
+        raise DataError(path, f"binary content (a NUL byte at offset {nul}); expected a text file",
+                        line=data.count(b"\n", 0, nul) + 1)
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise DataError(path, f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})",
+                        line=data.count(b"\n", 0, exc.start) + 1) from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -182,6 +221,9 @@ class _RowChecker:
         self.current: dict[int, int] = {}  # agent -> line, for the current frame
 
     def check(self, line: int, frame: int, agent: int) -> None:
+        for value, (col, name) in ((frame, self.frame_col), (agent, self.agent_col)):
+            if abs(value) > ID_LIMIT:
+                raise DataFormatError(self.path, line, col, name, f"id {value} is out of range (|id| <= 2**53)")
         if self.prev_frame is not None and frame < self.prev_frame:
             col, name = self.frame_col
             raise DataFormatError(
@@ -200,6 +242,13 @@ class _RowChecker:
         self.current[agent] = line
         self.prev_frame = frame
         self.prev_line = line
+
+
+def _check_clock(frame_step: int, dt: float) -> None:
+    if isinstance(frame_step, bool) or int(frame_step) != frame_step or frame_step < 1:
+        raise ValueError(f"frame_step must be an integer >= 1, got {frame_step!r}")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
 
 
 def _drop_short_tracks(
@@ -229,42 +278,46 @@ def load_standard_file(
         min_track_length: tracks with fewer rows are filtered out (and counted in the summary).
 
     Raises:
-        DataFormatError: missing or extra columns, non-numeric or non-finite values, non-integer ids, frames off
-            the grid, decreasing frames, duplicate (frame, ped_id) rows.
+        ValueError: frame_step < 1 or dt not a positive finite number.
+        DataError: a binary or non-UTF-8 file, or one without data rows.
+        DataFormatError: missing or extra columns, non-numeric or non-finite values, non-integer or out-of-range
+            ids, frames off the grid, decreasing frames, duplicate (frame, ped_id) rows.
     """
     path = Path(path)
+    _check_clock(frame_step, dt)
     frames: list[int] = []
     agents: list[int] = []
     xy: list[tuple[float, float]] = []
     checker = _RowChecker(path, (1, STANDARD_COLUMNS[0]), (2, STANDARD_COLUMNS[1]))
     first_frame: int | None = None
-    with path.open() as fh:
-        for lineno, raw in enumerate(fh, start=1):
-            tokens = raw.split()
-            if not tokens:
-                continue
-            if len(tokens) < 4:
-                col = len(tokens) + 1
-                raise DataFormatError(
-                    path, lineno, col, STANDARD_COLUMNS[col - 1], f"missing (the line has {len(tokens)} of 4 columns)"
-                )
-            if len(tokens) > 4:
-                raise DataFormatError(path, lineno, 5, "extra", f"unexpected extra column {tokens[4]!r}")
-            frame = parse_int(path, lineno, 1, STANDARD_COLUMNS[0], tokens[0])
-            agent = parse_int(path, lineno, 2, STANDARD_COLUMNS[1], tokens[1])
-            x = parse_float(path, lineno, 3, STANDARD_COLUMNS[2], tokens[2])
-            y = parse_float(path, lineno, 4, STANDARD_COLUMNS[3], tokens[3])
-            checker.check(lineno, frame, agent)
-            if first_frame is None:
-                first_frame = frame
-            elif (frame - first_frame) % frame_step:
-                raise DataFormatError(
-                    path, lineno, 1, STANDARD_COLUMNS[0],
-                    f"frame {frame} is off the grid of {frame_step} frame ids per step (first frame {first_frame})",
-                )
-            frames.append(frame)
-            agents.append(agent)
-            xy.append((x, y))
+    for lineno, raw in enumerate(io.StringIO(read_text(path), newline=None), start=1):
+        tokens = raw.split()
+        if not tokens:
+            continue
+        if len(tokens) < 4:
+            col = len(tokens) + 1
+            raise DataFormatError(
+                path, lineno, col, STANDARD_COLUMNS[col - 1], f"missing (the line has {len(tokens)} of 4 columns)"
+            )
+        if len(tokens) > 4:
+            raise DataFormatError(path, lineno, 5, "extra", f"unexpected extra column {tokens[4]!r}")
+        frame = parse_int(path, lineno, 1, STANDARD_COLUMNS[0], tokens[0])
+        agent = parse_int(path, lineno, 2, STANDARD_COLUMNS[1], tokens[1])
+        x = parse_float(path, lineno, 3, STANDARD_COLUMNS[2], tokens[2])
+        y = parse_float(path, lineno, 4, STANDARD_COLUMNS[3], tokens[3])
+        checker.check(lineno, frame, agent)
+        if first_frame is None:
+            first_frame = frame
+        elif (frame - first_frame) % frame_step:
+            raise DataFormatError(
+                path, lineno, 1, STANDARD_COLUMNS[0],
+                f"frame {frame} is off the grid of {frame_step} frame ids per step (first frame {first_frame})",
+            )
+        frames.append(frame)
+        agents.append(agent)
+        xy.append((x, y))
+    if not frames:
+        raise DataError(path, "no data rows (expected lines 'frame_id ped_id x y')")
     frame_a = np.asarray(frames, dtype=np.int64)
     agent_a = np.asarray(agents, dtype=np.int64)
     xy_a = np.asarray(xy, dtype=float).reshape(-1, 2)
@@ -332,10 +385,13 @@ def load_speedway(
         dt: duration of one frame [s] (10 Hz).
 
     Raises:
+        ValueError: dt not a positive finite number.
+        DataError: a binary or non-UTF-8 file, or one without data rows (header only).
         DataFormatError: a missing header column, a short row, non-numeric or non-finite values, an empty class,
-            decreasing frames, duplicate (frame, agent_id) rows.
+            out-of-range ids, decreasing frames, duplicate (frame, agent_id) rows.
     """
     path = Path(path)
+    _check_clock(1, dt)
     keep_classes = None if classes is None else set(classes)
     frames: list[int] = []
     agents: list[int] = []
@@ -347,7 +403,7 @@ def load_speedway(
     n_rows = 0
     first_frame: int | None = None
     last_frame: int | None = None
-    with path.open(newline="") as fh:
+    with io.StringIO(read_text(path), newline="") as fh:
         reader = csv.reader(fh)
         header = next(reader, None)
         if header is None:
@@ -390,6 +446,8 @@ def load_speedway(
             agents.append(agent)
             xy.append((x, y))
             speeds.append(v * KMH_TO_MS)
+    if n_rows == 0:
+        raise DataError(path, "no data rows (the file holds only the header)")
     frame_a = np.asarray(frames, dtype=np.int64)
     agent_a = np.asarray(agents, dtype=np.int64)
     keep, n_short, rows_short = _drop_short_tracks(frame_a, agent_a, min_track_length)
