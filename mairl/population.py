@@ -92,12 +92,16 @@ class WeightPopulation:
 
     @staticmethod
     def from_dict(d: dict, source: str = "<dict>") -> WeightPopulation:
+        if not isinstance(d, dict):
+            raise ValueError(f"{source}: expected a JSON object holding a weight population, got {type(d).__name__}")
         try:
             return WeightPopulation(tuple(d["features"]), np.asarray(d["log_mean"], dtype=float),
                                     np.asarray(d["log_cov"], dtype=float), int(d.get("num_agents", 0)),
                                     d.get("provenance"))
         except KeyError as err:
             raise ValueError(f"{source}: missing field {err.args[0]!r} of a weight population") from None
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{source}: not a weight population ({err})") from None
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
@@ -106,10 +110,14 @@ class WeightPopulation:
     def load(path: str | Path) -> WeightPopulation:
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
+            data = json.loads(path.read_bytes().decode("utf-8"))
+        except UnicodeDecodeError as err:
+            raise ValueError(f"{path}: not a UTF-8 JSON text file (byte offset {err.start})") from None
         except json.JSONDecodeError as err:
             raise ValueError(f"{path}: not valid JSON ({err})") from None
-        return WeightPopulation.from_dict(data.get("population", data), source=str(path))
+        if isinstance(data, dict) and "population" in data:
+            data = data["population"]
+        return WeightPopulation.from_dict(data, source=str(path))
 
 
 def shipped_weights_path() -> Path:

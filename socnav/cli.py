@@ -226,16 +226,42 @@ def _add_realism(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--recordings", default=None,
                    help="comma list of CSV names in --data-dir (default: the dense and the small recording)")
     p.add_argument("--min-frames", type=int, default=20, help="shortest track piece kept [frames] (default: 20)")
+    p.add_argument("--max-frames", type=int, default=None,
+                   help="cap on the frames a replay simulates, 0 .. the last frame id (default: 36000 = 1 h)")
     p.set_defaults(func=_cmd_realism, parser=p)
 
 
 def _cmd_realism(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from mairl.data import DataError
     from socnav.crowd import crowd_names, load_weight_population
-    from socnav.realism import REALISM_RECORDINGS, evaluate_realism, write_realism_report
+    from socnav.realism import (
+        MAX_REPLAY_FRAMES,
+        REALISM_RECORDINGS,
+        evaluate_realism,
+        replay_tracks_scenario,
+        write_realism_report,
+    )
 
     parser = args.parser
+    if not Path(args.data_dir).is_dir():
+        parser.error(f"argument --data-dir: not a directory: {args.data_dir}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        parser.error(f"argument --out: {out} exists and is not a directory")
+    blocking = next((q for q in out.parents if q.exists() and not q.is_dir()), None)
+    if blocking is not None:
+        parser.error(f"argument --out: {blocking} is a file, so {out} cannot be created")
+    negative = [x for x in args.seeds if x < 0]
+    if negative:
+        parser.error(f"argument --seeds: seeds must be >= 0, got {negative[0]}")
+    if len(set(args.seeds)) != len(args.seeds):
+        twice = sorted({x for x in args.seeds if args.seeds.count(x) > 1})
+        parser.error(f"argument --seeds: duplicate seed(s) {', '.join(map(str, twice))} (each seed runs once)")
+    max_frames = MAX_REPLAY_FRAMES if args.max_frames is None else args.max_frames
+    if max_frames < 1:
+        parser.error(f"argument --max-frames: expected >= 1, got {max_frames}")
     crowds = [c for c in args.crowd.split(",") if c]
     unknown = [c for c in crowds if c not in crowd_names() or c == "replay"]
     if not crowds or unknown:
@@ -249,15 +275,27 @@ def _cmd_realism(args: argparse.Namespace) -> int:
         parser.error(f"argument --weights: no such file: '{args.weights}'")
     if args.min_frames < 2:
         parser.error(f"argument --min-frames: expected >= 2, got {args.min_frames}")
-    population = load_weight_population(args.weights)
+    try:
+        population = load_weight_population(args.weights)
+    except (OSError, ValueError) as exc:
+        parser.error(f"argument --weights: {exc}")
+    try:  # read and check every recording before simulating any
+        for rec in recordings:
+            replay_tracks_scenario(args.data_dir, rec, min_frames=args.min_frames, max_frames=max_frames)
+    except (DataError, OSError, ValueError) as exc:
+        parser.error(f"argument --recordings: {exc}")
     used = Path(args.out) / "weights_used.json"  # every run reads this copy: the shipped file may change meanwhile
     used.parent.mkdir(parents=True, exist_ok=True)
     population.save(used)
-    results = evaluate_realism(args.data_dir, crowds, args.seeds, recordings=recordings, weights=str(used.resolve()),
-                               min_frames=args.min_frames)
+    try:
+        results = evaluate_realism(args.data_dir, crowds, args.seeds, recordings=recordings,
+                                   weights=str(used.resolve()), min_frames=args.min_frames, max_frames=max_frames)
+    except DataError as exc:  # e.g. no track piece long enough
+        parser.error(f"argument --recordings: {exc}")
     command = (f"socnav realism --data-dir {args.data_dir} --crowd {','.join(crowds)} --out {args.out}"
                f" --seeds {','.join(str(x) for x in args.seeds)} --min-frames {args.min_frames}"
                + (f" --recordings {','.join(recordings)}" if args.recordings else "")
+               + (f" --max-frames {args.max_frames}" if args.max_frames is not None else "")
                + (f" --weights {args.weights}" if args.weights else ""))
     meta = {"data_dir": str(args.data_dir), "crowds": crowds, "seeds": args.seeds, "min_frames": args.min_frames,
             "weights": args.weights, "weights_used": str(used),

@@ -41,6 +41,11 @@ from socnav.scenario import (
     expand_pedestrians,
 )
 
+MAX_REPLAY_FRAMES = 36_000
+"""Default cap on the frames a realism replay simulates (1 h at 10 Hz; the shipped recordings have 401 and 439).
+The replay runs every frame from 0 to the recording's last frame id, so one far-off frame id would otherwise mean
+an episode (and per-track arrays) of that many frames; raise it with ``max_frames`` / ``--max-frames``."""
+
 WALKING_SPEED_MAX = 2.0
 """Real tracks with a median speed below this [m/s] form the 'walking' subset (the dense recording's pedestrian
 label includes many agents at 2-2.5 m/s, likely scooters or runners; see the data README)."""
@@ -201,34 +206,43 @@ def simulated_tracks(episode: Episode, window: np.ndarray, start: np.ndarray) ->
     return Tracks(np.where(spawned[..., None], pos, start[:, None, :]), window & spawned, SPEEDWAY_FRAME_DT)
 
 
-def recording_bounds(path: str | os.PathLike[str], classes: tuple[str, ...] = ("pedestrian",),
-                     pad: float = 1.0) -> tuple[float, float, float, float]:
-    """(xmin, xmax, ymin, ymax) [m] of all points of `classes` in a Speedway CSV, padded."""
-    import csv
+def load_recording(path: str | os.PathLike[str], classes: tuple[str, ...] = ("pedestrian",)):
+    """A Speedway CSV read and validated by mairl.data.load_speedway (rows of `classes`; the summary spans every
+    class). Raises mairl.data.DataError naming the file (and line, column) for a malformed, binary, non-UTF-8,
+    empty or header-only file."""
+    from mairl.data import load_speedway
 
-    xs, ys = [], []
-    with Path(path).open(newline="") as fh:
-        for row in csv.DictReader(fh):
-            if row["agent_class"] in classes:
-                xs.append(float(row["x_m"]))
-                ys.append(float(row["y_m"]))
-    if not xs:
+    return load_speedway(path, classes=classes)
+
+
+def recording_bounds(path: str | os.PathLike[str], classes: tuple[str, ...] = ("pedestrian",),
+                     pad: float = 1.0, recording=None) -> tuple[float, float, float, float]:
+    """(xmin, xmax, ymin, ymax) [m] of all points of `classes` in a Speedway CSV, padded (`recording`: the file
+    already read by `load_recording` with these classes)."""
+    rec = recording if recording is not None else load_recording(path, classes)
+    if rec.n_rows == 0:
         raise ValueError(f"{path}: no rows of classes {classes}")
-    return (min(xs) - pad, max(xs) + pad, min(ys) - pad, max(ys) + pad)
+    xs, ys = rec.xy[:, 0], rec.xy[:, 1]
+    return (float(xs.min()) - pad, float(xs.max()) + pad, float(ys.min()) - pad, float(ys.max()) + pad)
 
 
 def replay_tracks_scenario(data_dir: str | os.PathLike[str], file: str, *, min_frames: int = 20,
                            radius: float = 0.25, weights: str = "", max_speed: float = 6.0,
-                           max_accel: float = 5.0, mairl: MairlCrowdParams | None = None) -> Scenario:
+                           max_accel: float = 5.0, mairl: MairlCrowdParams | None = None,
+                           max_frames: int = MAX_REPLAY_FRAMES) -> Scenario:
     """An open-world scenario replaying all of a Speedway recording's pedestrian tracks of >= min_frames frames,
     for any crowd model: no walls, the robot parked far outside and invisible, the pedestrian speed limit raised
     to `max_speed` [m/s] (real 'pedestrians' reach 3+ m/s) with acceleration limit `max_accel` [m/s^2], weights
-    for the mairl crowd from `weights` (or all its settings from `mairl`)."""
+    for the mairl crowd from `weights` (or all its settings from `mairl`).
+
+    Raises FileNotFoundError, mairl.data.DataError (a file the reader rejects; frames 0 .. last frame id
+    exceeding `max_frames`) or ValueError (no pedestrian rows)."""
     path = Path(data_dir) / file
     if not path.is_file():
         raise FileNotFoundError(f"recording not found: {path}")
-    bounds = recording_bounds(path)
-    frames = _frame_count(path)
+    rec = load_recording(path)
+    bounds = recording_bounds(path, recording=rec)
+    frames = _frame_count(rec, max_frames)
     far = (bounds[0] - 100.0, bounds[2] - 100.0)
     params = mairl or MairlCrowdParams()
     if weights:
@@ -244,13 +258,15 @@ def replay_tracks_scenario(data_dir: str | os.PathLike[str], file: str, *, min_f
         source=str(path))
 
 
-def _frame_count(path: Path) -> int:
-    import csv
+def _frame_count(rec, max_frames: int) -> int:
+    """Frames 0 .. the last frame id of any class (the replay clock), at most `max_frames`."""
+    from mairl.data import DataError
 
-    last = 0
-    with path.open(newline="") as fh:
-        for row in csv.DictReader(fh):
-            last = max(last, int(row["frame"]))
+    last = max(int(rec.summary.last_frame), 0)
+    if last + 1 > max_frames:
+        raise DataError(rec.source, f"the last frame id is {last}: the replay would simulate frames 0..{last} "
+                        f"({last + 1} frames at 10 Hz), more than the cap of {max_frames} (raise it with "
+                        "--max-frames)")
     return last + 1
 
 
@@ -320,7 +336,7 @@ class RecordingResult:
 
 def evaluate_realism(data_dir: str | os.PathLike[str], crowds: list[str], seeds: list[int], *,
                      recordings: tuple[str, ...] = REALISM_RECORDINGS, weights: str = "",
-                     min_frames: int = 20) -> list[RecordingResult]:
+                     min_frames: int = 20, max_frames: int = MAX_REPLAY_FRAMES) -> list[RecordingResult]:
     """Simulate every recording with every crowd model and seed and measure realism per agent subset.
 
     data_dir: the directory holding the Speedway CSVs (e.g. ../shared/data/speedway); weights: the mairl crowd's
@@ -329,8 +345,13 @@ def evaluate_realism(data_dir: str | os.PathLike[str], crowds: list[str], seeds:
     """
     out = []
     for rec in recordings:
-        scenario = replay_tracks_scenario(data_dir, rec, min_frames=min_frames, weights=weights)
+        scenario = replay_tracks_scenario(data_dir, rec, min_frames=min_frames, weights=weights,
+                                          max_frames=max_frames)
         peds = expand_pedestrians(scenario, np.random.default_rng(0), data_dir)
+        if peds.count == 0:
+            from mairl.data import DataError
+
+            raise DataError(Path(data_dir) / rec, f"no pedestrian track piece of >= {min_frames} consecutive frames")
         metrics: dict[str, dict[str, RealismMetrics]] = {}
         runs: dict[str, list[RealismRun]] = {}
         walking = None
