@@ -11,6 +11,7 @@ from mairl.features import DEFAULT_FEATURES, FEATURES, FeatureParams, FeatureTer
 from mairl.forecast import (
     GaussianForecast,
     Observation,
+    ObservationError,
     Predictor,
     get_predictor,
     predictor_names,

@@ -26,12 +26,26 @@ if TYPE_CHECKING:
 __all__ = [
     "GaussianForecast",
     "Observation",
+    "ObservationError",
     "Predictor",
     "UnknownPredictorError",
     "get_predictor",
     "predictor_names",
     "register_predictor",
 ]
+
+
+class ObservationError(ValueError):
+    """An observation a predictor cannot use: a NaN or inf position of ``agent`` (its id) at observed ``step``
+    (0 = the oldest of the observed steps, T_obs - 1 = the present)."""
+
+    def __init__(self, agent: object, row: int, step: int, n_steps: int, value: np.ndarray) -> None:
+        self.agent = agent
+        self.row = row
+        self.step = step
+        super().__init__(f"Observation.xy: agent {agent} (row {row}) has a non-finite position "
+                         f"{np.asarray(value).tolist()} at observed step {step} of 0..{n_steps - 1} "
+                         f"({n_steps - 1 - step} steps before the present)")
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,7 +58,8 @@ class Observation:
         agent: (N,) integer agent ids (labels only; predictors must not depend on their values).
 
     Everything a predictor may use is in here; the future is not. Velocities are derived from the positions
-    by backward differences (see :attr:`velocity`), so they cannot leak the future either.
+    by backward differences (see :attr:`velocity`), so they cannot leak the future either. Every observed
+    position must be finite (:class:`ObservationError` names the first agent and step that is not).
     """
 
     xy: np.ndarray
@@ -62,6 +77,15 @@ class Observation:
             raise ValueError(f"Observation.dt must be positive, got {self.dt}")
         object.__setattr__(self, "xy", xy)
         object.__setattr__(self, "agent", agent)
+        self.require_finite()
+
+    def require_finite(self) -> None:
+        """Raise :class:`ObservationError` for the first (agent, step) with a NaN or inf position."""
+        ok = np.isfinite(self.xy).all(axis=-1)  # (N, T_obs)
+        if not ok.all():
+            row, step = (int(i) for i in np.argwhere(~ok)[0])
+            agent = self.agent[row].item() if hasattr(self.agent[row], "item") else self.agent[row]
+            raise ObservationError(agent, row, step, self.xy.shape[1], self.xy[row, step])
 
     @property
     def n_agents(self) -> int:

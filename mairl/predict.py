@@ -118,6 +118,7 @@ class ConstantVelocity:
         del rng  # deterministic
         if not self.fitted:
             raise RuntimeError("ConstantVelocity.predict: call fit(train_windows) first (or use a fitted copy)")
+        observation.require_finite()
         assert self.var_along is not None and self.var_across is not None and self.var_static is not None
         mean = constant_velocity_mean(observation, horizon)  # (N, H, 2)
         t = np.arange(1, horizon + 1) * observation.dt  # (H,)

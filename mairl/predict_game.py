@@ -433,6 +433,7 @@ class GamePredictor:
         del rng
         if not self.fitted:
             raise RuntimeError(f"{self.name}.predict: call fit(train_windows) first")
+        observation.require_finite()
         mean, cov = self._raw_forecast(observation, horizon, self.weights)
         cov = self._scaled_cov(observation, cov, horizon) + 1e-4 * np.eye(2)
         return GaussianForecast(mean=mean, cov=cov, dt=observation.dt)

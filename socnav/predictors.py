@@ -95,6 +95,17 @@ def make_forecaster(name: str, setup: ForecastSetup | None = None) -> Forecaster
     return factory(setup)
 
 
+def _require_finite_present(who: str, observation: Observation, position: np.ndarray, active: np.ndarray) -> None:
+    """ValueError naming the pedestrian and the tick when a present pedestrian's position is NaN or inf. Absent
+    pedestrians may hold placeholders (they are never used). Each tick is checked as it enters a forecaster's
+    history, so every observed step of a forecast is covered, not only the present one."""
+    bad = np.flatnonzero(active & ~np.isfinite(position).all(axis=1))
+    if bad.size:
+        ped = int(bad[0])
+        raise ValueError(f"{who}: pedestrian {ped} is present at tick {observation.tick} (t = {observation.time} s) "
+                         f"with a non-finite position {position[ped].tolist()}")
+
+
 def _absent_rows(mean: np.ndarray, cov: np.ndarray, position: np.ndarray, active: np.ndarray) -> None:
     """In place: rows of absent pedestrians hold their current position with zero covariance."""
     mean[~active] = position[~active, None, :]
@@ -145,6 +156,8 @@ class ConstantVelocityForecaster:
 
     def _remember(self, observation: Observation) -> None:
         ws = observation.pedestrians
+        _require_finite_present("cv forecaster", observation, np.asarray(ws.position, dtype=float),
+                                np.asarray(ws.active, dtype=bool))
         self._times.append(float(observation.time))
         self._pos.append(np.asarray(ws.position, dtype=float).copy())
         self._act.append(np.asarray(ws.active, dtype=bool).copy())
@@ -225,6 +238,7 @@ class OracleForecaster:
         fut, h, dt = self.future, self.setup.horizon, self.setup.dt
         ws = observation.pedestrians
         pos = np.asarray(ws.position, dtype=float)
+        _require_finite_present("oracle", observation, pos, np.asarray(ws.active, dtype=bool))
         n = pos.shape[0]
         if fut.num_pedestrians != n:
             raise ValueError(f"oracle: the counterfactual has {fut.num_pedestrians} pedestrians, the observation {n}")
@@ -351,8 +365,13 @@ class MairlForecaster:
         ws = observation.pedestrians
         pos = np.asarray(ws.position, dtype=float)
         active = np.asarray(ws.active, dtype=bool)
+        _require_finite_present(f"mairl forecaster '{self.name}'", observation, pos, active)
+        robot = np.asarray(observation.robot.position, dtype=float)
+        if self.include_robot and not np.isfinite(robot).all():
+            raise ValueError(f"mairl forecaster '{self.name}': the robot position {robot.tolist()} at tick "
+                             f"{observation.tick} is not finite")
         self._times.append(float(observation.time))
-        self._pos.append(np.vstack([pos, np.asarray(observation.robot.position, dtype=float)[None]]))
+        self._pos.append(np.vstack([pos, robot[None]]))
         self._act.append(np.concatenate([active, [True]]))
         keep = int(np.ceil((s.observed_steps - 1) * s.dt / observation.dt - 1e-9)) + 2
         del self._times[:-keep], self._pos[:-keep], self._act[:-keep]
