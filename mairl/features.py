@@ -243,6 +243,31 @@ def _proximity_kernel(d: np.ndarray, rate: float = 0.2) -> tuple[np.ndarray, np.
     return f, df, d2f
 
 
+def _lateral(v: np.ndarray) -> np.ndarray:
+    """(..., 2) unit vectors perpendicular (rotated +90 degrees) to v (..., 2); (0, 1) where v is zero."""
+    perp = np.stack([-v[..., 1], v[..., 0]], axis=-1)
+    norm = np.sqrt(np.sum(perp**2, axis=-1, keepdims=True))
+    return np.where(norm > 0.0, perp / np.where(norm > 0.0, norm, 1.0), np.array([0.0, 1.0]))
+
+
+def _break_coincidence(e: np.ndarray, dp: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The pair directions e_ij (..., N, N, 2), with a deterministic choice where p_i = p_j exactly (i != j).
+
+    At zero distance (p_i - p_j) / ||p_i - p_j|| has no direction and the smoothed one is zero, so the proximity
+    gradient vanishes and a symmetric game keeps coincident agents together. There e_ij = +n for i < j and -n for
+    i > j, n the unit vector perpendicular to v_i + v_j ((0, 1) if that is zero): the lower-index agent is pushed
+    to the left of the pair's common motion, the other to the right, and e stays antisymmetric (e_ji = -e_ij).
+    Every pair with p_i != p_j keeps e_ij bit for bit.
+    """
+    n = dp.shape[-2]
+    coincident = np.all(dp == 0.0, axis=-1) & ~np.eye(n, dtype=bool)  # (..., N, N)
+    if not coincident.any():
+        return e
+    lateral = _lateral(v[..., :, None, :] + v[..., None, :, :])  # (..., N, N, 2), symmetric in i, j
+    sign = np.where(np.arange(n)[:, None] < np.arange(n)[None, :], 1.0, -1.0)  # (N, N)
+    return np.where(coincident[..., None], sign[..., None] * lateral, e)
+
+
 def proximity_feature(x, u, params: FeatureParams, exact_hessian: bool = False, derivatives: bool = True
                       ) -> FeatureTerms:
     """phi_i = sum_{j != i} w_ij f(d_ij), d_ij = ||p_i - p_j|| - (r_i + r_j), f(d) = (0.2 d + 1)^-10.
@@ -250,13 +275,15 @@ def proximity_feature(x, u, params: FeatureParams, exact_hessian: bool = False, 
     With e_ij = (p_i - p_j) / ||p_i - p_j||: d phi_i / d p_i = sum_j w_ij f'(d_ij) e_ij and
     d phi_i / d p_j = -w_ij f'(d_ij) e_ij. Gauss-Newton Hessian of each pair term: w_ij f'' e e^T on the
     [[+, -], [-, +]] blocks of (p_i, p_j) (PSD since f'' > 0); the exact Hessian adds
-    w_ij f' / ||p_i - p_j|| (I - e e^T) (negative: indefinite).
+    w_ij f' / ||p_i - p_j|| (I - e e^T) (negative: indefinite). For coincident agents (p_i = p_j exactly) e_ij is
+    a deterministic lateral direction (:func:`_break_coincidence`), so the game can separate them.
     """
     n = x.shape[-2]
     p = x[..., :2]
     dp = p[..., :, None, :] - p[..., None, :, :]  # (..., N, N, 2): p_i - p_j
     dist = np.sqrt(np.sum(dp**2, axis=-1) + DISTANCE_EPS**2)  # (..., N, N)
     e = dp / dist[..., None]  # (..., N, N, 2)
+    e = _break_coincidence(e, dp, x[..., 2:])
     gap = dist - (params.radii[:, None] + params.radii[None, :])  # (..., N, N)
     f, df, d2f = _proximity_kernel(gap, params.proximity_rate)
     w = params.pair_weights  # (N, N), zero diagonal
@@ -285,6 +312,9 @@ def proximity_feature(x, u, params: FeatureParams, exact_hessian: bool = False, 
     if params.obstacles is None:
         return FeatureTerms(value, grad_x, hess_pair=m)
     qe = dq / qdist[..., None]
+    coincident = np.all(dq == 0.0, axis=-1)  # (..., T+1, N, K): an agent exactly on an obstacle
+    if coincident.any():
+        qe = np.where(coincident[..., None], _lateral(x[..., 2:])[..., :, None, :], qe)
     grad_x[..., idx, idx, :2] += np.sum(qdf[..., None] * qe, axis=-2)
     qeet = qe[..., :, None] * qe[..., None, :]
     qh = qd2f[..., None, None] * qeet

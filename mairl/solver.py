@@ -8,6 +8,10 @@
    S_ii is not positive definite;
 4. forward pass u = u_bar - P (x - x_bar) - eta alpha, backtracking on eta until the trajectory change lies
    inside the trust region; converged when the full step changes the trajectory by less than ``tol``.
+
+Agents that start at the same point are separated by the proximity feature's deterministic direction at zero
+distance (:func:`mairl.features.proximity_feature`); a pair that still coincides at every step of the solution
+while it avoids the other (positive proximity weight) is reported: ``converged`` False with the reason.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mairl.dynamics import CONTROL_DIM, STATE_DIM, DoubleIntegrator
-from mairl.features import DEFAULT_FEATURES, FeatureParams, add_state_hessian, get_feature
+from mairl.features import DEFAULT_FEATURES, DISTANCE_EPS, FeatureParams, add_state_hessian, get_feature
 from mairl.lq import LQGameSolution, Repair, _backward_pass
 from mairl.policy import GaussianPolicy
 
@@ -291,6 +295,18 @@ def quadratize(game: Game, theta: np.ndarray, states: np.ndarray, controls: np.n
     return Q, l, R, r
 
 
+def coincident_pairs(game: Game, theta: np.ndarray, states: np.ndarray) -> list[tuple[int, int]]:
+    """Pairs (i, j), i < j, at distance below DISTANCE_EPS at every step t = 1..T of states (T+1, n) although at
+    least one of them avoids the other (theta proximity weight times pair weight > 0)."""
+    if "proximity" not in game.features or game.num_agents < 2:
+        return []
+    pos = states.reshape(states.shape[0], game.num_agents, STATE_DIM)[1:, :, :2]  # (T, N, 2)
+    dist = np.sqrt(np.sum((pos[:, :, None] - pos[:, None]) ** 2, axis=-1))  # (T, N, N)
+    avoid = theta[:, game.feature_index("proximity")][:, None] * game.params.pair_weights  # (N, N)
+    stuck = np.all(dist < DISTANCE_EPS, axis=0) & ((avoid + avoid.T) > 0)
+    return [(int(i), int(j)) for i, j in zip(*np.nonzero(np.triu(stuck, 1)), strict=True)]
+
+
 def _forward(A1, Bcat, x0, xbar, ubar, P, alpha, eta):
     """Step 4: roll u = u_bar - P (x - x_bar) - eta alpha forward. Returns states (T+1, n), controls (T, N d)."""
     T = ubar.shape[0]
@@ -318,7 +334,9 @@ def solve_game(game: Game, x0, theta, config: GameSolverConfig = GameSolverConfi
         initial_controls: optional (T, N, 2) warm start; default zero controls (constant velocity).
 
     Returns:
-        GameSolution; ``converged`` is False (never an exception) when the iteration budget runs out.
+        GameSolution; ``converged`` is False (never an exception) when the iteration budget runs out, an LQ pass
+        fails, or two agents that avoid each other stay coincident at every step (``diagnostics.message`` says
+        which).
     """
     theta = _check_theta(game, theta)
     x0 = _check_x0(game, x0)
@@ -390,6 +408,11 @@ def solve_game(game: Game, x0, theta, config: GameSolverConfig = GameSolverConfi
                             Sigma=np.broadcast_to(np.eye(d), (T, N, d, d)).copy(), Z=np.zeros((N, T + 1, n, n)),
                             zeta=np.zeros((N, T + 1, n)), repaired=np.zeros((T, N), bool),
                             entropy_change=np.zeros((T, N)))
+    stuck = coincident_pairs(game, theta, xbar)
+    if stuck:
+        converged = False
+        message = (f"agents {', '.join(f'{i} and {j}' for i, j in stuck)} stay coincident at every step "
+                   f"(could not be separated); {message}")
     all_x = np.stack([xs_ for xs_, _ in nominals]).reshape(len(nominals), T + 1, N, STATE_DIM)
     all_u = np.stack([us_ for _, us_ in nominals]).reshape(len(nominals), T, N, d)
     costs = player_costs(game, theta, all_x, all_u)  # (K+1, N)
