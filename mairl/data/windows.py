@@ -179,6 +179,9 @@ def make_windows(
 
     Returns:
         A :class:`WindowSet` with one summary.
+
+    Memory and time are proportional to the rows of the recording, not to its frame-id range: frames are indexed
+    sparsely (runs of consecutive steps per agent), so a far-off frame id costs one row.
     """
     t_win = n_obs + n_pred
     if n_obs < 2 or n_pred < 1 or min_agents < 1 or stride < 1:
