@@ -4,7 +4,6 @@ into one fixed set of `Pedestrians` (arrays, one row per pedestrian of the episo
 
 from __future__ import annotations
 
-import csv
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -12,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from mairl.data.readers import DataError, load_speedway
 from socnav.scenario.schema import SPEEDWAY_FRAME_DT, FlowSpec, Scenario, ScenarioError, WorldSpec
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -230,39 +230,35 @@ def _replay_tracks(scenario: Scenario, data_dir: Path) -> _ReplayTracks:
                             f"recording not found: {path} (set --data-dir or SOCNAV_DATA)")
     n_frames = int(round(rep.duration / SPEEDWAY_FRAME_DT))
     region = rep.region if rep.region is not None else scenario.world.bounds
-    rows: dict[int, list[tuple[int, float, float, float]]] = {}
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        missing = {"frame", "agent_id", "agent_class", "x_m", "y_m", "speed_kmh"} - set(reader.fieldnames or [])
-        if missing:
-            raise ScenarioError(scenario.source, "replay.file", f"{path}: missing columns {sorted(missing)}")
-        for line, row in enumerate(reader, start=2):
-            if row["agent_class"] not in rep.classes:
-                continue
-            try:
-                frame = int(row["frame"]) - rep.start_frame
-                x, y, kmh = float(row["x_m"]), float(row["y_m"]), float(row["speed_kmh"])
-            except ValueError:
-                raise ScenarioError(scenario.source, "replay.file", f"{path}:{line}: non-numeric value") from None
-            if 0 <= frame < n_frames and region[0] <= x <= region[1] and region[2] <= y <= region[3]:
-                rows.setdefault(int(row["agent_id"]), []).append((frame, x, y, kmh / 3.6))
+    try:  # the one Speedway reader (mairl.data.readers): every bad cell is named by file, line and column
+        rec = load_speedway(path, classes=rep.classes, dt=SPEEDWAY_FRAME_DT)
+    except DataError as e:
+        raise ScenarioError(scenario.source, "replay.file", str(e)) from None
+    frame = rec.frame - rep.start_frame  # (R,)
+    x, y = rec.xy[:, 0], rec.xy[:, 1]
+    keep = ((frame >= 0) & (frame < n_frames) & (x >= region[0]) & (x <= region[1]) & (y >= region[2])
+            & (y <= region[3]))  # (R,)
+    speed = rec.speed if rec.speed is not None else np.zeros(rec.frame.shape[0])
+    order = np.lexsort((frame[keep], rec.agent[keep]))  # by agent, then frame (the reader rejects duplicates)
+    agent_k, frame_k = rec.agent[keep][order], frame[keep][order]  # (K,)
+    xy_k, speed_k = rec.xy[keep][order], speed[keep][order]  # (K, 2), (K,)
     tracks, valids, speeds, ids, dropped = [], [], [], [], 0
-    for agent in sorted(rows):
-        pts = sorted(rows[agent])
-        frames = np.array([p[0] for p in pts])
-        pieces = np.split(np.arange(len(pts)), np.flatnonzero(np.diff(frames) > 1) + 1)
+    for agent, rows in zip(*np.unique(agent_k, return_index=True), strict=True):
+        end = np.searchsorted(agent_k, agent, side="right")
+        frames = frame_k[rows:end]
+        pieces = np.split(np.arange(rows, end), np.flatnonzero(np.diff(frames) > 1) + 1)
         for piece in pieces:
             if len(piece) < rep.min_frames:
                 dropped += 1
                 continue
             tr = np.zeros((n_frames, 2))
             ok = np.zeros(n_frames, dtype=bool)
-            tr[frames[piece]] = [(pts[j][1], pts[j][2]) for j in piece]
-            ok[frames[piece]] = True
+            tr[frame_k[piece]] = xy_k[piece]
+            ok[frame_k[piece]] = True
             tracks.append(tr)
             valids.append(ok)
-            speeds.append(max(float(np.median([pts[j][3] for j in piece])), 0.1))
-            ids.append(agent)
+            speeds.append(max(float(np.median(speed_k[piece])), 0.1))
+            ids.append(int(agent))
     return _ReplayTracks(
         track=np.array(tracks).reshape(-1, n_frames, 2), track_valid=np.array(valids, dtype=bool).reshape(-1, n_frames),
         speed=np.array(speeds), agent_id=np.array(ids, dtype=np.int64), dropped=dropped)
