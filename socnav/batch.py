@@ -51,8 +51,11 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections import Counter
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from multiprocessing.connection import wait as mp_wait
 from pathlib import Path
 from typing import Any
 
@@ -65,7 +68,7 @@ from socnav.planners import Planner, is_plugin, make_planner
 from socnav.predictors import ForecastSetup, make_forecaster
 from socnav.rollout import run_counterfactual, run_episode
 from socnav.scenario import Scenario, ScenarioError, load_scenario
-from socnav.store import RunStore
+from socnav.store import CorruptFileError, RunStore
 
 ID_COLUMNS = ("scenario", "seed", "planner", "predictor", "crowd", "duration_s", "spawn_delayed", "num_pedestrians",
               "error", "failure")
@@ -76,8 +79,20 @@ TIMING_COLUMNS = ("plan_time_median_ms", "plan_time_p95_ms", "plan_time_max_ms",
 
 EXECUTORS = ("serial", "process", "dask")
 
-FAILURES = ("planner_raised", "planner_nan", "predictor_error", "wall_clock", "crash")
+FAILURES = ("planner_raised", "planner_nan", "predictor_error", "wall_clock", "crash", "worker_died")
 """Values of the `failure` column ('' for an episode that ran to its end)."""
+
+MAX_JOBS = 100_000
+"""The largest grid expand_grid builds unless given a higher max_jobs (`socnav run --max-jobs N`): a typo such as
+--seeds 0:1000000000 is refused at once instead of filling the memory with a job list."""
+
+
+class TooManyJobs(ValueError):
+    """The grid has more jobs than the cap (count, cap)."""
+
+    def __init__(self, count: int, cap: int) -> None:
+        super().__init__(f"the grid has {count:,} jobs, above the cap of {cap:,}")
+        self.count, self.cap = count, cap
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -229,12 +244,15 @@ _SCENARIOS: dict[tuple[str, str], Scenario] = {}
 
 def expand_grid(scenario_files: Sequence[str | os.PathLike[str]], planners: Sequence[str],
                 predictors: Sequence[str] = ("none",), crowds: Sequence[str] = ("",),
-                seeds: Sequence[int] | None = None, counterfactual: bool = True) -> list[JobSpec]:
+                seeds: Sequence[int] | None = None, counterfactual: bool = True,
+                max_jobs: int | None = MAX_JOBS) -> list[JobSpec]:
     """The job list: for each scenario file, planner, predictor, crowd ("" = the scenario's) and seed (None = the
-    scenario's seeds), in that nesting order. ScenarioError for a bad file; ValueError when two files share a
-    scenario name or two jobs would share an episode file."""
+    scenario's seeds; a range is fine), in that nesting order. ScenarioError for a bad file; TooManyJobs (before
+    building anything) when the grid has more than `max_jobs` jobs (None: no cap); ValueError when two files share
+    a scenario name or two jobs would share an episode file."""
     specs: list[JobSpec] = []
     by_name: dict[str, str] = {}
+    loaded: list[tuple[str, Scenario]] = []
     for f in scenario_files:
         path = str(f)
         scenario = load_scenario(path)
@@ -242,6 +260,12 @@ def expand_grid(scenario_files: Sequence[str | os.PathLike[str]], planners: Sequ
             raise ValueError(f"two scenario files define scenario '{scenario.name}': {by_name[scenario.name]} and "
                              f"{path} (their episode files would collide; rename one)")
         by_name[scenario.name] = path
+        loaded.append((path, scenario))
+    count = len(planners) * len(predictors) * len(crowds) * sum(
+        len(seeds if seeds is not None else scenario.seeds) for _, scenario in loaded)
+    if max_jobs is not None and count > max_jobs:
+        raise TooManyJobs(count, max_jobs)
+    for path, scenario in loaded:
         sha = file_sha256(path)
         _SCENARIOS[(path, sha)] = scenario
         for planner in planners:
@@ -286,6 +310,46 @@ def load_job_scenario(spec: JobSpec, text: str | None = None) -> Scenario:
 class EpisodeTimeout(BaseException):
     """The job exceeded its wall-clock limit. A BaseException so that run_episode's handler of plug-in errors
     (`except Exception`) lets it through: the whole job stops, wherever it was."""
+
+
+class BatchInterrupted(KeyboardInterrupt):
+    """The user interrupted the batch (SIGINT, Ctrl-C, while run_batch runs in the main thread). A KeyboardInterrupt
+    of its own class, so that a plug-in raising KeyboardInterrupt itself is told apart (that is its job's failure,
+    worker_died). run_batch raises it after rebuilding the table, with `summary` (a BatchSummary of how far the
+    batch got; None when it was interrupted again while cleaning up)."""
+
+    summary: BatchSummary | None = None
+
+
+@contextlib.contextmanager
+def user_interrupts() -> Iterator[None]:
+    """In the body, SIGINT raises BatchInterrupted instead of KeyboardInterrupt (main thread only; elsewhere a
+    no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise BatchInterrupted()
+
+    previous = signal.signal(signal.SIGINT, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous if previous is not None else signal.default_int_handler)
+
+
+def exit_message(exc: SystemExit | KeyboardInterrupt) -> str:
+    """The `error` of a job that raised SystemExit or KeyboardInterrupt itself (failure worker_died): what it
+    would have done to the process running it."""
+    if isinstance(exc, SystemExit):
+        code = exc.code
+        status = 0 if code is None else code if isinstance(code, int) else 1
+        detail = f" ({code!r})" if not (code is None or isinstance(code, int)) else ""
+        return (f"the job raised SystemExit{detail}, which would have ended its process with exit code {status} "
+                "(caught; the batch goes on)")
+    return ("the job raised KeyboardInterrupt itself (not a Ctrl-C of the user), which would have ended its process "
+            "(caught; the batch goes on)")
 
 
 @contextlib.contextmanager
@@ -380,8 +444,9 @@ def failure_row(spec: JobSpec, failure: str, message: str, wall_time_s: float) -
 
 def execute_job(spec: JobSpec, scenario: Scenario | None = None, *, thresholds: MetricThresholds = DEFAULT_THRESHOLDS,
                 data_dir: str | os.PathLike[str] | None = None, timeout: float | None = None) -> JobOutcome:
-    """Run one job in isolation (see the module docstring); never raises for what the job itself does (only
-    KeyboardInterrupt and the like pass)."""
+    """Run one job in isolation (see the module docstring); never raises for what the job itself does, including
+    a SystemExit or KeyboardInterrupt raised by a plug-in (failure worker_died). Only BatchInterrupted (the user's
+    Ctrl-C) passes; os._exit and fatal signals cannot be caught in-process (the process pool records them)."""
     t0 = time.perf_counter()
     try:
         with wall_clock_limit(timeout):
@@ -391,10 +456,16 @@ def execute_job(spec: JobSpec, scenario: Scenario | None = None, *, thresholds: 
             job = Job(scenario, spec.seed, planner=spec.planner, predictor=spec.predictor, crowd=spec.crowd,
                       counterfactual=spec.counterfactual, data_dir=data_dir)
             result = run_job(job, thresholds, planner=guarded)  # type: ignore[arg-type]
+    except BatchInterrupted:
+        _PLANNERS.pop(spec.planner, None)
+        raise
     except EpisodeTimeout:
         _PLANNERS.pop(spec.planner, None)  # interrupted anywhere: do not reuse it
         return JobOutcome(failure_row(spec, "wall_clock", f"exceeded the wall-clock limit of {timeout:g} s",
                                       time.perf_counter() - t0), None)
+    except (SystemExit, KeyboardInterrupt) as exc:
+        _PLANNERS.pop(spec.planner, None)
+        return JobOutcome(failure_row(spec, "worker_died", exit_message(exc), time.perf_counter() - t0), None)
     except Exception as exc:
         _PLANNERS.pop(spec.planner, None)
         return JobOutcome(failure_row(spec, "crash", f"{type(exc).__name__}: {exc}", time.perf_counter() - t0), None)
@@ -471,14 +542,174 @@ def _serial(todo: Sequence[JobSpec], store: RunStore, cfg: WorkerConfig) -> Iter
         yield store_outcome(store, spec, outcome)
 
 
+def _pool_worker(conn: Connection, config: WorkerConfig) -> None:
+    """A worker of WorkerPool: run the jobs it is sent, one at a time, and send back each row (None: stop)."""
+    _init_pool_worker(config)
+    while True:
+        try:
+            spec = conn.recv()
+        except (EOFError, OSError):
+            return
+        if spec is None:
+            return
+        conn.send(_pool_task(spec))
+
+
+HARD_KILL_GRACE_S = 10.0
+"""With --episode-timeout S, a process-pool worker still on its job S + this many seconds after the job started
+(stuck where the timer signal cannot reach, e.g. inside C code) is killed and the job recorded as wall_clock [s]."""
+
+
+def death_message(exitcode: int | None) -> str:
+    """The `error` of a job whose worker process died: its exit code or the signal that killed it."""
+    if exitcode is None:
+        return "the worker process running this job vanished"
+    if exitcode < 0:
+        try:
+            name = signal.Signals(-exitcode).name
+        except ValueError:
+            name = "unknown signal"
+        return f"the worker process running this job was killed by signal {name} ({-exitcode})"
+    return f"the worker process running this job exited with code {exitcode}"
+
+
+@dataclass
+class _Worker:
+    """One worker process of WorkerPool, the parent's end of its pipe and the job it holds (None: idle)."""
+
+    process: Any
+    conn: Connection
+    spec: JobSpec | None = None
+    started: float = 0.0
+
+
+class WorkerPool:
+    """A process pool that survives its workers: each worker runs one job at a time, so the parent knows which job
+    a dead worker held (its sentinel says it died); that job gets a worker_died row with the exit code or signal
+    (written by the parent; the other jobs write their own files) and a new worker takes the dead one's place. On
+    Linux the workers are forked from the warm parent (imports and compiled planners inherited), and the kernel
+    kills them if the parent dies (PR_SET_PDEATHSIG). close() stops them all (also after Ctrl-C)."""
+
+    def __init__(self, cfg: WorkerConfig, size: int) -> None:
+        methods = mp.get_all_start_methods()
+        self.ctx = mp.get_context("fork" if "fork" in methods else "spawn")
+        self.cfg, self.size = cfg, size
+        self.store = RunStore(cfg.root)
+        if self.ctx.get_start_method() == "fork":
+            warm_worker(cfg.warm)  # in the parent: the forked workers inherit it
+        self.workers: list[_Worker] = []
+
+    def _start(self) -> _Worker:
+        parent, child = self.ctx.Pipe(duplex=True)
+        process = self.ctx.Process(target=_pool_worker, args=(child, self.cfg), daemon=True, name="socnav-worker")
+        process.start()
+        child.close()
+        worker = _Worker(process, parent)
+        self.workers.append(worker)
+        return worker
+
+    def _retire(self, worker: _Worker) -> None:
+        with contextlib.suppress(OSError):
+            worker.conn.close()
+        self.workers.remove(worker)
+
+    def start(self, count: int) -> None:
+        """Start `count` workers (before the first job: forked before any progress-bar thread exists)."""
+        for _ in range(count):
+            self._start()
+
+    def _died(self, worker: _Worker, failure: str = "worker_died", message: str = "") -> dict[str, object]:
+        """The row of the job a dead (or killed) worker held: the worker's own row if it committed one before it
+        died, else a failure row (message '': death_message of its exit code)."""
+        spec = worker.spec
+        assert spec is not None
+        worker.process.join(5.0)
+        if worker.process.is_alive():  # its pipe broke but it lives on: it cannot be told anything
+            worker.process.kill()
+            worker.process.join()
+        message = message or death_message(worker.process.exitcode)
+        self._retire(worker)
+        with contextlib.suppress(CorruptFileError, OSError):
+            if (self.store.rows_dir / f"{spec.hash}.json").is_file():
+                row = self.store.read_row(spec.hash)
+                if row.get("job") == spec.hash:
+                    return row
+        outcome = JobOutcome(failure_row(spec, failure, message, time.perf_counter() - worker.started), None)
+        return store_outcome(self.store, spec, outcome)
+
+    def run(self, todo: Sequence[JobSpec]) -> Iterator[dict[str, object]]:
+        """The rows of `todo`, as they finish."""
+        pending = list(reversed(todo))
+        self.start(min(self.size, len(pending)) - len(self.workers))
+        while True:
+            for w in [w for w in self.workers if w.spec is None]:
+                if not pending:
+                    with contextlib.suppress(OSError):
+                        w.conn.send(None)
+                    self._retire(w)
+                    continue
+                w.spec, w.started = pending.pop(), time.perf_counter()
+                try:
+                    w.conn.send(w.spec)
+                except OSError:  # it died before taking the job: the sentinel tells
+                    pass
+            busy = [w for w in self.workers if w.spec is not None]
+            if not busy:
+                return
+            wait_s = None
+            if self.cfg.timeout is not None:
+                limit = self.cfg.timeout + HARD_KILL_GRACE_S
+                wait_s = max(0.0, min(w.started + limit for w in busy) - time.perf_counter())
+            ready = set(mp_wait([w.conn for w in busy] + [w.process.sentinel for w in busy], wait_s))
+            for w in busy:
+                row: dict[str, object] | None = None
+                if w.conn in ready:
+                    try:
+                        row = w.conn.recv()
+                    except (EOFError, OSError):
+                        ready.add(w.process.sentinel)
+                        w.process.join(1.0)
+                if row is not None:
+                    w.spec = None
+                    yield row
+                elif w.process.sentinel in ready or not w.process.is_alive():
+                    row = self._died(w)
+                    if pending:
+                        self._start()
+                    yield row
+                elif self.cfg.timeout is not None and \
+                        time.perf_counter() - w.started > self.cfg.timeout + HARD_KILL_GRACE_S:
+                    w.process.kill()
+                    row = self._died(w, "wall_clock", f"exceeded the wall-clock limit of {self.cfg.timeout:g} s and "
+                                     f"did not stop; its worker was killed after "
+                                     f"{time.perf_counter() - w.started:.1f} s")
+                    if pending:
+                        self._start()
+                    yield row
+
+    def close(self) -> None:
+        """Stop every worker (SIGTERM, then SIGKILL after a second) and wait for them."""
+        for w in self.workers:
+            with contextlib.suppress(OSError):
+                w.process.terminate()
+        deadline = time.monotonic() + 1.0
+        for w in self.workers:
+            w.process.join(max(0.0, deadline - time.monotonic()))
+            if w.process.is_alive():
+                w.process.kill()
+                w.process.join()
+        for w in list(self.workers):
+            self._retire(w)
+
+
 def _process_pool(todo: Sequence[JobSpec], cfg: WorkerConfig, jobs: int,
                   stack: contextlib.ExitStack) -> Iterator[dict[str, object]]:
-    methods = mp.get_all_start_methods()
-    ctx = mp.get_context("fork" if "fork" in methods else "spawn")
-    if ctx.get_start_method() == "fork":
-        warm_worker(cfg.warm)  # in the parent: the forked workers inherit it
-    pool = stack.enter_context(ctx.Pool(jobs, initializer=_init_pool_worker, initargs=(cfg,)))
-    return pool.imap_unordered(_pool_task, todo, chunksize=1)
+    pool = WorkerPool(cfg, jobs)
+    stack.callback(pool.close)
+    pool.start(min(jobs, len(todo)))
+    results = pool.run(todo)
+    stack.callback(results.close)
+    return results
 
 
 SCHEDULER_TIMEOUT_S = 10.0
@@ -491,7 +722,7 @@ class SchedulerUnreachable(RuntimeError):
 
 def _dask(todo: Sequence[JobSpec], store: RunStore, cfg: WorkerConfig, jobs: int, scheduler: str | None,
           stack: contextlib.ExitStack) -> Iterator[dict[str, object]]:
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, KilledWorker, LocalCluster, as_completed
 
     if scheduler:
         try:
@@ -513,7 +744,9 @@ def _dask(todo: Sequence[JobSpec], store: RunStore, cfg: WorkerConfig, jobs: int
             spec = futures[fut]
             try:
                 row, npz, js = fut.result()
-            except Exception as exc:  # the worker died (KilledWorker) or the task could not run
+            except KilledWorker as exc:  # its worker died (every time the scheduler tried)
+                row, npz, js = failure_row(spec, "worker_died", f"{type(exc).__name__}: {exc}", math.nan), None, ""
+            except Exception as exc:  # the task could not run
                 row, npz, js = failure_row(spec, "crash", f"{type(exc).__name__}: {exc}", math.nan), None, ""
             row = dict(row)
             row["episode"] = store.write_episode_bytes(spec.stem, npz, js) if npz is not None else ""
@@ -533,13 +766,25 @@ TABLE_EVERY_S = 30.0
 
 @dataclass(frozen=True)
 class BatchSummary:
-    """total jobs of this invocation, skipped (finished before), ran, failed (of those run), the table path."""
+    """total jobs of this invocation, skipped (finished before), ran, failed (of those run), the table path, and
+    failures: failure value -> count (of those run)."""
 
     total: int
     skipped: int
     ran: int
     failed: int
     table: Path
+    failures: Mapping[str, int] = dataclasses.field(default_factory=dict)
+
+    def line(self) -> str:
+        """'12 jobs: 0 already done, 12 run, 2 failed (worker_died: 1, planner_raised: 1); table: DIR/episodes.csv'"""
+        kinds = ", ".join(f"{k}: {v}" for k, v in self.failures.items())
+        return (f"{self.total} jobs: {self.skipped} already done, {self.ran} run, {self.failed} failed"
+                + (f" ({kinds})" if kinds else "") + f"; table: {self.table}")
+
+
+def _warn(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
 
 
 def environment_versions() -> dict[str, str]:
@@ -557,10 +802,22 @@ def run_batch(specs: Sequence[JobSpec], out: str | os.PathLike[str], *, executor
               scheduler: str | None = None, timeout: float | None = None,
               data_dir: str | os.PathLike[str] | None = None, thresholds: MetricThresholds = DEFAULT_THRESHOLDS,
               progress: bool = True, command: str = "",
-              on_row: Callable[[dict[str, object]], None] | None = None) -> BatchSummary:
+              on_row: Callable[[dict[str, object]], None] | None = None,
+              warn: Callable[[str], None] = _warn) -> BatchSummary:
     """Run the jobs of `specs` not yet finished in `out` (see socnav.store for the layout and the kill safety),
-    with a tqdm bar (episodes done, failures, ETA) on stderr when `progress`. RunBusyError when another run holds
-    the directory."""
+    with a tqdm bar (episodes done, failures, ETA) on stderr when `progress`. Damaged row files and run.json are
+    moved aside (RunStore.check_files) with a message to `warn`. RunBusyError when another run holds the
+    directory; BatchInterrupted (with its summary) after Ctrl-C, once the table is rebuilt."""
+    with user_interrupts():
+        return _run_batch(specs, out, executor=executor, jobs=jobs, scheduler=scheduler, timeout=timeout,
+                          data_dir=data_dir, thresholds=thresholds, progress=progress, command=command,
+                          on_row=on_row, warn=warn)
+
+
+def _run_batch(specs: Sequence[JobSpec], out: str | os.PathLike[str], *, executor: str, jobs: int,
+               scheduler: str | None, timeout: float | None, data_dir: str | os.PathLike[str] | None,
+               thresholds: MetricThresholds, progress: bool, command: str,
+               on_row: Callable[[dict[str, object]], None] | None, warn: Callable[[str], None]) -> BatchSummary:
     from tqdm import tqdm
 
     if executor not in EXECUTORS:
@@ -576,12 +833,16 @@ def run_batch(specs: Sequence[JobSpec], out: str | os.PathLike[str], *, executor
             "updated": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
     with store.lock():
         store.clean_temporaries()
+        for message in store.check_files():
+            warn(message)
         merged = store.merge_jobs([s.to_dict() for s in specs], meta)
         done = store.finished()
         todo = [s for s in specs if s.hash not in done]
         skipped = len(specs) - len(todo)
         store.write_table(merged, thresholds)
         failed = ran = 0
+        failures: Counter[str] = Counter()
+        interrupted: BatchInterrupted | None = None
         try:
             with contextlib.ExitStack() as stack:
                 if not todo:
@@ -598,7 +859,9 @@ def run_batch(specs: Sequence[JobSpec], out: str | os.PathLike[str], *, executor
                 last_table = time.monotonic()
                 for row in results:
                     ran += 1
-                    failed += bool(row.get("failure"))
+                    if row.get("failure"):
+                        failed += 1
+                        failures[str(row["failure"])] += 1
                     bar.set_postfix(failed=failed, refresh=False)
                     bar.update(1)
                     if on_row is not None:
@@ -606,7 +869,15 @@ def run_batch(specs: Sequence[JobSpec], out: str | os.PathLike[str], *, executor
                     if time.monotonic() - last_table > TABLE_EVERY_S:
                         store.write_table(merged, thresholds)
                         last_table = time.monotonic()
+        except BatchInterrupted as exc:  # the workers are stopped (the stack closed); finished rows are kept
+            interrupted = exc
         finally:
             table, _ = store.write_table(merged, thresholds)
-        store.update_run(last_summary={"jobs": len(specs), "skipped": skipped, "ran": ran, "failed": failed})
-    return BatchSummary(total=len(specs), skipped=skipped, ran=ran, failed=failed, table=table)
+        summary = BatchSummary(total=len(specs), skipped=skipped, ran=ran, failed=failed, table=table,
+                               failures=dict(failures.most_common()))
+        store.update_run(last_summary={"jobs": len(specs), "skipped": skipped, "ran": ran, "failed": failed,
+                                       "failures": dict(summary.failures), "interrupted": interrupted is not None})
+    if interrupted is not None:
+        interrupted.summary = summary
+        raise interrupted
+    return summary

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from socnav import __version__
@@ -29,26 +30,58 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="solve a 3-pedestrian crossing game; write a figure and a summary")
     p.add_argument("--out", default="results/demo", help="output directory (default: results/demo)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampled rollouts")
-    p.set_defaults(func=_cmd_demo)
+    p.set_defaults(func=_cmd_demo, parser=p)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from socnav.demo import run_demo
 
+    _check_out_dir(args.parser, args.out)
     return run_demo(args.out, seed=args.seed)
 
 
-def _seeds(text: str) -> list[int]:
-    """Parse --seeds: 'A:B' (A..B-1), 'N', or a comma list 'a,b,c'."""
+def _check_out_dir(parser: argparse.ArgumentParser, out: str, option: str = "--out") -> None:
+    """parser.error unless `out` is a directory or can be made one (no part of it is an existing file)."""
+    from pathlib import Path
+
+    path = Path(out)
+    for part in (path, *path.parents):
+        if part.exists():
+            if not part.is_dir():
+                what = "is a file" if part == path else f"cannot be made: {part} is a file"
+                parser.error(f"argument {option}: '{out}' {what}, not a directory (give a directory)")
+            return
+
+
+def _seeds(text: str) -> range | list[int]:
+    """Parse --seeds: 'A:B' (A..B-1, as a range: cheap however large; the caller caps it), 'N', or a comma list
+    'a,b,c'. Seeds are >= 0 and each given once."""
     try:
         if ":" in text:
             lo, hi = (int(x) for x in text.split(":"))
             if hi <= lo:
                 raise ValueError
-            return list(range(lo, hi))
-        return [int(x) for x in text.split(",")]
+            seeds: range | list[int] = range(lo, hi)
+        else:
+            seeds = [int(x) for x in text.split(",")]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected A:B (B > A), N or a comma list of integers, got '{text}'") from None
+    if min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"seeds must be >= 0, got {min(seeds)} in '{text}'")
+    if isinstance(seeds, list) and len(set(seeds)) < len(seeds):
+        twice = next(x for i, x in enumerate(seeds) if x in seeds[:i])
+        raise argparse.ArgumentTypeError(f"seed {twice} is given twice in '{text}' (each seed once)")
+    return seeds
+
+
+def _seed_list(text: str) -> list[int]:
+    """--seeds as a list, at most socnav.batch.MAX_JOBS of them (for commands that take no --max-jobs)."""
+    from socnav.batch import MAX_JOBS
+
+    seeds = _seeds(text)
+    if len(seeds) > MAX_JOBS:
+        raise argparse.ArgumentTypeError(f"{len(seeds):,} seeds in '{text}', above the cap of {MAX_JOBS:,}")
+    return list(seeds)
 
 
 def _figure_path(text: str) -> str:
@@ -72,7 +105,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="skip the rerun without the robot (the ped_* metrics are then NaN)")
     p.add_argument("--crowd", default=None,
                    help="crowd model, or a comma list of them (default: the scenario's crowd.model)")
-    p.add_argument("--seeds", type=_seeds, default=None, help="A:B, N or a,b,c (default: the scenario's seeds)")
+    p.add_argument("--seeds", type=_seeds, default=None,
+                   help="A:B, N or a,b,c, each >= 0 and once (default: the scenario's seeds)")
+    p.add_argument("--max-jobs", type=int, default=None, metavar="N",
+                   help="refuse a grid of more than N jobs (default: socnav.batch.MAX_JOBS = 100000)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--jobs", type=int, default=1, help="parallel workers (default: 1)")
     p.add_argument("--executor", choices=("serial", "process", "dask"), default=None,
@@ -120,9 +156,19 @@ def _scenario_files(parser: argparse.ArgumentParser, items: list[str]) -> list:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    """socnav run; exit code 0 when every job of this invocation ended without a failure, 1 when some failed,
+    2 for a usage or input error, 130 when interrupted (Ctrl-C)."""
+    try:
+        return _run(args)
+    except KeyboardInterrupt:  # before the batch started (the batch itself reports how far it got)
+        print("interrupted before any job ran", file=sys.stderr)
+        return 130
+
+
+def _run(args: argparse.Namespace) -> int:
     import shlex
 
-    from socnav.batch import SchedulerUnreachable, expand_grid, run_batch
+    from socnav.batch import MAX_JOBS, BatchInterrupted, SchedulerUnreachable, TooManyJobs, expand_grid, run_batch
     from socnav.crowd import crowd_names
     from socnav.metrics import DEFAULT_THRESHOLDS
     from socnav.planners import is_plugin, make_planner, planner_names
@@ -154,8 +200,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
             parser.error(f"argument --crowd: unknown crowd model '{c}' (registered: {', '.join(crowd_names())})")
     if args.jobs < 1:
         parser.error(f"argument --jobs: expected >= 1, got {args.jobs}")
-    if args.episode_timeout is not None and not args.episode_timeout > 0:
+    if args.max_jobs is not None and args.max_jobs < 1:
+        parser.error(f"argument --max-jobs: expected >= 1, got {args.max_jobs}")
+    if args.episode_timeout is not None and not 0 < args.episode_timeout < math.inf:
         parser.error(f"argument --episode-timeout: expected a number of seconds > 0, got {args.episode_timeout}")
+    _check_out_dir(parser, args.out)
     if args.scheduler and args.executor not in (None, "dask"):
         parser.error(f"argument --scheduler: needs --executor dask, got --executor {args.executor}")
     executor = args.executor or ("dask" if args.scheduler else "serial" if args.jobs == 1 else "process")
@@ -165,11 +214,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
         except ImportError:
             parser.error("argument --executor: dask needs dask.distributed (pip install 'socnav[dask]')")
     files = _scenario_files(parser, args.scenarios)
+    max_jobs = MAX_JOBS if args.max_jobs is None else args.max_jobs
     try:
         specs = expand_grid(files, [n for _, n in planners], [n for _, n in predictors], crowds, args.seeds,
-                            args.counterfactual)
+                            args.counterfactual, max_jobs=max_jobs)
     except ScenarioError as e:
         parser.error(str(e))
+    except TooManyJobs as e:
+        where = "--seeds" if args.seeds is not None else "SCENARIO"
+        parser.error(f"argument {where}: {e} (scenario files x planners x predictors x crowds x seeds); use fewer "
+                     f"seeds, or pass --max-jobs {e.count} to run it anyway")
     except ValueError as e:
         parser.error(f"argument SCENARIO: {e}")
     for s in specs:
@@ -185,9 +239,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         parser.error(f"argument --out: {e}")
     except SchedulerUnreachable as e:
         parser.error(f"argument --scheduler: {e}")
-    print(f"{summary.total} jobs: {summary.skipped} already done, {summary.ran} run, {summary.failed} failed; "
-          f"table: {summary.table}")
-    return 0
+    except BatchInterrupted as e:
+        done = "" if e.summary is None else f": {e.summary.skipped + e.summary.ran} of {e.summary.total} jobs done"
+        print(f"interrupted{done}; run the same command again to resume", file=sys.stderr)
+        return 130
+    print(summary.line())
+    return 1 if summary.failed else 0
 
 
 def _add_show(sub: argparse._SubParsersAction) -> None:
@@ -222,7 +279,7 @@ def _add_realism(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--crowd", default="mairl,social_force,cv", help="comma list of crowd models")
     p.add_argument("--out", default="results/realism", help="output directory (default: results/realism)")
     p.add_argument("--weights", default="", help="weights JSON of the mairl crowd (default: the default population)")
-    p.add_argument("--seeds", type=_seeds, default=[0, 1, 2], help="A:B, N or a,b,c (default: 0,1,2)")
+    p.add_argument("--seeds", type=_seed_list, default=[0, 1, 2], help="A:B, N or a,b,c (default: 0,1,2)")
     p.add_argument("--recordings", default=None,
                    help="comma list of CSV names in --data-dir (default: the dense and the small recording)")
     p.add_argument("--min-frames", type=int, default=20, help="shortest track piece kept [frames] (default: 20)")
@@ -249,6 +306,7 @@ def _cmd_realism(args: argparse.Namespace) -> int:
         parser.error(f"argument --weights: no such file: '{args.weights}'")
     if args.min_frames < 2:
         parser.error(f"argument --min-frames: expected >= 2, got {args.min_frames}")
+    _check_out_dir(parser, args.out)
     population = load_weight_population(args.weights)
     used = Path(args.out) / "weights_used.json"  # every run reads this copy: the shipped file may change meanwhile
     used.parent.mkdir(parents=True, exist_ok=True)

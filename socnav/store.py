@@ -17,6 +17,12 @@ before its row was renamed is not finished and runs again on resume (overwriting
 content); a job with a row is never run again. The CSV is never appended to: it is rebuilt from rows/ when a run
 starts (so it is current after a kill) and when it ends, and replaced atomically. Leftover temporary files of a
 killed run are removed when the next run takes the lock.
+
+Damaged files (edited by hand, a full disk, a copy cut short) never block a resume: when a run starts, a row file
+that is not a row (not valid JSON, not the {"job": {"hash": HASH, ...}, "row": {...}} of its own name) is moved
+aside to rows/HASH.json.corrupt with a warning naming both paths, and its job runs again. A run.json that is not a
+job list is moved aside to run.json.corrupt (a warning again) and the job list is rebuilt from the row files and
+the jobs of the command that runs; the same happens when run.json is missing while rows/ is not.
 """
 
 from __future__ import annotations
@@ -49,7 +55,9 @@ ID_UNITS: dict[str, dict[str, str]] = {
     "error": {"unit": "", "description": "message of a failure ('' otherwise)"},
     "failure": {"unit": "category", "description": "'' or why the job failed: planner_raised, planner_nan, "
                 "predictor_error (the episode ended as planner_error), wall_clock (over --episode-timeout; no "
-                "episode), crash (the simulation itself raised; no episode)"},
+                "episode), crash (the simulation itself raised; no episode), worker_died (the job ended or tried to "
+                "end the process running it: os._exit, sys.exit, a KeyboardInterrupt of its own, a C-level abort or "
+                "a fatal signal; error names the exit code or signal; no episode)"},
     "wall_time_s": {"unit": "s", "description": "wall-clock time of the job (counterfactual, episode, metrics)"},
     "job": {"unit": "", "description": "job hash (socnav.batch.JobSpec.hash): the row file rows/HASH.json"},
     "episode": {"unit": "", "description": "episode file, relative to the table ('' when the job failed without "
@@ -138,6 +146,51 @@ class RunBusyError(RuntimeError):
     """Another process holds the run directory's lock."""
 
 
+class CorruptFileError(ValueError):
+    """A file of a run directory does not hold what it should (the message names the file and what to do)."""
+
+
+def _json_problem(path: Path) -> tuple[object, str]:
+    """(the parsed JSON, '') or (None, what is wrong with the file)."""
+    try:
+        return json.loads(path.read_bytes().decode("utf-8")), ""
+    except UnicodeDecodeError as exc:
+        return None, f"is not UTF-8 text ({exc.reason} at byte {exc.start})"
+    except json.JSONDecodeError as exc:
+        return None, f"is not valid JSON ({exc})"
+    except OSError as exc:
+        return None, f"cannot be read ({exc.strerror or exc})"
+
+
+def load_row_file(path: str | os.PathLike[str]) -> tuple[dict[str, Any] | None, str]:
+    """(the document, '') of the row file `path`, or (None, what is wrong with it). A row file holds
+    {"job": {"hash": its stem, "stem": ..., ...}, "row": {...}}."""
+    path = Path(path)
+    doc, problem = _json_problem(path)
+    if problem:
+        return None, problem
+    if not (isinstance(doc, dict) and isinstance(doc.get("job"), dict) and isinstance(doc.get("row"), dict)):
+        return None, 'does not hold a row (expected {"job": {...}, "row": {...}})'
+    if doc["job"].get("hash") != path.stem or not isinstance(doc["job"].get("stem"), str):
+        return None, f"holds the row of job {doc['job'].get('hash')!r}, not of job {path.stem!r} (its file name)"
+    return doc, ""
+
+
+def row_problem(path: str | os.PathLike[str]) -> str:
+    """What is wrong with the row file `path` ('' when it is a row)."""
+    return load_row_file(path)[1]
+
+
+def run_problem(doc: object) -> str:
+    """What is wrong with a parsed run.json ('' when it is a job list: {"jobs": [{"hash", "stem", ...}, ...]})."""
+    if not isinstance(doc, dict) or not isinstance(doc.get("jobs"), list):
+        return 'does not hold a job list (expected {"jobs": [...], ...})'
+    for i, job in enumerate(doc["jobs"]):
+        if not (isinstance(job, dict) and isinstance(job.get("hash"), str) and isinstance(job.get("stem"), str)):
+            return f"jobs[{i}] is not a job (expected an object with 'hash' and 'stem')"
+    return ""
+
+
 class RunStore:
     """One run directory (see the module docstring). Methods that write are safe against a kill at any point."""
 
@@ -182,8 +235,45 @@ class RunStore:
     # -- the job list -------------------------------------------------------------------------------------------
 
     def load_run(self) -> dict[str, Any] | None:
-        """run.json, or None before the first run."""
-        return json.loads(self.run_json.read_text()) if self.run_json.is_file() else None
+        """run.json, or None before the first run. CorruptFileError when it is not a job list."""
+        if not self.run_json.is_file():
+            return None
+        doc, problem = _json_problem(self.run_json)
+        problem = problem or run_problem(doc)
+        if problem:
+            raise CorruptFileError(f"{self.run_json} {problem}: move it aside (the next `socnav run` into "
+                                   f"{self.root} rebuilds it from {self.rows_dir})")
+        return doc  # type: ignore[return-value]
+
+    def quarantine(self, path: Path, problem: str) -> str:
+        """Move the damaged file `path` to PATH.corrupt; the warning that says so."""
+        aside = path.with_name(path.name + ".corrupt")
+        os.replace(path, aside)
+        return f"warning: {path} {problem}; moved it to {aside}"
+
+    def check_files(self) -> list[str]:
+        """Move every damaged row file and a damaged run.json aside (see the module docstring); the warnings. Call
+        under the lock, before merge_jobs."""
+        warnings = []
+        if self.rows_dir.is_dir():
+            for p in sorted(self.rows_dir.glob("*.json")):
+                if not p.name.startswith(".") and (problem := row_problem(p)):
+                    warnings.append(self.quarantine(p, problem) + ", and its job runs again")
+        if self.run_json.is_file():
+            doc, problem = _json_problem(self.run_json)
+            if problem := problem or run_problem(doc):
+                warnings.append(self.quarantine(self.run_json, problem)
+                                + f"; the job list is rebuilt from {self.rows_dir} and this command's jobs")
+        return warnings
+
+    def jobs_of_rows(self) -> list[dict[str, Any]]:
+        """The jobs of the (valid) row files, by stem."""
+        by_stem: dict[str, dict[str, Any]] = {}
+        for p in sorted(self.rows_dir.glob("*.json")) if self.rows_dir.is_dir() else ():
+            doc, _ = load_row_file(p) if not p.name.startswith(".") else (None, "")
+            if doc is not None:
+                by_stem.setdefault(doc["job"]["stem"], doc["job"])
+        return [by_stem[k] for k in sorted(by_stem)]
 
     def merge_jobs(self, jobs: Sequence[Mapping[str, Any]], meta: Mapping[str, Any]) -> list[dict[str, Any]]:
         """Merge this invocation's jobs (dicts with at least 'hash' and 'stem') into run.json and write it.
@@ -191,21 +281,31 @@ class RunStore:
         A directory accumulates grids: jobs of earlier invocations stay (a second `socnav run` with another planner
         into the same DIR adds its jobs). A job with the stem of an earlier one but another hash (the scenario file,
         the counterfactual switch, the package version or the shipped weights changed) replaces it, and the old
-        row is removed, so no (scenario, planner, predictor, crowd, seed) appears twice. Returns the merged job
-        list."""
-        previous = (self.load_run() or {}).get("jobs", [])
+        row is removed, so no (scenario, planner, predictor, crowd, seed) appears twice. Without a run.json (a
+        first run, or one moved aside by check_files) the jobs of the row files that this invocation does not name
+        follow its jobs, by stem. Returns the merged job list."""
+        run = self.load_run()
         new_by_stem = {j["stem"]: dict(j) for j in jobs}
         merged: list[dict[str, Any]] = []
         superseded: list[str] = []
-        for old in previous:
-            new = new_by_stem.pop(old["stem"], None)
-            if new is None:
-                merged.append(old)
-            else:
-                merged.append(new)
-                if new["hash"] != old["hash"]:
+        if run is None:
+            merged = list(new_by_stem.values())
+            for old in self.jobs_of_rows():
+                new = new_by_stem.get(old["stem"])
+                if new is None:
+                    merged.append(old)
+                elif new["hash"] != old["hash"]:
                     superseded.append(old["hash"])
-        merged.extend(new_by_stem.values())
+        else:
+            for old in run["jobs"]:
+                new = new_by_stem.pop(old["stem"], None)
+                if new is None:
+                    merged.append(old)
+                else:
+                    merged.append(new)
+                    if new["hash"] != old["hash"]:
+                        superseded.append(old["hash"])
+            merged.extend(new_by_stem.values())
         doc = {"format": RUN_FORMAT, **meta, "jobs": merged}
         write_atomic(self.run_json, json.dumps(doc, indent=1, allow_nan=True) + "\n")
         for h in superseded:  # after run.json no longer names them
@@ -262,7 +362,13 @@ class RunStore:
         return write_atomic(self.rows_dir / f"{job['hash']}.json", json.dumps(doc, allow_nan=True) + "\n")
 
     def read_row(self, job_hash: str) -> dict[str, Any]:
-        return json.loads((self.rows_dir / f"{job_hash}.json").read_text())["row"]
+        """The row of finished job `job_hash`. CorruptFileError when its file is not a row."""
+        path = self.rows_dir / f"{job_hash}.json"
+        doc, problem = load_row_file(path)
+        if doc is None:
+            raise CorruptFileError(f"{path} {problem}: delete it (or run `socnav run` again, which moves it aside) "
+                                   "and that job runs again")
+        return doc["row"]
 
     # -- the table ----------------------------------------------------------------------------------------------
 

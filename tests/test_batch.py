@@ -174,14 +174,16 @@ def test_a_run_killed_with_sigkill_resumes_with_no_episode_lost_repeated_or_trun
 # ----------------------------------------------------------------------------------------------------------------
 
 
-def test_failing_planners_become_rows_with_their_reason_and_the_batch_goes_on(scenarios: Path,
-                                                                             tmp_path: Path) -> None:
+def test_failing_planners_become_rows_with_their_reason_and_the_batch_goes_on(
+        scenarios: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"
     planners = "planner_plugins:Raises,planner_plugins:ReturnsNaN,planner_plugins:Sleeps,goal_seek"
     t0 = time.monotonic()
     assert main(["run", str(scenarios / "corridor_short.toml"), "--planners", planners, "--crowd", "cv",
-                 "--seeds", "0", "--episode-timeout", "1.5", "--no-progress", "--out", str(out)]) == 0
+                 "--seeds", "0", "--episode-timeout", "1.5", "--no-progress", "--out", str(out)]) == 1  # some failed
     assert time.monotonic() - t0 < 20.0  # the 60 s sleep was cut at the limit
+    assert ("4 jobs: 0 already done, 4 run, 3 failed (planner_raised: 1, planner_nan: 1, wall_clock: 1); table: "
+            in capsys.readouterr().out)
     by_planner = {r["planner"]: r for r in csv_rows(out)}
     raised, nan, slept, ok = (by_planner[p] for p in planners.split(","))
     assert raised["failure"] == "planner_raised" and raised["outcome"] == "planner_error"
