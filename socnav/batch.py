@@ -766,8 +766,9 @@ TABLE_EVERY_S = 30.0
 
 @dataclass(frozen=True)
 class BatchSummary:
-    """total jobs of this invocation, skipped (finished before), ran, failed (of those run), the table path, and
-    failures: failure value -> count (of those run)."""
+    """total jobs of this invocation, skipped (finished before), ran, failed (of those run), the table path;
+    failures: failure value -> count (of those run); failed_before: how many of the skipped jobs are failure rows
+    (a failure row is final: the job does not run again), failures_before their kinds."""
 
     total: int
     skipped: int
@@ -775,12 +776,25 @@ class BatchSummary:
     failed: int
     table: Path
     failures: Mapping[str, int] = dataclasses.field(default_factory=dict)
+    failed_before: int = 0
+    failures_before: Mapping[str, int] = dataclasses.field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """No job of this invocation's grid is a failure row (run now or before)."""
+        return not (self.failed or self.failed_before)
 
     def line(self) -> str:
-        """'12 jobs: 0 already done, 12 run, 2 failed (worker_died: 1, planner_raised: 1); table: DIR/episodes.csv'"""
-        kinds = ", ".join(f"{k}: {v}" for k, v in self.failures.items())
+        """'12 jobs: 0 already done, 12 run, 2 failed (worker_died: 1, planner_raised: 1); table: DIR/episodes.csv',
+        with '; 3 of the done jobs had failed (...)' after the failed count when some had."""
+
+        def kinds(counts: Mapping[str, int]) -> str:
+            return " (" + ", ".join(f"{k}: {v}" for k, v in counts.items()) + ")" if counts else ""
+
+        before = f"; {self.failed_before} of the done jobs had failed{kinds(self.failures_before)}" \
+            if self.failed_before else ""
         return (f"{self.total} jobs: {self.skipped} already done, {self.ran} run, {self.failed} failed"
-                + (f" ({kinds})" if kinds else "") + f"; table: {self.table}")
+                f"{kinds(self.failures)}{before}; table: {self.table}")
 
 
 def _warn(message: str) -> None:
@@ -839,6 +853,7 @@ def _run_batch(specs: Sequence[JobSpec], out: str | os.PathLike[str], *, executo
         done = store.finished()
         todo = [s for s in specs if s.hash not in done]
         skipped = len(specs) - len(todo)
+        before = Counter(str(f) for s in specs if s.hash in done and (f := store.read_row(s.hash).get("failure")))
         store.write_table(merged, thresholds)
         failed = ran = 0
         failures: Counter[str] = Counter()
@@ -874,7 +889,8 @@ def _run_batch(specs: Sequence[JobSpec], out: str | os.PathLike[str], *, executo
         finally:
             table, _ = store.write_table(merged, thresholds)
         summary = BatchSummary(total=len(specs), skipped=skipped, ran=ran, failed=failed, table=table,
-                               failures=dict(failures.most_common()))
+                               failures=dict(failures.most_common()), failed_before=before.total(),
+                               failures_before=dict(before.most_common()))
         store.update_run(last_summary={"jobs": len(specs), "skipped": skipped, "ran": ran, "failed": failed,
                                        "failures": dict(summary.failures), "interrupted": interrupted is not None})
     if interrupted is not None:

@@ -66,8 +66,9 @@ def _seeds(text: str) -> range | list[int]:
             seeds = [int(x) for x in text.split(",")]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected A:B (B > A), N or a comma list of integers, got '{text}'") from None
-    if min(seeds) < 0:
-        raise argparse.ArgumentTypeError(f"seeds must be >= 0, got {min(seeds)} in '{text}'")
+    lowest = seeds.start if isinstance(seeds, range) else min(seeds)  # min() of a range would walk it
+    if lowest < 0:
+        raise argparse.ArgumentTypeError(f"seeds must be >= 0, got {lowest} in '{text}'")
     if isinstance(seeds, list) and len(set(seeds)) < len(seeds):
         twice = next(x for i, x in enumerate(seeds) if x in seeds[:i])
         raise argparse.ArgumentTypeError(f"seed {twice} is given twice in '{text}' (each seed once)")
@@ -156,7 +157,7 @@ def _scenario_files(parser: argparse.ArgumentParser, items: list[str]) -> list:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    """socnav run; exit code 0 when every job of this invocation ended without a failure, 1 when some failed,
+    """socnav run; exit code 0 when no job of the grid is a failure row (run now or before), 1 when some are,
     2 for a usage or input error, 130 when interrupted (Ctrl-C)."""
     try:
         return _run(args)
@@ -244,7 +245,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"interrupted{done}; run the same command again to resume", file=sys.stderr)
         return 130
     print(summary.line())
-    return 1 if summary.failed else 0
+    return 0 if summary.ok else 1
 
 
 def _add_show(sub: argparse._SubParsersAction) -> None:
