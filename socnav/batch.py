@@ -12,7 +12,15 @@ when the pedestrian metrics or the oracle need it; (2) the episode, the predicto
 identification columns, then every registered metric. Isolation: a planner that raises or returns a non-finite
 velocity ends its episode as planner_error (socnav.rollout.run_episode) and the row says why (`failure`); a job
 over the wall-clock limit, or whose simulation raises, becomes a row with failure `wall_clock` or `crash`, its
-message in `error`, NaN metrics and no episode file. The batch goes on either way.
+message in `error`, NaN metrics and no episode file. A job that raises SystemExit or KeyboardInterrupt itself (a
+plug-in calling sys.exit, say) gets failure `worker_died` (what it would have done to its process), in every
+executor; so does, in the process pool, a job whose worker process dies (os._exit, abort, a fatal signal: the
+exit code or signal in `error`), and under Dask a job whose workers keep dying (KilledWorker). The batch goes on
+in every case. Only os._exit and fatal signals of a serial (in-process) run cannot be caught: they end the run.
+
+The user's Ctrl-C (SIGINT while run_batch runs in the main thread) is not a KeyboardInterrupt of a plug-in:
+run_batch turns it into BatchInterrupted, stops the workers, rebuilds the table from the rows finished so far and
+raises it with a summary; the same command resumes.
 
 Wall-clock limit (`--episode-timeout S`, covering the whole job): in the main thread of a process (serial and the
 process pool) a SIGALRM timer interrupts the job wherever it is, even inside a plan() call that never returns;
@@ -23,9 +31,11 @@ Planner reuse: a registered planner (goal_seek, mpc, ...) is built once per proc
 MPC's cvxpy problem is compiled once; a reused MPC gives bit-identical episodes, see tests); a plug-in planner
 (package.module:Class) is built fresh for every episode, so its state cannot leak between episodes.
 
-Executors: `serial`; `process`: a multiprocessing pool (fork on Linux, where the workers inherit the imports and
-the planners warmed in the parent before the fork; an initializer warms them under other start methods), one job
-at a time per worker, workers write their own files; `dask`: a distributed Client on `scheduler`, or a
+Executors: `serial`; `process`: WorkerPool, worker processes that each hold one job at a time (fork on Linux,
+where the workers inherit the imports and the planners warmed in the parent before the fork; each worker warms
+them under other start methods); the workers write their own files; the parent watches every worker's sentinel,
+writes the worker_died row of a dead one's job and starts a replacement, and kills a worker still on its job
+HARD_KILL_GRACE_S past the wall-clock limit (failure `wall_clock`); `dask`: a distributed Client on `scheduler`, or a
 LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True); every worker is warmed with Client.run, tasks
 return the row and the episode's bytes and the client writes them (so the workers need no shared file system; the
 scenario's text travels with the task, and a worker without the file loads a copy).
@@ -598,6 +608,8 @@ class WorkerPool:
         if self.ctx.get_start_method() == "fork":
             warm_worker(cfg.warm)  # in the parent: the forked workers inherit it
         self.workers: list[_Worker] = []
+        self.stopped: list[Any] = []
+        """Processes told to stop (close() reaps them)."""
 
     def _start(self) -> _Worker:
         parent, child = self.ctx.Pipe(duplex=True)
@@ -647,6 +659,7 @@ class WorkerPool:
                     with contextlib.suppress(OSError):
                         w.conn.send(None)
                     self._retire(w)
+                    self.stopped.append(w.process)
                     continue
                 w.spec, w.started = pending.pop(), time.perf_counter()
                 try:
@@ -688,18 +701,21 @@ class WorkerPool:
                     yield row
 
     def close(self) -> None:
-        """Stop every worker (SIGTERM, then SIGKILL after a second) and wait for them."""
+        """Stop every worker (the busy ones with SIGTERM; SIGKILL for any still alive after a second) and reap
+        them."""
         for w in self.workers:
             with contextlib.suppress(OSError):
                 w.process.terminate()
+        processes = [w.process for w in self.workers] + self.stopped
         deadline = time.monotonic() + 1.0
-        for w in self.workers:
-            w.process.join(max(0.0, deadline - time.monotonic()))
-            if w.process.is_alive():
-                w.process.kill()
-                w.process.join()
+        for process in processes:
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
+                process.join()
         for w in list(self.workers):
             self._retire(w)
+        self.stopped.clear()
 
 
 def _process_pool(todo: Sequence[JobSpec], cfg: WorkerConfig, jobs: int,
