@@ -679,7 +679,7 @@ class WorkerPool:
                 if w.conn in ready:
                     try:
                         row = w.conn.recv()
-                    except (EOFError, OSError):
+                    except Exception:  # EOFError, OSError, a message cut short by the death: the sentinel tells
                         ready.add(w.process.sentinel)
                         w.process.join(1.0)
                 if row is not None:

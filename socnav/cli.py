@@ -36,6 +36,8 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from socnav.demo import run_demo
 
+    if args.seed < 0:
+        args.parser.error(f"argument --seed: expected >= 0, got {args.seed}")
     _check_out_dir(args.parser, args.out)
     return run_demo(args.out, seed=args.seed)
 

@@ -392,6 +392,7 @@ def test_bad_run_arguments_are_one_line_errors_naming_the_argument(
      "argument --seeds: 1,000,000,000 seeds in '0:1000000000', above the cap of 100,000"),
     (["realism", "--data-dir", "{tmp}", "--seeds", "2,2"], "argument --seeds: seed 2 is given twice"),
     (["demo", "--out", "{file}"], "argument --out: '{file}' is a file, not a directory"),
+    (["demo", "--seed", "-1", "--out", "{tmp}/demo"], "argument --seed: expected >= 0, got -1"),
 ])
 def test_the_other_commands_check_seeds_and_out_the_same_way(argv: list[str], words: str, tmp_path: Path,
                                                             capsys: pytest.CaptureFixture[str]) -> None:
