@@ -902,6 +902,8 @@ def _run_batch(specs: Sequence[JobSpec], out: str | os.PathLike[str], *, executo
                         last_table = time.monotonic()
         except BatchInterrupted as exc:  # the workers are stopped (the stack closed); finished rows are kept
             interrupted = exc
+            committed = store.finished()  # also rows a worker committed but had not reported yet
+            ran = max(ran, sum(s.hash in committed for s in todo))
         finally:
             table, _ = store.write_table(merged, thresholds)
         summary = BatchSummary(total=len(specs), skipped=skipped, ran=ran, failed=failed, table=table,
