@@ -373,7 +373,7 @@ def realism_argv(data_dir: Path, out: Path, *extra: str) -> list[str]:
 
 
 @pytest.mark.parametrize(("seeds", "expect"), [("-1", "seeds must be >= 0"), ("-3:1", "seeds must be >= 0"),
-                                               ("0,1,0", "duplicate seed(s) 0")])
+                                               ("0,1,0", "seed 0 is given twice")])
 def test_realism_bad_seeds_exit_2_naming_the_argument(tmp_path, capsys, seeds, expect):
     from socnav.cli import main as socnav_main
 
