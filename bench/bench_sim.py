@@ -26,7 +26,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from socnav.crowd import crowd_names, make_crowd  # noqa: E402
+from socnav.crowds import crowd_names, make_crowd  # noqa: E402
 from socnav.planners import make_planner  # noqa: E402
 from socnav.rollout import run_episode  # noqa: E402
 from socnav.scenario import Scenario, expected_presence, load_scenario  # noqa: E402
@@ -55,7 +55,7 @@ def calibrated_scenario(base: Scenario, count: int, duration: float, seed: int) 
 
 def _weights_note(base: Scenario) -> str:
     """Where the mairl crowd's weights come from (the scenario's [crowd.mairl] weights, else the default)."""
-    from socnav.crowd import load_weight_population
+    from socnav.crowds import load_weight_population
 
     pop = load_weight_population(base.crowd.mairl.weights, base.source)
     prov = pop.provenance or {}

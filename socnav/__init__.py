@@ -11,7 +11,7 @@ __version__ = "0.1.0"
 # batch runs, comparison statistics and regression suites (issue 7)
 from socnav.batch import BatchSummary, JobSpec, expand_grid, run_batch  # noqa: E402
 from socnav.check import SuiteError, load_suite, run_suite  # noqa: E402
-from socnav.crowd import (  # noqa: E402
+from socnav.crowds import (  # noqa: E402
     CrowdModel,
     MairlCrowd,
     crowd_names,

@@ -71,7 +71,7 @@ from typing import Any
 
 from mairl.population import shipped_weights_path
 from socnav import __version__
-from socnav.crowd import make_crowd
+from socnav.crowds import make_crowd
 from socnav.episode import Episode, Observation, Outcome, PlanOutput, save_episode
 from socnav.metrics import DEFAULT_THRESHOLDS, MetricThresholds, compute_metrics, metric_names, units
 from socnav.planners import Planner, is_plugin, make_planner

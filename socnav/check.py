@@ -204,9 +204,9 @@ def _predictor_error(name: str) -> str:
 
 
 def _crowd_error(name: str) -> str:
-    from socnav.crowd import crowd_names
+    from socnav.crowds import crowd_error
 
-    return "" if name in crowd_names() else f"unknown crowd model '{name}' (registered: {', '.join(crowd_names())})"
+    return crowd_error(name)
 
 
 def is_suite_file(path: str | os.PathLike[str]) -> bool:

@@ -193,7 +193,7 @@ def _run(args: argparse.Namespace) -> int:
     import shlex
 
     from socnav.batch import MAX_JOBS, BatchInterrupted, SchedulerUnreachable, TooManyJobs, expand_grid, run_batch
-    from socnav.crowd import crowd_names
+    from socnav.crowds import crowd_error
     from socnav.metrics import DEFAULT_THRESHOLDS
     from socnav.planners import is_plugin, make_planner, planner_names
     from socnav.predictors import make_forecaster
@@ -220,8 +220,9 @@ def _run(args: argparse.Namespace) -> int:
                 parser.error(f"argument {option}: {e}")
     crowds = [c for _, c in _option_list([("--crowd", args.crowd)], "")]
     for c in crowds:
-        if c and c not in crowd_names():
-            parser.error(f"argument --crowd: unknown crowd model '{c}' (registered: {', '.join(crowd_names())})")
+        why = crowd_error(c) if c else ""
+        if why:
+            parser.error(f"argument --crowd: {why}")
     if args.jobs < 1:
         parser.error(f"argument --jobs: expected >= 1, got {args.jobs}")
     if args.max_jobs is not None and args.max_jobs < 1:
@@ -251,10 +252,10 @@ def _run(args: argparse.Namespace) -> int:
     except ValueError as e:
         parser.error(f"argument SCENARIO: {e}")
     _check_scenario_paths(parser, args, files)
-    for s in specs:
-        if s.crowd not in crowd_names():
-            parser.error(f"{s.scenario_path}: crowd.model: unknown crowd model '{s.crowd}' "
-                         f"(registered: {', '.join(crowd_names())})")
+    for crowd, path in {s.crowd: s.scenario_path for s in specs}.items():
+        why = crowd_error(crowd)
+        if why:
+            parser.error(f"{path}: crowd.model: {why}")
     command = "socnav " + " ".join(shlex.quote(a) for a in getattr(args, "argv", sys.argv[1:]))
     try:
         summary = run_batch(specs, args.out, executor=executor, jobs=args.jobs, scheduler=args.scheduler,
@@ -317,7 +318,7 @@ def _cmd_realism(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from mairl.data import DataError
-    from socnav.crowd import crowd_names, load_weight_population
+    from socnav.crowds import crowd_names, load_weight_population
     from socnav.realism import (
         MAX_REPLAY_FRAMES,
         REALISM_RECORDINGS,

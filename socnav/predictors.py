@@ -219,7 +219,7 @@ class OracleForecaster:
         self.future: Episode | None = None
 
     def reset(self, scenario: Scenario, seed: int) -> None:
-        from socnav.crowd import make_crowd
+        from socnav.crowds import make_crowd
 
         cf = self.setup.counterfactual
         if cf is not None:

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import wasserstein_distance
 
-from socnav.crowd import make_crowd
+from socnav.crowds import make_crowd
 from socnav.episode import Episode
 from socnav.rollout import Parked, run_episode
 from socnav.scenario import (

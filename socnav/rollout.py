@@ -31,7 +31,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from socnav.crowd import CrowdModel
+from socnav.crowds import CrowdModel
 from socnav.episode import (
     Episode,
     Forecast,

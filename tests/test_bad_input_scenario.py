@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from socnav.cli import main
-from socnav.crowd import load_weight_population, make_crowd
+from socnav.crowds import load_weight_population, make_crowd
 from socnav.episode import Outcome
 from socnav.metrics.efficiency import compute_time_to_goal
 from socnav.planners import make_planner

@@ -23,7 +23,7 @@ from short_scenarios import write_short_scenarios
 from mairl.population import shipped_weights_path
 from socnav.batch import TIMING_COLUMNS, JobSpec, execute_job, expand_grid, planner_for
 from socnav.cli import main
-from socnav.crowd import make_crowd
+from socnav.crowds import make_crowd
 from socnav.episode import load_episode
 from socnav.planners import make_planner
 from socnav.predictors import make_forecaster

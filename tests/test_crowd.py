@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from socnav.crowd import (
+from socnav.crowds import (
     ConstantVelocityCrowd,
     CrowdModel,
     ReplayCrowd,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from socnav.crowd import make_crowd
+from socnav.crowds import make_crowd
 from socnav.episode import Episode, Forecast, Observation, PlanOutput, episode_paths, load_episode, save_episode
 from socnav.rollout import run_episode
 from socnav.scenario import load_scenario

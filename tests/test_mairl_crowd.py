@@ -15,7 +15,7 @@ import pytest
 
 from mairl import Game, solve_game
 from mairl.population import WeightPopulation
-from socnav.crowd import (
+from socnav.crowds import (
     MairlCrowd,
     closest_approach,
     equilibrium_lookahead_time,

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from socnav.crowd import make_crowd
+from socnav.crowds import make_crowd
 from socnav.episode import ROBOT, WALL
 from socnav.geometry import point_in_polygon, point_segment_distance
 from socnav.physics import World, clip_velocity

@@ -10,7 +10,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from socnav.crowd import make_crowd
+from socnav.crowds import make_crowd
 from socnav.episode import Forecast, Observation, Outcome, PlanOutput, RobotState, WorldState
 from socnav.metrics import compute_metrics
 from socnav.planners import Planner, make_planner, planner_names

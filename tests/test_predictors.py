@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mairl.predict import ConstantVelocity
-from socnav.crowd import make_crowd
+from socnav.crowds import make_crowd
 from socnav.episode import Observation, RobotState, WorldState
 from socnav.metrics import compute_metrics
 from socnav.predictors import (

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from socnav.crowd import make_crowd
+from socnav.crowds import make_crowd
 from socnav.episode import Episode, Forecast, Observation, Outcome, PlanOutput, load_episode
 from socnav.planners import GoalSeek, Planner, make_planner, planner_names
 from socnav.rollout import Forecaster, Parked, run_episode
@@ -24,7 +24,7 @@ TIMINGS = {"plans.time_s", "crowd_time_s", "physics_time_s"}
 
 RUN_ONE = """
 import dataclasses, sys
-from socnav.crowd import make_crowd
+from socnav.crowds import make_crowd
 from socnav.episode import save_episode
 from socnav.planners import make_planner
 from socnav.rollout import run_episode

@@ -24,7 +24,7 @@ import numpy as np
 from mairl.estimate import track_frames
 from mairl.population import shipped_weights_path
 from mairl.predict_game import MAIRLPredictor, ml_scale_terms, pooled_ml_scales
-from socnav.crowd import make_crowd
+from socnav.crowds import make_crowd
 from socnav.planners.base import make_planner
 from socnav.predictors import ForecastSetup, MairlForecaster
 from socnav.rollout import run_episode

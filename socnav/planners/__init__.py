@@ -1,6 +1,7 @@
 """Robot planners: the Planner protocol, a registry by name, and the built-in planners."""
 
 from socnav.planners.base import (
+    PLANNERS,
     Planner,
     is_plugin,
     load_planner_factory,
@@ -16,5 +17,6 @@ register_planner("goal_seek", GoalSeek)
 register_planner("mpc", MPCPlanner)
 register_planner("social_force", SocialForcePlanner)
 
-__all__ = ["GoalSeek", "MPCConfig", "MPCPlanner", "Planner", "SocialForcePlanner", "SocialForcePlannerConfig",
-           "is_plugin", "load_planner_factory", "make_planner", "planner_names", "register_planner"]
+__all__ = ["PLANNERS", "GoalSeek", "MPCConfig", "MPCPlanner", "Planner", "SocialForcePlanner",
+           "SocialForcePlannerConfig", "is_plugin", "load_planner_factory", "make_planner", "planner_names",
+           "register_planner"]

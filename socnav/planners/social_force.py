@@ -1,6 +1,6 @@
 """`social_force`: the robot follows the crowd's own radius-aware Helbing-Molnar model toward its goal.
 
-The acceleration is socnav.crowd.social_force_acceleration with the robot as agent 0 and the present pedestrians
+The acceleration is socnav.crowds.social_force_acceleration with the robot as agent 0 and the present pedestrians
 as the others (so the robot is repelled by pedestrians and walls exactly as a pedestrian would be, with the field of
 view around its goal direction):
 
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from socnav.crowd import social_force_acceleration
+from socnav.crowds import social_force_acceleration
 from socnav.episode import Observation, PlanOutput, RobotState
 from socnav.scenario import Scenario, SocialForceParams
 

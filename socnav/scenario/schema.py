@@ -314,7 +314,7 @@ class CrowdSpec:
     """Which crowd model drives the pedestrians, and the parameters shared by all models."""
 
     model: str = "social_force"
-    """Name in the crowd registry (socnav.crowd): social_force, cv, replay, mairl, ..."""
+    """Name in the crowd registry (socnav.crowds): social_force, cv, replay, mairl, ..."""
     robot_visibility: float = 1.0
     """How visible the robot is to pedestrians in [0, 1]: 0 = ignored, 1 = seen like a pedestrian."""
     goal_tolerance: float = 0.5
