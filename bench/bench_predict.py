@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from mairl.data import ethucy_splits
-from mairl.forecast import Observation, get_predictor
+from mairl.predictors import get_predictor
+from mairl.types import Observation
 
 
 def main(argv=None) -> int:

@@ -22,8 +22,8 @@ import numpy as np
 
 from mairl.data import development_splits
 from mairl.evaluate import ade, displacement_error, fde, score_windows, summarize
-from mairl.predict import ConstantVelocity
-from mairl.predict_game import GamePredictorConfig, MAIRLPredictor, MaxEntPredictor
+from mairl.predictors.cv import ConstantVelocity
+from mairl.predictors.game import GamePredictorConfig, MAIRLPredictor, MaxEntPredictor
 
 VARIANTS = {
     "default": GamePredictorConfig(),

@@ -8,18 +8,10 @@ __version__ = "0.1.0"
 # Public names are re-exported below, one block per module.
 from mairl.dynamics import CONTROL_DIM, STATE_DIM, DoubleIntegrator, agent_slice
 from mairl.features import DEFAULT_FEATURES, FEATURES, FeatureParams, FeatureTerms, get_feature, register_feature
-from mairl.forecast import (
-    GaussianForecast,
-    Observation,
-    ObservationError,
-    Predictor,
-    get_predictor,
-    predictor_names,
-    register_predictor,
-)
 from mairl.lq import LQGameSolution, Repair, solve_lq_game
 from mairl.policy import GaussianPolicy, Rollouts, StateMoments, propagate_moments, sample_rollouts
-from mairl.predict import ConstantVelocity
+from mairl.predictors import Predictor, get_predictor, predictor_names, register_predictor
+from mairl.predictors.cv import ConstantVelocity
 from mairl.solver import (
     Game,
     GameSolution,
@@ -30,3 +22,4 @@ from mairl.solver import (
     quadratize,
     solve_game,
 )
+from mairl.types import GaussianForecast, Observation, ObservationError

@@ -103,7 +103,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
 def _predictor_list(text: str) -> list[str]:
     """argparse type for ``--predictors cv,maxent``: registered names only (the error lists them)."""
-    from mairl.forecast import predictor_names
+    from mairl.predictors import predictor_names
 
     names = [n.strip() for n in text.split(",") if n.strip()]
     known = predictor_names()
@@ -279,7 +279,7 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
                    "position (endpoint: the real destinations, for weights that drive simulated pedestrians)")
     p.add_argument("--settings", choices=["default", "shipped"], default="default",
                    help="predictor settings: the current defaults, or those the package's shipped weights were "
-                   "fitted with (mairl.predict_game.SHIPPED_CONFIG)")
+                   "fitted with (mairl.predictors.game.SHIPPED_CONFIG)")
     p.add_argument("--out", type=Path, required=True, help="weights JSON to write")
     p.set_defaults(func=_cmd_fit, _parser=p)
 
@@ -345,7 +345,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     import datetime
     import time
 
-    from mairl.forecast import get_predictor
+    from mairl.predictors import get_predictor
 
     parser: argparse.ArgumentParser = args._parser
     if args.dataset != "sgan" and args.data_dir is None:
@@ -361,7 +361,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
                      f"(each needs {_WINDOW_NEED})")
     t0 = time.perf_counter()
     model = get_predictor(args.predictor)
-    from mairl.predict_game import SHIPPED_CONFIG
+    from mairl.predictors.game import SHIPPED_CONFIG
 
     base = SHIPPED_CONFIG if args.settings == "shipped" else model.config
     model = replace(model, config=replace(base, train_goals=args.goals)).fit(train)

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from mairl.forecast import Observation
+from mairl.types import Observation
 
 if TYPE_CHECKING:
     from mairl.data.windows import Window

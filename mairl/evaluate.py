@@ -29,7 +29,8 @@ import numpy as np
 
 from mairl.data.protocols import SceneSplit
 from mairl.data.windows import Window
-from mairl.forecast import GaussianForecast, Predictor, get_predictor
+from mairl.predictors import Predictor, get_predictor
+from mairl.types import GaussianForecast
 
 __all__ = [
     "COVERAGE_LEVELS",

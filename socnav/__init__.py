@@ -3,10 +3,7 @@
 May import mairl; mairl never imports socnav.
 """
 
-__version__ = "0.1.0"
-
 # Public names are re-exported below, one block per module.
-
 # scenarios, world, crowd, episodes (issue 5); outcomes, predictors, metrics (issue 6)
 # batch runs, comparison statistics and regression suites (issue 7)
 from socnav.batch import BatchSummary, JobSpec, expand_grid, run_batch  # noqa: E402
@@ -39,3 +36,4 @@ from socnav.realism import RealismMetrics, Tracks, compute_realism, evaluate_rea
 from socnav.rollout import Forecaster, run_counterfactual, run_episode, without_robot  # noqa: E402
 from socnav.scenario import Pedestrians, Scenario, ScenarioError, expand_pedestrians, load_scenario  # noqa: E402
 from socnav.stats import bootstrap_ci, paired_difference, wilson_interval  # noqa: E402
+from socnav.version import __version__

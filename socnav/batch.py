@@ -70,7 +70,6 @@ from pathlib import Path
 from typing import Any
 
 from mairl.population import shipped_weights_path
-from socnav import __version__
 from socnav.crowds import make_crowd
 from socnav.episode import Episode, Observation, Outcome, PlanOutput, save_episode
 from socnav.metrics import DEFAULT_THRESHOLDS, MetricThresholds, compute_metrics, metric_names, units
@@ -79,6 +78,7 @@ from socnav.predictors import ForecastSetup, make_forecaster
 from socnav.rollout import run_counterfactual, run_episode
 from socnav.scenario import Scenario, ScenarioError, load_scenario
 from socnav.store import CorruptFileError, RunStore
+from socnav.version import __version__
 
 ID_COLUMNS = ("scenario", "seed", "planner", "predictor", "crowd", "duration_s", "spawn_delayed", "num_pedestrians",
               "error", "failure")

@@ -6,7 +6,7 @@ import argparse
 import math
 import sys
 
-from socnav import __version__
+from socnav.version import __version__
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -24,9 +24,9 @@ from mairl.data import (
     speedway_split,
     standard_split,
 )
-from mairl.forecast import Observation, ObservationError
 from mairl.paper import load_paper_tracks
 from mairl.population import WeightPopulation
+from mairl.types import Observation, ObservationError
 
 SPEEDWAY_HEADER = "frame,agent_id,agent_class,x_m,y_m,speed_kmh"
 PAPER_HEADER = "frame,agent_id,agent_class,x_m,y_m,speed_kmh,paper_group"
@@ -442,7 +442,7 @@ def test_observation_rejects_a_non_finite_position_at_any_step_naming_agent_and_
 
 @pytest.mark.parametrize("name", ["cv", "maxent", "mairl"])
 def test_predictors_reject_an_observation_made_non_finite_after_construction(name):
-    from mairl.forecast import get_predictor
+    from mairl.predictors import get_predictor
 
     predictor = _fitted_cv() if name == "cv" else get_predictor(name).with_default_weights()
     obs = Observation(xy=walking_xy(), dt=0.4, agent=np.array([0, 1, 2]))
@@ -455,7 +455,7 @@ def test_predictors_reject_an_observation_made_non_finite_after_construction(nam
 
 def _fitted_cv():
     from mairl.data import Window
-    from mairl.predict import ConstantVelocity
+    from mairl.predictors.cv import ConstantVelocity
 
     xy = np.concatenate([walking_xy(2, 8), walking_xy(2, 20)[:, 8:] + 0.01], axis=1)
     window = Window(xy=xy, agent=np.array([0, 1]), frame=np.arange(20) * 10, dt=0.4, n_obs=8, source="t")

@@ -5,7 +5,7 @@ import pytest
 
 from mairl.data.windows import Window
 from mairl.estimate import TrackFilter, smoother_weights
-from mairl.forecast import Observation
+from mairl.types import Observation
 
 DT = 0.4
 

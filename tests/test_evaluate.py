@@ -30,7 +30,7 @@ from mairl.evaluate import (
     summarize,
 )
 from mairl.evaluate_report import write_report
-from mairl.forecast import GaussianForecast
+from mairl.types import GaussianForecast
 
 REPO = Path(__file__).resolve().parents[1]
 DT = 0.4

@@ -8,16 +8,9 @@ import numpy as np
 import pytest
 
 from mairl.data import Window
-from mairl.forecast import (
-    GaussianForecast,
-    Observation,
-    Predictor,
-    UnknownPredictorError,
-    get_predictor,
-    predictor_names,
-    register_predictor,
-)
-from mairl.predict import ConstantVelocity, constant_velocity_mean
+from mairl.predictors import Predictor, UnknownPredictorError, get_predictor, predictor_names, register_predictor
+from mairl.predictors.cv import ConstantVelocity, constant_velocity_mean
+from mairl.types import GaussianForecast, Observation
 
 DT = 0.4
 N_OBS, N_PRED = 8, 12

@@ -8,9 +8,8 @@ import pytest
 
 from mairl.cli import main as mairl_main
 from mairl.estimate import TrackFilter
-from mairl.forecast import Observation
 from mairl.population import WeightPopulation
-from mairl.predict_game import (
+from mairl.predictors.game import (
     GamePredictor,
     GamePredictorConfig,
     MAIRLPredictor,
@@ -18,6 +17,7 @@ from mairl.predict_game import (
     group_agents,
     infer_start,
 )
+from mairl.types import Observation
 
 
 def test_groups_cover_every_agent_once_and_respect_the_cap():
@@ -145,7 +145,7 @@ def test_fitted_track_filter_beats_the_raw_estimate_on_noisy_tracks(tmp_path):
     # With 0.1 m of tracking noise the fitted predictor smooths the past; constant velocity from the last
     # difference (cv) amplifies the noise by 12 steps.
     from mairl.data import standard_split
-    from mairl.predict import ConstantVelocity
+    from mairl.predictors.cv import ConstantVelocity
 
     for name, seed in (("train", 3), ("test", 4)):
         _straight_walkers(tmp_path / f"{name}.txt", n_frames=60, seed=seed, noise=0.1)
@@ -167,12 +167,12 @@ def test_shipped_weights_load_for_both_predictors():
     joint = MAIRLPredictor.with_default_weights()
     single = GamePredictor.with_default_weights()
     assert joint.fitted and joint.joint
-    from mairl.predict_game import MaxEntPredictor
+    from mairl.predictors.game import MaxEntPredictor
 
     assert not MaxEntPredictor.with_default_weights().joint
     assert single.weights.shape == (4,)
     # the shipped weights are used with the settings they were fitted with
-    from mairl.predict_game import SHIPPED_CONFIG
+    from mairl.predictors.game import SHIPPED_CONFIG
 
     recorded = joint.population.provenance["config"]
     for name in ("min_speed", "terminal_goal_scale", "max_game_size", "group_radius"):

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mairl.predict import ConstantVelocity
+from mairl.predictors.cv import ConstantVelocity
 from socnav.crowds import make_crowd
 from socnav.episode import Observation, RobotState, WorldState
 from socnav.metrics import compute_metrics
@@ -137,7 +137,7 @@ def test_the_mairl_adapter_resamples_histories_at_the_predictors_step_and_maps_t
 
 
 def test_unusable_mairl_predictors_fail_with_a_message_that_says_what_to_do() -> None:
-    with pytest.raises(ValueError, match=r"predictor 'nope': mairl.forecast.get_predictor\('nope'\) failed .*"
+    with pytest.raises(ValueError, match=r"predictor 'nope': mairl.predictors.get_predictor\('nope'\) failed .*"
                                          r"registered mairl predictors: .*cv"):
         make_forecaster("mairl:nope")
     with pytest.raises(ValueError, match=r"not fitted and has no default weights"):

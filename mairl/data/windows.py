@@ -4,7 +4,7 @@ A window is T = n_obs + n_pred consecutive sample steps of one recording (20 = 8
 2.5 Hz). An agent belongs to the window if it is present at all T steps; a window is kept if it has at least
 ``min_agents`` such agents (2). Windows start at every step (stride 1), as in Social-GAN's loader, which is what
 the reference numbers use. A predictor sees only :attr:`Window.observation` — the first n_obs steps — and
-velocities are backward differences of those steps (see :class:`mairl.forecast.Observation`).
+velocities are backward differences of those steps (see :class:`mairl.types.Observation`).
 
 Everything left out is counted in a :class:`WindowSummary`: start steps with too few complete agents, and
 agent-windows of agents present for only part of a window.
@@ -18,55 +18,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mairl.data.readers import Recording
-from mairl.forecast import Observation
+from mairl.types import Window
 
 __all__ = ["Window", "WindowSet", "WindowSummary", "make_windows", "resample"]
-
-
-@dataclass(frozen=True, eq=False)
-class Window:
-    """One window: N agents present at all T = n_obs + n_pred consecutive steps of one recording.
-
-    Fields:
-        xy: (N, T, 2) positions [m]; steps ``[:n_obs]`` are observed, ``[n_obs:]`` are the future to predict.
-        agent: (N,) agent ids, ascending.
-        frame: (T,) frame ids of the steps.
-        dt: duration of one step [s].
-        n_obs: number of observed steps.
-        source: the recording the window was cut from.
-    """
-
-    xy: np.ndarray
-    agent: np.ndarray
-    frame: np.ndarray
-    dt: float
-    n_obs: int
-    source: str
-
-    def __post_init__(self) -> None:
-        n, t = self.agent.shape[0], self.frame.shape[0]
-        if self.xy.shape != (n, t, 2):
-            raise ValueError(f"Window.xy must have shape ({n}, {t}, 2), got {self.xy.shape}")
-        if not 2 <= self.n_obs < t:
-            raise ValueError(f"Window.n_obs must be in [2, {t}), got {self.n_obs}")
-
-    @property
-    def n_agents(self) -> int:
-        return int(self.agent.shape[0])
-
-    @property
-    def n_pred(self) -> int:
-        return int(self.frame.shape[0]) - self.n_obs
-
-    @property
-    def observation(self) -> Observation:
-        """What a predictor may see: the first n_obs steps."""
-        return Observation(xy=self.xy[:, : self.n_obs], dt=self.dt, agent=self.agent)
-
-    @property
-    def future(self) -> np.ndarray:
-        """(N, n_pred, 2) ground-truth future positions [m]."""
-        return self.xy[:, self.n_obs :]
 
 
 @dataclass(frozen=True, eq=False)

@@ -23,7 +23,7 @@ import numpy as np
 
 from mairl.estimate import track_frames
 from mairl.population import shipped_weights_path
-from mairl.predict_game import MAIRLPredictor, ml_scale_terms, pooled_ml_scales
+from mairl.predictors.game import MAIRLPredictor, ml_scale_terms, pooled_ml_scales
 from socnav.crowds import make_crowd
 from socnav.planners.base import make_planner
 from socnav.predictors import ForecastSetup, MairlForecaster
@@ -35,7 +35,7 @@ SCENARIOS = ["intersection_wes", "intersection_wen", "intersection_snw", "inters
 
 
 def residual_terms(ep, terms: list[list[list[np.ndarray]]], static_speed: float = 0.1) -> None:
-    """Append one episode's ML terms (:func:`mairl.predict_game.ml_scale_terms`) to terms[row][h]: rows along and
+    """Append one episode's ML terms (:func:`mairl.predictors.game.ml_scale_terms`) to terms[row][h]: rows along and
     across (moving pedestrians), standing, and all (the pooled isotropic fallback)."""
     fc = ep.forecasts
     step = int(round(fc.dt / ep.dt))

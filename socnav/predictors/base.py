@@ -16,7 +16,7 @@ from socnav.registry import Registry
 from socnav.rollout import Forecaster
 
 MAIRL_PREFIX = "mairl:"
-"""`mairl:NAME` adapts any predictor registered in mairl.forecast under NAME."""
+"""`mairl:NAME` adapts any predictor registered in mairl.predictors under NAME."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -16,7 +16,7 @@ from socnav.scenario import Scenario
 def resolve_mairl_predictor(name: str, crowd: str = "") -> Any:
     """A ready-to-predict mairl predictor registered under `name`.
 
-    `mairl.forecast.get_predictor(name)` gives an unfitted predictor. If it says it is not fitted (a `fitted`
+    `mairl.predictors.get_predictor(name)` gives an unfitted predictor. If it says it is not fitted (a `fitted`
     attribute that is False) it must offer `with_default_weights()` returning a fitted copy (the package's
     default/shipped weights); otherwise this is a ValueError telling how to pass a fitted predictor.
 
@@ -24,7 +24,7 @@ def resolve_mairl_predictor(name: str, crowd: str = "") -> Any:
     tracks ("recorded") for the `replay` crowd, which moves the pedestrians along real recordings, and those
     fitted on simulated episodes of the game crowd ("simulated") for every simulated crowd.
     """
-    from mairl.forecast import get_predictor, predictor_names
+    from mairl.predictors import get_predictor, predictor_names
 
     try:
         predictor = get_predictor(name)
@@ -33,7 +33,7 @@ def resolve_mairl_predictor(name: str, crowd: str = "") -> Any:
             known = ", ".join(predictor_names())
         except Exception:  # the registry itself failed to load
             known = "?"
-        raise ValueError(f"predictor '{name}': mairl.forecast.get_predictor({name!r}) failed "
+        raise ValueError(f"predictor '{name}': mairl.predictors.get_predictor({name!r}) failed "
                          f"({type(exc).__name__}: {exc}); registered mairl predictors: {known}. Use --predictor cv "
                          f"or oracle, or give MairlForecaster an already fitted predictor") from exc
     if getattr(predictor, "fitted", True) is False:
@@ -53,10 +53,10 @@ def resolve_mairl_predictor(name: str, crowd: str = "") -> Any:
 
 
 class MairlForecaster:
-    """Adapter: a mairl predictor (mairl.forecast.Predictor) as a Forecaster.
+    """Adapter: a mairl predictor (mairl.predictors.Predictor) as a Forecaster.
 
     The adapter keeps every tick's positions and presence since reset. Each tick it hands the predictor a
-    mairl.forecast.Observation of the present pedestrians (and, with include_robot, the robot as the last agent, so
+    mairl.types.Observation of the present pedestrians (and, with include_robot, the robot as the last agent, so
     interaction-aware predictors see it; its forecast row is dropped) with observed_steps positions at the
     predictor's step dt, at t - (T_obs - 1) dt, ..., t: linear interpolation of the tick history; before an
     agent's first record its earliest velocity is extrapolated backwards (zero if it was seen once). The
@@ -105,7 +105,7 @@ class MairlForecaster:
         return x.transpose(1, 0, 2), act[-1]
 
     def forecast(self, observation: Observation) -> Forecast:
-        from mairl.forecast import Observation as MairlObservation
+        from mairl.types import Observation as MairlObservation
 
         s = self.setup
         ws = observation.pedestrians

@@ -1,7 +1,7 @@
 """Game-theoretic predictors: ``mairl`` (the joint max-ent game over the agents of a scene) and ``maxent``
 (single-agent MaxEnt IRL: each agent plans alone against the others' constant-velocity futures).
 
-Both see only the observed past (:class:`mairl.forecast.Observation`):
+Both see only the observed past (:class:`mairl.types.Observation`):
 
 - start state: the fitted track filter's estimate of the present position and velocity
   (:class:`mairl.estimate.TrackFilter`: the MAP double-integrator track through the observed positions, its
@@ -28,21 +28,18 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
 from mairl.dynamics import DoubleIntegrator
 from mairl.estimate import TrackFilter, track_frames
 from mairl.features import DEFAULT_FEATURES, FeatureParams
-from mairl.forecast import GaussianForecast, Observation
 from mairl.irl import Demonstration, IRLConfig, adapt_weights, fit_mairl, single_agent_demo
 from mairl.policy import propagate_moments
 from mairl.population import WeightPopulation, load_default_population
 from mairl.solver import Game, GameSolverConfig, solve_game
-
-if TYPE_CHECKING:
-    from mairl.data.windows import Window
+from mairl.types import GaussianForecast, Observation, Window
 
 __all__ = ["GamePredictor", "GamePredictorConfig", "group_agents", "infer_start"]
 

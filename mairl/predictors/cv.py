@@ -1,24 +1,17 @@
-"""Predictors that turn observed histories into Gaussian forecasts; the built-in ones are registered here.
-
-- ``cv`` (:class:`ConstantVelocity`): constant velocity from the last observed step, with a covariance that
-  grows with the horizon, fitted by maximum likelihood on the training windows only.
-
-The protocol, the forecast type and the registry live in :mod:`mairl.forecast`.
-"""
+"""``cv`` (:class:`ConstantVelocity`): constant velocity from the last observed step, with a covariance that grows
+with the horizon, fitted by maximum likelihood on the training windows only; and the one constant-velocity rollout
+(:func:`constant_velocity_mean`)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
 from mairl.estimate import track_frames
-from mairl.forecast import GaussianForecast, Observation, register_predictor
-
-if TYPE_CHECKING:
-    from mairl.data.windows import Window
+from mairl.types import GaussianForecast, Observation, Window
 
 __all__ = ["ConstantVelocity", "constant_velocity_mean"]
 
@@ -134,13 +127,3 @@ class ConstantVelocity:
         cov_static = vs[None, :, None, None] * np.eye(2)  # (1, H, 2, 2)
         cov = np.where(moving[:, None, None, None], cov_moving, cov_static)
         return GaussianForecast(mean=mean, cov=cov, dt=observation.dt)
-
-
-register_predictor(ConstantVelocity.name, ConstantVelocity)
-
-# The game-theoretic predictors live in their own module; registering them here keeps one place that lists
-# the built-in predictors.
-from mairl.predict_game import MAIRLPredictor, MaxEntPredictor  # noqa: E402
-
-register_predictor(MaxEntPredictor.name, MaxEntPredictor)
-register_predictor(MAIRLPredictor.name, MAIRLPredictor)

@@ -1,38 +1,21 @@
-"""The prediction interface: what a predictor sees, what it returns, and the registry of predictors.
+"""The data plane of mairl: the types that data, predictors, evaluation and socnav's planners exchange.
 
-This is a low module (numpy only): the data windows, the predictors, the evaluation and socnav's planners all
-import it, and it imports none of them (the built-in predictors in :mod:`mairl.predict` are loaded lazily by
-the registry functions).
+This module imports nothing else of mairl (numpy only), so every other module may import it and no import runs
+back up.
 
-- :class:`Observation`: observed histories of all N agents of a scene on a common clock (the input).
-- :class:`GaussianForecast`: per-agent, per-step Gaussian marginals over future positions (the output),
-  with trajectory samples on request.
-- :class:`Predictor`: the plug-in protocol, ``fit(train_windows)`` then ``predict(observation, horizon, rng)``.
-- ``register_predictor`` / ``get_predictor`` / ``predictor_names``: the registry, keyed by name
-  (``cv`` here; later ``maxent`` and ``mairl``).
+- :class:`Observation`: observed histories of all N agents of a scene on a common clock (a predictor's input).
+- :class:`GaussianForecast`: per-agent, per-step Gaussian marginals over future positions (a predictor's output),
+  with trajectory samples on request. socnav's planners receive this type too.
+- :class:`Window`: one observation/prediction window of a recording (observed steps and the future to score).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from mairl.data.windows import Window
-
-__all__ = [
-    "GaussianForecast",
-    "Observation",
-    "ObservationError",
-    "Predictor",
-    "UnknownPredictorError",
-    "get_predictor",
-    "predictor_names",
-    "register_predictor",
-]
+__all__ = ["GaussianForecast", "Observation", "ObservationError", "Window"]
 
 
 class ObservationError(ValueError):
@@ -169,63 +152,47 @@ class GaussianForecast:
         return self.mean[None] + np.einsum("nhij,knj->knhi", chol, z)  # (K, N, H, 2)
 
 
-@runtime_checkable
-class Predictor(Protocol):
-    """A trajectory predictor: fitted on training windows, then queried one scene at a time.
+@dataclass(frozen=True, eq=False)
+class Window:
+    """One window: N agents present at all T = n_obs + n_pred consecutive steps of one recording.
 
-    ``fit`` returns a fitted predictor (a new object; the receiver is not changed) and may use only the
-    windows it is given: the evaluation passes the training split, never the test split. ``predict`` sees the
-    observed past of every agent in the scene and returns a forecast for ``horizon`` steps of ``observation.dt``;
-    ``rng`` is the only source of randomness (the same seed gives the same forecast).
+    Fields:
+        xy: (N, T, 2) positions [m]; steps ``[:n_obs]`` are observed, ``[n_obs:]`` are the future to predict.
+        agent: (N,) agent ids, ascending.
+        frame: (T,) frame ids of the steps.
+        dt: duration of one step [s].
+        n_obs: number of observed steps.
+        source: the recording the window was cut from.
     """
 
-    name: str
+    xy: np.ndarray
+    agent: np.ndarray
+    frame: np.ndarray
+    dt: float
+    n_obs: int
+    source: str
 
-    def fit(self, train: Sequence[Window]) -> Predictor: ...
+    def __post_init__(self) -> None:
+        n, t = self.agent.shape[0], self.frame.shape[0]
+        if self.xy.shape != (n, t, 2):
+            raise ValueError(f"Window.xy must have shape ({n}, {t}, 2), got {self.xy.shape}")
+        if not 2 <= self.n_obs < t:
+            raise ValueError(f"Window.n_obs must be in [2, {t}), got {self.n_obs}")
 
-    def predict(self, observation: Observation, horizon: int, rng: np.random.Generator) -> GaussianForecast: ...
+    @property
+    def n_agents(self) -> int:
+        return int(self.agent.shape[0])
 
+    @property
+    def n_pred(self) -> int:
+        return int(self.frame.shape[0]) - self.n_obs
 
-PredictorFactory = Callable[[], Predictor]
+    @property
+    def observation(self) -> Observation:
+        """What a predictor may see: the first n_obs steps."""
+        return Observation(xy=self.xy[:, : self.n_obs], dt=self.dt, agent=self.agent)
 
-_REGISTRY: dict[str, PredictorFactory] = {}
-
-
-class UnknownPredictorError(KeyError):
-    """Raised by :func:`get_predictor` for a name that is not registered; the message lists the known names."""
-
-    def __str__(self) -> str:  # KeyError would quote the message
-        return str(self.args[0])
-
-
-def register_predictor(name: str, factory: PredictorFactory) -> None:
-    """Register ``factory`` (a zero-argument callable returning an unfitted predictor) under ``name``.
-
-    Duplicate names are rejected.
-    """
-    if not name or not name.isidentifier():
-        raise ValueError(f"predictor name must be a non-empty identifier, got {name!r}")
-    if name in _REGISTRY:
-        raise ValueError(f"predictor {name!r} is already registered")
-    _REGISTRY[name] = factory
-
-
-def _load_builtin_predictors() -> None:
-    import mairl.predict  # noqa: F401  (registers the built-in predictors on import)
-
-
-def predictor_names() -> tuple[str, ...]:
-    """Names of all registered predictors, in registration order."""
-    _load_builtin_predictors()
-    return tuple(_REGISTRY)
-
-
-def get_predictor(name: str) -> Predictor:
-    """A new, unfitted predictor registered under ``name``; unknown names raise :class:`UnknownPredictorError`."""
-    _load_builtin_predictors()
-    try:
-        factory = _REGISTRY[name]
-    except KeyError:
-        known = ", ".join(_REGISTRY) or "(none)"
-        raise UnknownPredictorError(f"unknown predictor {name!r}; registered predictors: {known}") from None
-    return factory()
+    @property
+    def future(self) -> np.ndarray:
+        """(N, n_pred, 2) ground-truth future positions [m]."""
+        return self.xy[:, self.n_obs :]
