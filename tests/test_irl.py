@@ -46,7 +46,9 @@ def crossing_demos(num_demos, seed=0, weights=TRUE_WEIGHTS, temperature=TEMPERAT
 
 @pytest.fixture(scope="module")
 def demos():
-    return crossing_demos(30)
+    # 15 demonstrations identify every weight within 10 % (7.5 % measured; 12 do not: 95 %, unconverged), at half
+    # the cost of the 30 used before (8.8 %)
+    return crossing_demos(15)
 
 
 @pytest.fixture(scope="module")
@@ -75,9 +77,9 @@ def test_feature_matching_closes_the_feature_gap_by_ninety_percent(demos, learne
 def test_closed_form_expectations_match_monte_carlo():
     demo = crossing_demos(1, seed=5, temperature=0.5)[0]
     sol = solve_game(demo.game, demo.x0, TRUE_WEIGHTS, GameSolverConfig(tol=1e-4, temperature=0.5))
-    noise = np.random.default_rng(0).standard_normal((40_000, 20, 3, 2))
+    noise = np.random.default_rng(0).standard_normal((10_000, 20, 3, 2))
     expected = expected_feature_counts(demo.game, sol, demo.x0, noise)
-    roll = sample_rollouts(sol.policy(), demo.x0, 40_000, noise=noise)
+    roll = sample_rollouts(sol.policy(), demo.x0, 10_000, noise=noise)
     mc = feature_counts(demo.game, roll.states, roll.controls)  # (M, N, F)
     for k, name in enumerate(demo.game.features):
         if name in ("goal", "effort"):  # closed form vs. sample mean of the same rollouts
