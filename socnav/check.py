@@ -116,12 +116,13 @@ class SuiteError(ConfigError):
 
 
 @dataclass(frozen=True)
-class CaseTable:
-    """One [[case]] table as written (parsed by socnav.toml_config, the scenario files' converter)."""
+class SuiteCase:
+    """One [[case]] of a suite (see the module docstring), parsed by socnav.toml_config (the scenario files'
+    converter); load_suite resolves `scenario` against the suite file's directory."""
 
     name: str
     scenario: str
-    """Scenario file, relative to the suite file."""
+    """Scenario file: relative to the suite file as written; the resolved path once loaded."""
     planner: str = "goal_seek"
     predictor: str = "none"
     crowd: str = ""
@@ -149,29 +150,13 @@ class CaseTable:
 class SuiteTable:
     """A suite file as written."""
 
-    case: tuple[CaseTable, ...] = ()
+    case: tuple[SuiteCase, ...] = ()
     description: str = ""
     golden_dir: str = "golden"
     """Where golden episodes live, relative to the suite file."""
 
     def __post_init__(self) -> None:
         require(len(self.case) >= 1, "case", "a suite needs at least one [[case]]")
-
-
-@dataclass(frozen=True)
-class SuiteCase:
-    """One case of a suite (see the module docstring); scenario is the resolved path."""
-
-    name: str
-    scenario: Path
-    planner: str = "goal_seek"
-    predictor: str = "none"
-    crowd: str = ""
-    seeds: tuple[int, ...] = (0,)
-    duration: float | None = None
-    counterfactual: bool = True
-    golden: bool = False
-    expected: Mapping[str, tuple[float, float]] = field(default_factory=lambda: types.MappingProxyType({}))
 
 
 @dataclass(frozen=True)
@@ -254,9 +239,7 @@ def load_suite(path: str | os.PathLike[str]) -> Suite:
             if col not in columns:
                 raise SuiteError(source, f"{at}.expected.{col}", "unknown column (a metric name or one of "
                                  f"{', '.join(BAND_COLUMNS_EXTRA)})")
-        cases.append(SuiteCase(name=raw.name, scenario=scen, planner=raw.planner, predictor=raw.predictor,
-                               crowd=raw.crowd, seeds=raw.seeds, duration=raw.duration,
-                               counterfactual=raw.counterfactual, golden=raw.golden, expected=raw.expected))
+        cases.append(dataclasses.replace(raw, scenario=str(scen)))
     golden_dir = Path(os.path.normpath(base / table.golden_dir))
     if golden_dir.exists() and not golden_dir.is_dir():
         raise SuiteError(source, "golden_dir", f"not a directory: {golden_dir}")

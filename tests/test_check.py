@@ -3,6 +3,7 @@ table of what moved, exit codes; suite files (and the scenarios they name) with 
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -189,17 +190,19 @@ def test_a_binary_broken_or_empty_suite_file_is_one_line_naming_it(content: byte
 
 def test_no_golden_file_is_ever_written_outside_golden_dir(tmp_path: Path) -> None:
     suite = load_suite(write_suite(tmp_path / "s"))
-    evil = SuiteCase(name="../../escaped", scenario=suite.cases[0].scenario, crowd="cv", golden=True,
-                     counterfactual=False)
+    with pytest.raises(ValueError, match="must be a plain name"):  # a case cannot even be made with such a name
+        SuiteCase(name="../../escaped", scenario=suite.cases[0].scenario, crowd="cv", golden=True)
+    evil = dataclasses.replace(suite.cases[0], name="ok")
+    object.__setattr__(evil, "name", "../../escaped")  # forced past the check: golden_path still refuses
     with pytest.raises(ValueError, match="not a plain name"):
         golden_path(suite, evil, 0)
     with pytest.raises(ValueError, match="not a plain name"):
         run_case(suite, evil, update=True)
     assert not (tmp_path / "escaped__seed0000.npz").exists()
     assert [p.name for p in tmp_path.iterdir()] == ["s"]
-    with pytest.raises(SuiteError):
-        suite_file = tmp_path / "s" / "suite.toml"
-        suite_file.write_text(suite_file.read_text().replace('name = "corridor"', 'name = "../../escaped"'))
+    suite_file = tmp_path / "s" / "suite.toml"
+    suite_file.write_text(suite_file.read_text().replace('name = "corridor"', 'name = "../../escaped"'))
+    with pytest.raises(SuiteError, match=r"case\[0\]\.name: must be a plain name"):
         load_suite(suite_file)
 
 
