@@ -161,7 +161,7 @@ def expand_pedestrians(scenario: Scenario, rng: np.random.Generator,
         v.append(ped.preferred_speed)
         r.append(ped.radius)
         t.append(ped.spawn_time)
-        after.append(0.0)
+        after.append(ped.stay_until)
         src.append(SOURCE_EXPLICIT)
         tid.append(-1)
     for i, fl in enumerate(scenario.flows):
