@@ -33,3 +33,10 @@ def count_intrusions(ep: Episode, distance: float) -> int:
     """Entries into a pedestrian's zone: rising edges over instants of d_i(t_k) < distance, summed over
     pedestrians i [count] (one per pedestrian per entry; a pedestrian spawning inside counts once)."""
     return int(np.count_nonzero(rising_edges(surface_distance(ep) < distance)))
+
+
+def compute_space_compliance(ep: Episode, distance: float = 0.5) -> float:
+    """Space compliance (Francis et al. 2023): the share of ticks k in 0..T-1 at which the robot keeps at least
+    `distance` [m] surface distance to every present pedestrian (a tick with nobody present complies) [1]."""
+    d = robot_clearance(ep)[: ep.num_ticks]  # (T,)
+    return float(np.mean(d >= distance)) if d.size else 1.0

@@ -138,9 +138,16 @@ _m("path_efficiency", "1", "straight-line distance / path length (NaN if the goa
    lambda c: eff.compute_path_efficiency(c.episode))
 _m("stalled_time_s", "s", "time moving slower than stall_speed",
    lambda c: eff.compute_stalled_time(c.episode, c.thresholds.stall_speed))
+_m("spl", "1", "success weighted by path length: S l / max(p, l), l the straight start-goal distance",
+   lambda c: eff.compute_spl(c.episode))
+_m("failure_to_progress", "count", "1 when the robot did not reach its goal and came less than progress_distance "
+   "closer to it over the last progress_window (stuck), else 0",
+   lambda c: eff.failed_to_progress(c.episode, c.thresholds.progress_window, c.thresholds.progress_distance))
 # safety
 _m("collisions", "count", "robot-pedestrian collision events (rising edges of contacts or swept overlap)",
    lambda c: _events(c).count)
+_m("wall_collisions", "count", "robot-wall touches (physics contact records)",
+   lambda c: saf.count_wall_collisions(c.episode))
 _m("collisions_at_fault", "count", "collision events in which the robot moved into the pedestrian faster",
    lambda c: int(_events(c).robot_at_fault.sum()))
 _m("min_clearance_m", "m", "minimum robot-pedestrian surface distance (swept between ticks)",
@@ -158,16 +165,22 @@ _m("intimate_time_s", "s", "time within intimate_distance (surface) of some pede
    lambda c: prox.compute_intimate_time(c.episode, c.thresholds.intimate_distance))
 _m("personal_time_s", "s", "time in [intimate_distance, personal_distance) of the nearest pedestrian",
    lambda c: prox.compute_personal_time(c.episode, c.thresholds.intimate_distance, c.thresholds.personal_distance))
+_m("space_compliance", "1", "share of ticks with every pedestrian at least space_compliance_distance away "
+   "(surface distance)", lambda c: prox.compute_space_compliance(c.episode, c.thresholds.space_compliance_distance))
 _m("intimate_intrusions", "count", "entries into a pedestrian's intimate zone",
    lambda c: prox.count_intrusions(c.episode, c.thresholds.intimate_distance))
 _m("personal_intrusions", "count", "entries into a pedestrian's personal zone (or closer)",
    lambda c: prox.count_intrusions(c.episode, c.thresholds.personal_distance))
 # smoothness
+_m("speed_mean_mps", "m/s", "mean robot speed", lambda c: smooth.compute_mean_speed(c.episode))
+_m("speed_max_mps", "m/s", "maximum robot speed", lambda c: smooth.compute_max_speed(c.episode))
 _m("accel_mean_mps2", "m/s^2", "mean robot acceleration magnitude",
    lambda c: smooth.compute_mean_acceleration(c.episode))
 _m("accel_p95_mps2", "m/s^2", "95th percentile robot acceleration",
    lambda c: smooth.compute_p95_acceleration(c.episode))
+_m("accel_max_mps2", "m/s^2", "maximum robot acceleration", lambda c: smooth.compute_max_acceleration(c.episode))
 _m("jerk_mean_mps3", "m/s^3", "mean robot jerk magnitude", lambda c: smooth.compute_mean_jerk(c.episode))
+_m("jerk_max_mps3", "m/s^3", "maximum robot jerk", lambda c: smooth.compute_max_jerk(c.episode))
 _m("jerk_p95_mps3", "m/s^3", "95th percentile robot jerk", lambda c: smooth.compute_p95_jerk(c.episode))
 # effect on pedestrians (counterfactual)
 for _field, _unit, _what in (("path_increase", "m", "path length increase"), ("delay", "s", "arrival delay"),

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from socnav.episode import ROBOT, Episode
+from socnav.episode import ROBOT, WALL, Episode
 
 
 def surface_distance(ep: Episode) -> np.ndarray:
@@ -191,3 +191,9 @@ def compute_ttc_exposure(ep: Episode, ttc_threshold: float = 1.5) -> float:
     """Time exposed to a low TTC: dt x #{k in 0..T-1 : min_i TTC_i(t_k) < ttc_threshold} [s]."""
     ttc = time_to_collision(ep)[: ep.num_ticks].min(axis=1, initial=np.inf)  # (T,)
     return float(ep.dt * np.count_nonzero(ttc < ttc_threshold))
+
+
+def count_wall_collisions(ep: Episode) -> int:
+    """Robot-wall collisions: touches of the robot with a wall (one physics contact record each) [count]."""
+    c = ep.contacts
+    return int(np.count_nonzero(((c.a == ROBOT) & (c.b == WALL)) | ((c.a == WALL) & (c.b == ROBOT))))

@@ -22,6 +22,13 @@ class MetricThresholds:
     """Outer edge of the personal zone (Hall) [m], surface distance; the personal zone is [intimate, personal)."""
     stall_speed: float = 0.1
     """The robot is stalled in a tick in which it moves less than stall_speed x dt [m/s]."""
+    space_compliance_distance: float = 0.5
+    """Space compliance counts the ticks at which the robot keeps at least this surface distance to every
+    pedestrian [m] (Francis et al. 2023 suggest 0.5 m)."""
+    progress_window: float = 10.0
+    """Failure to progress looks at the last this many seconds of an unsuccessful episode [s]."""
+    progress_distance: float = 0.5
+    """... and counts it when the robot came less than this much closer to its goal in that window [m]."""
     nll_cov_floor: float = 1e-4
     """Added to every forecast covariance (times I) before the Gaussian NLL and coverage [m^2]; keeps a
     zero-covariance forecast (the oracle's) finite."""
