@@ -120,12 +120,38 @@ class WeightPopulation:
         return WeightPopulation.from_dict(data, source=str(path))
 
 
+SHIPPED_WEIGHTS_RECIPE = ("mairl fit --dataset speedway --data-dir DATA/speedway --scenes dense --goals endpoint "
+                          "--settings shipped --out weights.json, then the covariance calibration "
+                          "(README, 'Learning pedestrian rewards'), and copy the file there")
+"""How the shipped weights file is made (the README's commands), quoted by MissingWeightsError."""
+
+
+class MissingWeightsError(FileNotFoundError, ValueError):
+    """The shipped learned weights file is not where the package expects it (path: the expected file). Both a
+    FileNotFoundError and a ValueError, so that callers reporting bad inputs as ValueError report it too."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(f"{path}: the shipped MAIRL weights file is missing; make it with {SHIPPED_WEIGHTS_RECIPE} "
+                         "(for the hand-set prior instead, use mairl.population.hand_set_population())")
+        self.path = path
+
+
 def shipped_weights_path() -> Path:
     """Where the package's default learned weights live (mairl/weights/speedway_dense.json)."""
     return Path(__file__).with_name("weights") / "speedway_dense.json"
 
 
+def hand_set_population() -> WeightPopulation:
+    """The hand-set prior (:meth:`WeightPopulation.default`: the demo weights, 20% log-spread), by name, for tests
+    and code that want weights that do not depend on the shipped file."""
+    return WeightPopulation.default()
+
+
 def load_default_population() -> WeightPopulation:
-    """The shipped learned population if present, else the hand-set :meth:`WeightPopulation.default`."""
+    """The shipped learned population (:func:`shipped_weights_path`). MissingWeightsError, naming the expected path
+    and how to make the file, when it is absent: there is no silent fallback (use :func:`hand_set_population` for
+    the hand-set prior)."""
     path = shipped_weights_path()
-    return WeightPopulation.load(path) if path.exists() else WeightPopulation.default()
+    if not path.is_file():
+        raise MissingWeightsError(path)
+    return WeightPopulation.load(path)

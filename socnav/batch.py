@@ -2,17 +2,21 @@
 isolated job (counterfactual, episode, metrics row); executors (serial, a process pool, Dask); resume.
 
 A job (`JobSpec`) is identified by the SHA-256 of the scenario file's bytes, the scenario name, planner,
-predictor, crowd, seed, the counterfactual switch and the socnav version; `JobSpec.hash` (16 hex digits of the
-SHA-256 of those fields as canonical JSON) names its row file, so the same command run again skips what is done,
-and an edited scenario file or a new package version runs again. `expand_grid` orders the jobs by scenario file,
-planner, predictor, crowd, seed, in the order given.
+predictor, crowd, seed, the counterfactual switch, the socnav version and the SHA-256 of the MAIRL weights file
+the job reads (`job_weights_sha256`: a scenario's own crowd.mairl.weights file for the mairl crowd, else the
+shipped one); `JobSpec.hash` (16 hex digits of the SHA-256 of those fields as canonical JSON) names its row file,
+so the same command run again skips what is done, and an edited scenario or weights file or a new package version
+runs again. `expand_grid` orders the jobs by scenario file, planner, predictor, crowd, seed, in the order given.
 
 One job (`execute_job`): (1) the counterfactual episode without the robot (socnav.rollout.run_counterfactual)
 when the pedestrian metrics or the oracle need it; (2) the episode, the predictor built for it; (3) one row:
-identification columns, then every registered metric. Isolation: a planner that raises or returns a non-finite
-velocity ends its episode as planner_error (socnav.rollout.run_episode) and the row says why (`failure`); a job
-over the wall-clock limit, or whose simulation raises, becomes a row with failure `wall_clock` or `crash`, its
-message in `error`, NaN metrics and no episode file. A job that raises SystemExit or KeyboardInterrupt itself (a
+identification columns, then every registered metric. The job's weights are loaded once, at its setup
+(`job_resources`: the mairl crowd's population, the mairl forecaster's fitted predictor), and passed to the
+models; the counterfactual run and the episode share them. Isolation: a planner that raises or returns a
+non-finite velocity ends its episode as planner_error (socnav.rollout.run_episode) and the row says why (`failure`:
+the episode's socnav.episode.FailureKind, its string in the CSV); a job over the wall-clock limit, or whose
+simulation raises, becomes a row with failure `wall_clock` or `crash`, its message in `error`, NaN metrics and no
+episode file. A job that raises SystemExit or KeyboardInterrupt itself (a
 plug-in calling sys.exit, say) gets failure `worker_died` (what it would have done to its process), in every
 executor; so does, in the process pool, a job whose worker process dies (os._exit, abort, a fatal signal: the
 exit code or signal in `error`), and under Dask a job whose workers keep dying (KilledWorker). The batch goes on
@@ -69,12 +73,14 @@ from multiprocessing.connection import wait as mp_wait
 from pathlib import Path
 from typing import Any
 
-from mairl.population import shipped_weights_path
-from socnav.crowds import make_crowd
-from socnav.episode import Episode, Observation, Outcome, PlanOutput, save_episode
+from mairl.population import MissingWeightsError, WeightPopulation, shipped_weights_path
+from socnav.crowds import CrowdModel, make_crowd
+from socnav.crowds.mairl import MairlCrowd, load_weight_population, weights_path
+from socnav.episode import Episode, FailureKind, Observation, PlanOutput, save_episode
 from socnav.metrics import DEFAULT_THRESHOLDS, MetricThresholds, compute_metrics, metric_names, units
 from socnav.planners import Planner, is_plugin, make_planner
 from socnav.predictors import ForecastSetup, make_forecaster
+from socnav.predictors.mairl import mairl_predictor_name, resolve_mairl_predictor
 from socnav.rollout import run_counterfactual, run_episode
 from socnav.scenario import Scenario, ScenarioError, load_scenario
 from socnav.store import CorruptFileError, RunStore
@@ -89,8 +95,9 @@ TIMING_COLUMNS = ("plan_time_median_ms", "plan_time_p95_ms", "plan_time_max_ms",
 
 EXECUTORS = ("serial", "process", "dask")
 
-FAILURES = ("planner_raised", "planner_nan", "predictor_error", "wall_clock", "crash", "worker_died")
-"""Values of the `failure` column ('' for an episode that ran to its end)."""
+FAILURES = tuple(kind.value for kind in FailureKind if kind is not FailureKind.NONE)
+"""Values of the `failure` column ('' for an episode that ran to its end): those of socnav.episode.FailureKind,
+("planner_raised", "planner_nan", "predictor_error", "wall_clock", "crash", "worker_died")."""
 
 MAX_JOBS = 100_000
 """The largest grid expand_grid builds unless given a higher max_jobs (`socnav run --max-jobs N`): a typo such as
@@ -142,16 +149,35 @@ class JobResult:
     row: dict[str, object]
 
 
-def classify_failure(ep: Episode) -> str:
-    """The `failure` value of a finished episode: '' unless it ended as planner_error, then planner_nan (a
-    non-finite or malformed velocity), predictor_error, or planner_raised (from run_episode's message)."""
-    if ep.outcome is not Outcome.PLANNER_ERROR:
-        return ""
-    if ": predictor:" in ep.error:
-        return "predictor_error"
-    if "returned velocity" in ep.error:
-        return "planner_nan"
-    return "planner_raised"
+@dataclass(frozen=True, eq=False)
+class JobResources:
+    """What a job loads once when it is set up (`job_resources`) and passes explicitly to the models: its
+    counterfactual run and its episode share them."""
+
+    population: WeightPopulation | None = None
+    """The mairl crowd's weight population: the scenario's crowd.mairl.weights file (relative to the scenario
+    file's directory), else the shipped one; None for other crowds."""
+    predictor: Any = None
+    """The fitted mairl predictor of a mairl forecaster (`mairl`, `maxent`, `mairl:NAME`; its weights are the
+    shipped ones); None for other forecasters."""
+
+
+def job_resources(job: Job) -> JobResources:
+    """Load what `job` needs once (see JobResources). ValueError for a weights file that is missing or not a weight
+    population (mairl.population.MissingWeightsError for a missing shipped file)."""
+    population = None
+    if job.crowd_name == "mairl":
+        population = load_weight_population(job.scenario.crowd.mairl.weights, job.scenario.source)
+    name = mairl_predictor_name(job.predictor)
+    predictor = resolve_mairl_predictor(name, job.crowd_name) if name is not None else None
+    return JobResources(population=population, predictor=predictor)
+
+
+def job_crowd(name: str, resources: JobResources) -> CrowdModel:
+    """A fresh crowd model `name` given the job's resources (the mairl crowd gets its population)."""
+    if name == "mairl":
+        return MairlCrowd(resources.population)
+    return make_crowd(name)
 
 
 def _plain(value: object) -> object:
@@ -159,15 +185,19 @@ def _plain(value: object) -> object:
     return value.item() if hasattr(value, "item") and not isinstance(value, str) else value
 
 
-def run_job(job: Job, thresholds: MetricThresholds = DEFAULT_THRESHOLDS, planner: Planner | None = None) -> JobResult:
-    """Run one job (see the module docstring), with `planner` if given (else a fresh one by job.planner). A planner
-    or predictor failure is an episode outcome, not an error."""
+def run_job(job: Job, thresholds: MetricThresholds = DEFAULT_THRESHOLDS, planner: Planner | None = None,
+            resources: JobResources | None = None) -> JobResult:
+    """Run one job (see the module docstring), with `planner` if given (else a fresh one by job.planner) and
+    `resources` if given (else job_resources(job): the weights are loaded here, once). A planner or predictor
+    failure is an episode outcome, not an error."""
     crowd = job.crowd_name
+    res = resources if resources is not None else job_resources(job)
     cf = None
     if job.counterfactual or job.predictor == "oracle":
-        cf = run_counterfactual(job.scenario, make_crowd(crowd), job.seed, data_dir=job.data_dir, crowd_name=crowd)
-    setup = ForecastSetup(crowd=crowd, data_dir=job.data_dir, counterfactual=cf)
-    ep = run_episode(job.scenario, planner if planner is not None else make_planner(job.planner), make_crowd(crowd),
+        cf = run_counterfactual(job.scenario, job_crowd(crowd, res), job.seed, data_dir=job.data_dir,
+                                crowd_name=crowd)
+    setup = ForecastSetup(crowd=crowd, data_dir=job.data_dir, counterfactual=cf, predictor=res.predictor)
+    ep = run_episode(job.scenario, planner if planner is not None else make_planner(job.planner), job_crowd(crowd, res),
                      job.seed, predictor=make_forecaster(job.predictor, setup), data_dir=job.data_dir,
                      planner_name=job.planner, crowd_name=crowd, predictor_name=job.predictor)
     if not job.counterfactual:
@@ -175,7 +205,7 @@ def run_job(job: Job, thresholds: MetricThresholds = DEFAULT_THRESHOLDS, planner
     row: dict[str, object] = {"scenario": job.scenario.name, "seed": job.seed, "planner": job.planner,
                               "predictor": job.predictor, "crowd": crowd, "duration_s": ep.duration_s,
                               "spawn_delayed": ep.spawn_delayed, "num_pedestrians": ep.num_pedestrians,
-                              "error": ep.error, "failure": classify_failure(ep)}
+                              "error": ep.error, "failure": ep.failure.value}
     row.update(compute_metrics(ep, thresholds, cf))
     return JobResult(episode=ep, counterfactual=cf, row={k: _plain(v) for k, v in row.items()})
 
@@ -200,9 +230,34 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
 
 @functools.lru_cache(maxsize=1)
 def shipped_weights_sha256() -> str:
-    """SHA-256 of the shipped MAIRL weights file ('' when it is absent: the hand-set default is used)."""
+    """SHA-256 of the shipped MAIRL weights file ('' when it is absent: a job that needs it fails at its setup)."""
     path = shipped_weights_path()
     return file_sha256(path) if path.is_file() else ""
+
+
+NO_WEIGHTS_PREDICTORS = frozenset({"none", "cv", "oracle"})
+"""Built-in forecasters that read no MAIRL weights (the oracle's counterfactual uses the crowd's)."""
+
+
+def job_weights_sha256(scenario: Scenario, crowd: str, predictor: str) -> str:
+    """JobSpec.weights_sha256 of a job: the SHA-256 of the MAIRL weights file(s) it reads.
+
+    A mairl crowd with the scenario's own crowd.mairl.weights file (resolved against the scenario file's
+    directory): that file's hash, followed by '+' and the shipped file's hash unless the predictor is one that
+    reads no weights (NO_WEIGHTS_PREDICTORS; the mairl forecasters read the shipped file, plug-ins may). Every other
+    job (a mairl crowd on the shipped weights, a mairl forecaster, and the jobs that use no MAIRL weights at all):
+    the shipped file's hash, as before this function existed, so their identity (and a finished run's resume) is
+    unchanged. ScenarioError when the scenario's own weights file does not exist; MissingWeightsError when the job
+    needs the shipped file and it is absent (a job without MAIRL weights then has '')."""
+    own = weights_path(scenario.crowd.mairl.weights, scenario.source) if crowd == "mairl" else None
+    if own is None:
+        if not shipped_weights_sha256() and (crowd == "mairl" or mairl_predictor_name(predictor) is not None):
+            raise MissingWeightsError(shipped_weights_path())
+        return shipped_weights_sha256()
+    if not own.is_file():
+        raise ScenarioError(scenario.source, "crowd.mairl.weights", f"no such file: '{own}'")
+    sha = file_sha256(own)
+    return sha if predictor in NO_WEIGHTS_PREDICTORS else f"{sha}+{shipped_weights_sha256()}"
 
 
 @dataclass(frozen=True)
@@ -223,9 +278,10 @@ class JobSpec:
     version: str = __version__
     """socnav version that ran (or will run) the job."""
     weights_sha256: str = dataclasses.field(default_factory=lambda: shipped_weights_sha256())
-    """SHA-256 of the shipped MAIRL weights (mairl/weights/speedway_dense.json), which the mairl crowd and the
-    mairl forecaster read: new weights make every job a new one, so a resumed run does not keep episodes made with
-    the old weights."""
+    """SHA-256 of the MAIRL weights the job reads (job_weights_sha256, which expand_grid sets): a scenario's own
+    crowd.mairl.weights file for the mairl crowd (plus the shipped file when the predictor may read it), else the
+    shipped mairl/weights/speedway_dense.json (the default). Edited weights make their jobs new ones, so a resumed
+    run does not keep episodes made with the old weights."""
 
     def identity(self) -> dict[str, Any]:
         """The fields the hash covers."""
@@ -281,9 +337,11 @@ def expand_grid(scenario_files: Sequence[str | os.PathLike[str]], planners: Sequ
         for planner in planners:
             for predictor in predictors:
                 for crowd in crowds:
+                    model = crowd or scenario.crowd.model
+                    weights = job_weights_sha256(scenario, model, predictor)
                     for seed in seeds if seeds is not None else scenario.seeds:
-                        specs.append(JobSpec(scenario.name, path, sha, planner, predictor,
-                                             crowd or scenario.crowd.model, int(seed), counterfactual))
+                        specs.append(JobSpec(scenario.name, path, sha, planner, predictor, model, int(seed),
+                                             counterfactual, weights_sha256=weights))
     stems: dict[str, JobSpec] = {}
     for s in specs:
         if s.stem in stems:
@@ -437,12 +495,15 @@ class JobOutcome:
     episode: Episode | None
 
 
-def failure_row(spec: JobSpec, failure: str, message: str, wall_time_s: float) -> dict[str, object]:
-    """The row of a job that produced no episode: its identification, NaN metrics, outcome 'failed'."""
+def failure_row(spec: JobSpec, failure: FailureKind, message: str, wall_time_s: float) -> dict[str, object]:
+    """The row of a job that produced no episode: its identification, NaN metrics, outcome 'failed', `failure`
+    the kind's string (FailureKind.WALL_CLOCK, CRASH or WORKER_DIED)."""
+    if not isinstance(failure, FailureKind) or failure is FailureKind.NONE:
+        raise ValueError(f"failure_row: failure must be a FailureKind other than NONE, got {failure!r}")
     nan = math.nan
     row: dict[str, object] = {"scenario": spec.scenario, "seed": spec.seed, "planner": spec.planner,
                               "predictor": spec.predictor, "crowd": spec.crowd, "duration_s": nan,
-                              "spawn_delayed": nan, "num_pedestrians": nan, "error": message, "failure": failure}
+                              "spawn_delayed": nan, "num_pedestrians": nan, "error": message, "failure": failure.value}
     metric_units = units()
     for name in metric_names():
         row[name] = "" if metric_units[name]["unit"] == "category" else nan
@@ -471,14 +532,15 @@ def execute_job(spec: JobSpec, scenario: Scenario | None = None, *, thresholds: 
         raise
     except EpisodeTimeout:
         _PLANNERS.pop(spec.planner, None)  # interrupted anywhere: do not reuse it
-        return JobOutcome(failure_row(spec, "wall_clock", f"exceeded the wall-clock limit of {timeout:g} s",
+        return JobOutcome(failure_row(spec, FailureKind.WALL_CLOCK, f"exceeded the wall-clock limit of {timeout:g} s",
                                       time.perf_counter() - t0), None)
     except (SystemExit, KeyboardInterrupt) as exc:
         _PLANNERS.pop(spec.planner, None)
-        return JobOutcome(failure_row(spec, "worker_died", exit_message(exc), time.perf_counter() - t0), None)
+        return JobOutcome(failure_row(spec, FailureKind.WORKER_DIED, exit_message(exc), time.perf_counter() - t0), None)
     except Exception as exc:
         _PLANNERS.pop(spec.planner, None)
-        return JobOutcome(failure_row(spec, "crash", f"{type(exc).__name__}: {exc}", time.perf_counter() - t0), None)
+        return JobOutcome(failure_row(spec, FailureKind.CRASH, f"{type(exc).__name__}: {exc}",
+                                      time.perf_counter() - t0), None)
     if result.row["failure"]:
         _PLANNERS.pop(spec.planner, None)
     row = dict(result.row)
@@ -630,7 +692,8 @@ class WorkerPool:
         for _ in range(count):
             self._start()
 
-    def _died(self, worker: _Worker, failure: str = "worker_died", message: str = "") -> dict[str, object]:
+    def _died(self, worker: _Worker, failure: FailureKind = FailureKind.WORKER_DIED,
+              message: str = "") -> dict[str, object]:
         """The row of the job a dead (or killed) worker held: the worker's own row if it committed one before it
         died, else a failure row (message '': death_message of its exit code)."""
         spec = worker.spec
@@ -693,9 +756,9 @@ class WorkerPool:
                 elif self.cfg.timeout is not None and \
                         time.perf_counter() - w.started > self.cfg.timeout + HARD_KILL_GRACE_S:
                     w.process.kill()
-                    row = self._died(w, "wall_clock", f"exceeded the wall-clock limit of {self.cfg.timeout:g} s and "
-                                     f"did not stop; its worker was killed after "
-                                     f"{time.perf_counter() - w.started:.1f} s")
+                    row = self._died(w, FailureKind.WALL_CLOCK,
+                                     f"exceeded the wall-clock limit of {self.cfg.timeout:g} s and did not stop; its "
+                                     f"worker was killed after {time.perf_counter() - w.started:.1f} s")
                     if pending:
                         self._start()
                     yield row
@@ -761,9 +824,10 @@ def _dask(todo: Sequence[JobSpec], store: RunStore, cfg: WorkerConfig, jobs: int
             try:
                 row, npz, js = fut.result()
             except KilledWorker as exc:  # its worker died (every time the scheduler tried)
-                row, npz, js = failure_row(spec, "worker_died", f"{type(exc).__name__}: {exc}", math.nan), None, ""
+                row, npz, js = failure_row(spec, FailureKind.WORKER_DIED, f"{type(exc).__name__}: {exc}",
+                                           math.nan), None, ""
             except Exception as exc:  # the task could not run
-                row, npz, js = failure_row(spec, "crash", f"{type(exc).__name__}: {exc}", math.nan), None, ""
+                row, npz, js = failure_row(spec, FailureKind.CRASH, f"{type(exc).__name__}: {exc}", math.nan), None, ""
             row = dict(row)
             row["episode"] = store.write_episode_bytes(spec.stem, npz, js) if npz is not None else ""
             store.write_row(spec.to_dict(), row)

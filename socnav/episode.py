@@ -42,7 +42,32 @@ class Outcome(StrEnum):
     """The time limit was reached first, without a collision."""
     PLANNER_ERROR = "planner_error"
     """The planner (or its predictor) raised or returned a non-finite command; the episode ended at that tick and
-    Episode.error keeps the message."""
+    Episode.error keeps the message and Episode.failure its kind."""
+
+
+class FailureKind(StrEnum):
+    """Why a job did not run to its end: the `failure` of an Episode (the first three, set by
+    socnav.rollout.run_episode with outcome planner_error) and of a batch row (also the last three, set by
+    socnav.batch for a job without an episode). The values are the strings of the episodes.csv column."""
+
+    NONE = ""
+    """The episode ran to its end (success, collision or timeout)."""
+    PLANNER_RAISED = "planner_raised"
+    """The planner's plan() raised."""
+    PLANNER_NAN = "planner_nan"
+    """The planner returned a non-finite or malformed velocity (not 2 finite numbers)."""
+    PREDICTOR_ERROR = "predictor_error"
+    """The predictor raised or returned a bad forecast (NaN, wrong shape)."""
+    WALL_CLOCK = "wall_clock"
+    """socnav.batch: the job exceeded its wall-clock limit (no episode)."""
+    CRASH = "crash"
+    """socnav.batch: the simulation itself raised (no episode)."""
+    WORKER_DIED = "worker_died"
+    """socnav.batch: the job raised SystemExit/KeyboardInterrupt, or its worker process died (no episode)."""
+
+
+EPISODE_FAILURES = (FailureKind.PLANNER_RAISED, FailureKind.PLANNER_NAN, FailureKind.PREDICTOR_ERROR)
+"""The failure kinds an episode can have (each with outcome planner_error)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,7 +212,8 @@ class Episode:
     robot_goal_tolerance [m]. Walls: walls (S, 2, 2) [m], wall_owner (S,) index into wall_names.
     crowd_time_s, physics_time_s (T,) [s]: wall-clock per tick. spawn_delayed: pedestrians whose spawn waited
     for a free start. bounds: (xmin, xmax, ymin, ymax) [m] of the world. forecasts: what the planner saw (None
-    without a predictor); predictor: its name ("" for none); error: the message of a planner_error ("" otherwise).
+    without a predictor); predictor: its name ("" for none); error: the message of a planner_error ("" otherwise);
+    failure: its kind (FailureKind.NONE otherwise).
     """
 
     scenario: str
@@ -221,6 +247,12 @@ class Episode:
     forecasts: ForecastLog | None = None
     predictor: str = ""
     error: str = ""
+    failure: FailureKind = FailureKind.NONE
+
+    def __post_init__(self) -> None:
+        if self.failure is not FailureKind.NONE and self.failure not in EPISODE_FAILURES:
+            raise ValueError(f"Episode.failure: {self.failure!r} is not a failure an episode can have (expected one of "
+                             f"{', '.join(f.value for f in EPISODE_FAILURES)}, or FailureKind.NONE)")
 
     @property
     def num_ticks(self) -> int:
@@ -388,12 +420,29 @@ def save_episode(episode: Episode, path: str | os.PathLike[str]) -> tuple[Path, 
     return npz, js
 
 
+def legacy_failure(outcome: Outcome, error: str) -> FailureKind:
+    """The failure kind of an episode saved before Episode.failure existed, derived once from its run_episode
+    message ('tick K: predictor: ...', 'tick K: planner: returned velocity ...', 'tick K: planner: ...'); used only
+    by load_episode for such files."""
+    if outcome is not Outcome.PLANNER_ERROR:
+        return FailureKind.NONE
+    if ": predictor:" in error:
+        return FailureKind.PREDICTOR_ERROR
+    if "returned velocity" in error:
+        return FailureKind.PLANNER_NAN
+    return FailureKind.PLANNER_RAISED
+
+
 def load_episode(path: str | os.PathLike[str]) -> Episode:
-    """Read an episode written by save_episode (`path` with or without .npz/.json)."""
+    """Read an episode written by save_episode (`path` with or without .npz/.json). A file written before
+    Episode.failure existed (no 'failure' field) gets the kind its outcome and message say (legacy_failure)."""
     npz, js = episode_paths(path)
     doc = json.loads(js.read_text())
     if doc.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{js}: format_version {doc.get('format_version')!r}, expected {FORMAT_VERSION}")
     with np.load(npz, allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
-    return _unflatten(Episode, "", arrays, doc["fields"])
+    episode = _unflatten(Episode, "", arrays, doc["fields"])
+    if "failure" not in doc["fields"]:
+        episode = dataclasses.replace(episode, failure=legacy_failure(episode.outcome, episode.error))
+    return episode

@@ -12,7 +12,8 @@ and predictor get the integer seed in reset(). Same scenario and seed give a bit
 Bad inputs and failing plug-ins: the observation is checked before every plan (`validate_observation`: a NaN or inf
 is a ValueError naming the field — the simulator's own state, so it is raised). A predictor that raises or returns
 a bad forecast (NaN, wrong shape), and a planner that raises or returns a non-finite velocity, end the episode at
-that tick as `planner_error` with the message in Episode.error; nothing non-finite reaches the planner or the
+that tick as `planner_error` with the message in Episode.error and its kind in Episode.failure
+(FailureKind.PREDICTOR_ERROR, PLANNER_RAISED, PLANNER_NAN); nothing non-finite reaches the planner or the
 physics, and a batch goes on with its next episode.
 
 Outcome (socnav.metrics.outcome.classify_outcome, with the default thresholds): planner_error, else collision if
@@ -34,6 +35,7 @@ import numpy as np
 from socnav.crowds import CrowdModel
 from socnav.episode import (
     Episode,
+    FailureKind,
     Forecast,
     ForecastLog,
     Observation,
@@ -120,7 +122,7 @@ def run_episode(scenario: Scenario, planner: Planner, crowd: CrowdModel, seed: i
     pending = np.ones(n, dtype=bool)
     spawn_tick = np.full(n, -1, dtype=np.int64)
     delayed = np.zeros(n, dtype=bool)
-    error = ""
+    error, failure = "", FailureKind.NONE
 
     k = 0
     while True:
@@ -146,6 +148,7 @@ def run_episode(scenario: Scenario, planner: Planner, crowd: CrowdModel, seed: i
                 validate_forecast(forecast, ws.active)
             except Exception as exc:  # the predictor's failure is the planning stack's: planner_error
                 error = f"tick {k}: predictor: {type(exc).__name__}: {exc}"
+                failure = FailureKind.PREDICTOR_ERROR
                 break
             obs = dataclasses.replace(obs, forecast=forecast)
         t0 = _time.perf_counter()
@@ -153,11 +156,13 @@ def run_episode(scenario: Scenario, planner: Planner, crowd: CrowdModel, seed: i
             out = planner.plan(obs)
         except Exception as exc:
             error = f"tick {k}: planner: {type(exc).__name__}: {exc}"
+            failure = FailureKind.PLANNER_RAISED
             break
         plan_time[k] = _time.perf_counter() - t0
         velocity = np.asarray(out.velocity, dtype=float)
         if velocity.shape != (2,) or not np.all(np.isfinite(velocity)):
             error = f"tick {k}: planner: returned velocity {velocity.tolist()} (expected 2 finite numbers)"
+            failure = FailureKind.PLANNER_NAN
             break
         plans.append(out)
         if predictor is not None:
@@ -184,7 +189,8 @@ def run_episode(scenario: Scenario, planner: Planner, crowd: CrowdModel, seed: i
         bounds=tuple(float(b) for b in scenario.world.bounds), contacts=world.contacts(),
         plans=_plan_log(plans, plan_time[:k]), crowd_time_s=crowd_time[:k], physics_time_s=physics_time[:k],
         spawn_delayed=int(np.count_nonzero(delayed)), forecasts=_forecast_log(forecasts, n),
-        predictor=predictor_name or ("" if predictor is None else type(predictor).__name__), error=error)
+        predictor=predictor_name or ("" if predictor is None else type(predictor).__name__), error=error,
+        failure=failure)
     return dataclasses.replace(ep, outcome=classify_outcome(ep))
 
 

@@ -192,15 +192,23 @@ def route_lookahead(position: np.ndarray, route: np.ndarray, index: np.ndarray, 
     return out
 
 
-def load_weight_population(path: str, scenario_source: str = "") -> WeightPopulation:
-    """The crowd's weight population: `path` (absolute, or relative to the scenario file's directory; relative to
-    the working directory for a scenario built in code, without a source file) or, when empty, mairl's default
-    population (the shipped learned weights, else the hand-set prior)."""
+def weights_path(path: str, scenario_source: str = "") -> Path | None:
+    """The weights file a crowd.mairl.weights value names: None when empty (the shipped weights); an absolute path
+    as is; a relative one relative to the scenario file's directory (`scenario_source`), or to the working
+    directory for a scenario built in code, without a source file (there is no other base)."""
     if not path:
-        return load_default_population()
+        return None
     p = Path(path)
-    if not p.is_absolute() and scenario_source:
-        p = Path(scenario_source).parent / path
+    return Path(scenario_source).parent / p if not p.is_absolute() and scenario_source else p
+
+
+def load_weight_population(path: str, scenario_source: str = "") -> WeightPopulation:
+    """The crowd's weight population: the file `path` names (see `weights_path`) or, when empty, mairl's shipped
+    population (mairl.population.load_default_population; MissingWeightsError when that file is absent). A
+    ValueError naming the scenario and the key when the named file does not exist."""
+    p = weights_path(path, scenario_source)
+    if p is None:
+        return load_default_population()
     if not p.is_file():
         raise ValueError(f"{scenario_source or '<scenario>'}: crowd.mairl.weights: no such file: '{p}'")
     return WeightPopulation.load(p)
@@ -278,7 +286,25 @@ class MairlCrowd:
 
     Walls: the game has no wall feature; pedestrians keep off walls through their route waypoints and the physics
     (contacts) only.
+
+    Weights: `population`, loaded once by whoever sets up the run (socnav.batch loads the scenario's for a job; its
+    counterfactual run and its episode share it), is used for every episode. Without one (MairlCrowd() from code)
+    the crowd loads the population of the scenario's crowd.mairl.weights (load_weight_population) at its first
+    reset and keeps it for later resets of the same weights setting.
     """
+
+    def __init__(self, population: WeightPopulation | None = None) -> None:
+        self.population = population
+        self._loaded: tuple[tuple[str, str], WeightPopulation] | None = None
+
+    def weight_population(self, scenario: Scenario) -> WeightPopulation:
+        """The population this crowd draws the weights of `scenario`'s pedestrians from (see the class docstring)."""
+        if self.population is not None:
+            return self.population
+        key = (scenario.crowd.mairl.weights, scenario.source)
+        if self._loaded is None or self._loaded[0] != key:
+            self._loaded = (key, load_weight_population(*key))
+        return self._loaded[1]
 
     def reset(self, scenario: Scenario, pedestrians: Pedestrians, rng: np.random.Generator) -> None:
         p = scenario.crowd.mairl
@@ -289,7 +315,7 @@ class MairlCrowd:
         self.final_goal, self.despawn_after = pedestrians.goal, pedestrians.despawn_after
         self.goal_tolerance = float(scenario.crowd.goal_tolerance)
         self.follower = RouteFollower(pedestrians.route, scenario.crowd.waypoint_radius)
-        pop = load_weight_population(p.weights, scenario.source)
+        pop = self.weight_population(scenario)
         self.features = tuple(pop.features)
         for name in ("goal", "speed", "effort"):
             if name not in self.features:

@@ -9,8 +9,18 @@ from typing import Any
 import numpy as np
 
 from socnav.episode import Forecast, Observation
-from socnav.predictors.base import ForecastSetup, absent_rows, require_finite_present
+from socnav.predictors.base import MAIRL_PREFIX, ForecastSetup, absent_rows, require_finite_present
 from socnav.scenario import Scenario
+
+
+def mairl_predictor_name(predictor: str) -> str | None:
+    """The mairl.predictors name a socnav predictor name adapts (`mairl`, `maxent`, `mairl:NAME` -> NAME), or None
+    for the other forecasters (none, cv, oracle, plug-ins)."""
+    if predictor in ("mairl", "maxent"):
+        return predictor
+    if predictor.startswith(MAIRL_PREFIX) and len(predictor) > len(MAIRL_PREFIX):
+        return predictor[len(MAIRL_PREFIX):]
+    return None
 
 
 def resolve_mairl_predictor(name: str, crowd: str = "") -> Any:
@@ -18,7 +28,11 @@ def resolve_mairl_predictor(name: str, crowd: str = "") -> Any:
 
     `mairl.predictors.get_predictor(name)` gives an unfitted predictor. If it says it is not fitted (a `fitted`
     attribute that is False) it must offer `with_default_weights()` returning a fitted copy (the package's
-    default/shipped weights); otherwise this is a ValueError telling how to pass a fitted predictor.
+    default/shipped weights); otherwise this is a ValueError telling how to pass a fitted predictor. A missing
+    shipped weights file is a mairl.population.MissingWeightsError (a ValueError too) naming the file.
+
+    The weights are read here, once: socnav.batch calls this when it sets up a job and hands the fitted predictor
+    to the forecaster (ForecastSetup.predictor); a MairlForecaster built without one calls it in its constructor.
 
     Covariance calibration (when `with_default_weights` takes `calibration`): the scales fitted on recorded
     tracks ("recorded") for the `replay` crowd, which moves the pedestrians along real recordings, and those
