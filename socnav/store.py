@@ -53,7 +53,8 @@ ID_UNITS: dict[str, dict[str, str]] = {
     "spawn_delayed": {"unit": "count", "description": "pedestrians whose spawn waited for a free start"},
     "num_pedestrians": {"unit": "count", "description": "pedestrians of the episode (spawned or not)"},
     "error": {"unit": "", "description": "message of a failure ('' otherwise)"},
-    "failure": {"unit": "category", "description": "'' or why the job failed: planner_raised, planner_nan, "
+    "failure": {"unit": "category", "description": "'' or why the job failed (socnav.episode.FailureKind): "
+                "planner_raised, planner_nan, "
                 "predictor_error (the episode ended as planner_error), wall_clock (over --episode-timeout; no "
                 "episode), crash (the simulation itself raised; no episode), worker_died (the job ended or tried to "
                 "end the process running it: os._exit, sys.exit, a KeyboardInterrupt of its own, a C-level abort or "

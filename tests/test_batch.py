@@ -21,14 +21,15 @@ import pytest
 from short_scenarios import write_short_scenarios
 
 from mairl.population import shipped_weights_path
-from socnav.batch import TIMING_COLUMNS, JobSpec, execute_job, expand_grid, planner_for
+from socnav.batch import FAILURES, TIMING_COLUMNS, JobSpec, execute_job, expand_grid, failure_row, planner_for
 from socnav.cli import main
 from socnav.crowds import make_crowd
-from socnav.episode import load_episode
+from socnav.episode import FailureKind, load_episode
 from socnav.planners import make_planner
 from socnav.predictors import make_forecaster
 from socnav.rollout import run_episode
 from socnav.scenario import load_scenario
+from socnav.store import ID_UNITS
 
 TESTS = Path(__file__).resolve().parent
 
@@ -75,7 +76,8 @@ def test_the_job_list_is_a_deterministic_grid_and_the_hash_covers_every_identity
     moved.write_bytes(files[0].read_bytes())
     assert expand_grid([moved], ["mpc"], ["mairl"], [""], [0])[0].hash == s.hash
     assert JobSpec.from_dict(s.to_dict()) == s
-    # the shipped weights drive the mairl crowd and forecaster: their bytes are part of every job's identity
+    # without a weights file of the scenario's own, the shipped weights (which the mairl crowd and forecaster read)
+    # are part of every job's identity (tests/test_resources.py: a scenario's own file)
     assert s.weights_sha256 == hashlib.sha256(shipped_weights_path().read_bytes()).hexdigest()
 
 
@@ -193,6 +195,78 @@ def test_failing_planners_become_rows_with_their_reason_and_the_batch_goes_on(
     assert "1.5 s" in slept["error"] and slept["min_clearance_m"] == "nan"
     assert 1.4 < float(slept["wall_time_s"]) < 10.0
     assert ok["failure"] == "" and ok["outcome"] in ("success", "collision", "timeout")
+
+
+FAILING_PLUGINS = """
+import sys
+import numpy as np
+from socnav.episode import Forecast, PlanOutput
+from socnav.planners import GoalSeek
+from socnav.predictors import ConstantVelocityForecaster
+from socnav.crowds import ConstantVelocityCrowd
+
+
+class SaysNaN(GoalSeek):
+    def plan(self, observation):
+        if observation.tick == 1:
+            raise RuntimeError("tick 1: predictor: returned velocity [nan] (words of the other kinds)")
+        return super().plan(observation)
+
+
+class NaNVelocity(GoalSeek):
+    def plan(self, observation):
+        return PlanOutput(velocity=np.array([0.0, np.inf])) if observation.tick == 2 else super().plan(observation)
+
+
+class Exits(GoalSeek):
+    def plan(self, observation):
+        sys.exit(3)
+
+
+class BadForecast(ConstantVelocityForecaster):
+    def forecast(self, observation):
+        f = super().forecast(observation)
+        return Forecast(mean=f.mean[:, :, :1], cov=f.cov, dt=f.dt) if observation.tick == 1 else f
+
+
+class CrowdRaises(ConstantVelocityCrowd):
+    def act(self, world, robot, rng):
+        raise RuntimeError("the crowd model broke")
+"""
+
+
+@pytest.mark.parametrize(("planner", "predictor", "crowd", "kind"), [
+    ("failing_kinds:SaysNaN", "none", "cv", FailureKind.PLANNER_RAISED),
+    ("failing_kinds:NaNVelocity", "none", "cv", FailureKind.PLANNER_NAN),
+    ("goal_seek", "failing_kinds:BadForecast", "cv", FailureKind.PREDICTOR_ERROR),
+    ("goal_seek", "none", "failing_kinds:CrowdRaises", FailureKind.CRASH),
+    ("failing_kinds:Exits", "none", "cv", FailureKind.WORKER_DIED),
+])
+def test_each_failure_kind_is_the_row_failure_as_the_episode_or_the_batch_set_it(
+        planner: str, predictor: str, crowd: str, kind: FailureKind, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    (tmp_path / "failing_kinds.py").write_text(FAILING_PLUGINS)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    scen = write_short_scenarios(tmp_path / "scen")
+    (spec,) = expand_grid([scen / "corridor_short.toml"], [planner], [predictor], [crowd], [0], counterfactual=False)
+    outcome = execute_job(spec)
+    assert outcome.row["failure"] == kind.value and isinstance(outcome.row["failure"], str)
+    if kind in (FailureKind.CRASH, FailureKind.WORKER_DIED):
+        assert outcome.episode is None and outcome.row["outcome"] == "failed"
+    else:  # the kind comes from the episode (set where it failed, not read from the message)
+        assert outcome.episode is not None and outcome.episode.failure is kind
+        assert outcome.row["outcome"] == "planner_error" and outcome.row["error"] == outcome.episode.error
+
+
+def test_the_failure_column_holds_the_strings_of_the_failure_kinds() -> None:
+    assert FAILURES == ("planner_raised", "planner_nan", "predictor_error", "wall_clock", "crash", "worker_died")
+    assert set(FAILURES) == {k.value for k in FailureKind} - {""} and FailureKind.NONE.value == ""
+    for kind in FAILURES:
+        assert kind in ID_UNITS["failure"]["description"]
+    spec = JobSpec("s", "s.toml", "0" * 64, "goal_seek", "none", "cv", 0)
+    assert failure_row(spec, FailureKind.CRASH, "boom", 1.0)["failure"] == "crash"
+    with pytest.raises(ValueError, match="failure_row: failure must be a FailureKind other than NONE, got 'crash'"):
+        failure_row(spec, "crash", "boom", 1.0)  # type: ignore[arg-type]
 
 
 def test_the_wall_clock_limit_holds_between_plan_calls_where_no_timer_signal_can_be_used(tmp_path: Path) -> None:

@@ -7,9 +7,22 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from socnav.crowds import make_crowd
-from socnav.episode import Episode, Forecast, Observation, PlanOutput, episode_paths, load_episode, save_episode
+from socnav.episode import (
+    EPISODE_FAILURES,
+    Episode,
+    FailureKind,
+    Forecast,
+    Observation,
+    Outcome,
+    PlanOutput,
+    episode_paths,
+    legacy_failure,
+    load_episode,
+    save_episode,
+)
 from socnav.rollout import run_episode
 from socnav.scenario import load_scenario
 
@@ -99,3 +112,62 @@ def test_an_episode_written_before_a_field_was_added_loads_with_its_default(tmp_
     js.write_text(json.dumps(doc))
     old = load_episode(npz)
     assert old.error == "" and old.predictor == ""
+
+
+class FailsAt:
+    """PathPlanner until tick 2, then fails the way `kind` says (the predictor kind: a NaN forecast)."""
+
+    def __init__(self, kind: FailureKind) -> None:
+        self.kind = kind
+
+    def reset(self, scenario, seed: int) -> None:
+        self.inner = PathPlanner()
+        self.inner.reset(scenario, seed)
+
+    def plan(self, observation: Observation) -> PlanOutput:
+        if observation.tick == 2 and self.kind is FailureKind.PLANNER_RAISED:
+            raise RuntimeError("boom")
+        if observation.tick == 2 and self.kind is FailureKind.PLANNER_NAN:
+            return PlanOutput(velocity=np.array([np.inf, 0.0]))
+        return self.inner.plan(observation)
+
+
+class NanAt2(Forecasts):
+    def forecast(self, observation: Observation) -> Forecast:
+        f = super().forecast(observation)
+        return Forecast(mean=f.mean * np.nan, cov=f.cov, dt=f.dt) if observation.tick == 2 else f
+
+
+@pytest.mark.parametrize("kind", EPISODE_FAILURES)
+def test_the_failure_kind_is_saved_and_loaded_with_the_episode(kind: FailureKind, tmp_path: Path) -> None:
+    s = dataclasses.replace(load_scenario(REPO / "scenarios" / "corridor.toml"), duration=2.0)
+    ep = run_episode(s, FailsAt(kind), make_crowd("social_force"), seed=0,
+                     predictor=NanAt2() if kind is FailureKind.PREDICTOR_ERROR else None)
+    assert ep.failure is kind and ep.outcome is Outcome.PLANNER_ERROR and ep.num_ticks == 2
+    _, js = save_episode(ep, tmp_path / "ep")
+    assert json.loads(js.read_text())["fields"]["failure"] == kind.value
+    back = load_episode(tmp_path / "ep")
+    assert_same(ep, back)
+    assert back.failure is kind
+
+
+def test_an_episode_saved_before_failure_existed_gets_its_kind_from_its_message_once_at_load(tmp_path: Path) -> None:
+    s = dataclasses.replace(load_scenario(REPO / "scenarios" / "corridor.toml"), duration=2.0)
+    for kind in (*EPISODE_FAILURES, FailureKind.NONE):
+        ep = run_episode(s, FailsAt(kind), make_crowd("social_force"), seed=0,
+                         predictor=NanAt2() if kind is FailureKind.PREDICTOR_ERROR else None)
+        _, js = save_episode(ep, tmp_path / kind.name)
+        doc = json.loads(js.read_text())
+        del doc["fields"]["failure"]  # as written before the field existed
+        js.write_text(json.dumps(doc))
+        old = load_episode(tmp_path / kind.name)
+        assert old.failure is kind and legacy_failure(ep.outcome, ep.error) is kind, kind
+    assert legacy_failure(Outcome.TIMEOUT, "") is FailureKind.NONE
+
+
+def test_an_episode_rejects_a_failure_only_a_batch_row_can_have() -> None:
+    s = dataclasses.replace(load_scenario(REPO / "scenarios" / "corridor.toml"), duration=0.5)
+    ep = run_episode(s, PathPlanner(), make_crowd("social_force"), seed=0)
+    for kind in (FailureKind.WALL_CLOCK, FailureKind.CRASH, FailureKind.WORKER_DIED):
+        with pytest.raises(ValueError, match=f"Episode.failure: .*{kind.value}.* not a failure an episode can have"):
+            dataclasses.replace(ep, failure=kind)

@@ -2,8 +2,9 @@
 other, avoid a visible robot and ignore an invisible one; the grouping respects the game-size cap; episodes are
 reproducible; temperature 0 is deterministic; the goal lookahead and the route lookahead are what they claim.
 
-Behaviour tests use a fixed weight population (the hand-set prior, written to a file and named in the scenario),
-so they do not change when the shipped learned weights do; one test runs the shipped default."""
+Behaviour tests use a fixed weight population (the hand-set prior, hand_set_population(), written to a file and
+named in the scenario), so they do not change when the shipped learned weights do; one test runs the shipped
+default."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 
 from mairl import Game, solve_game
-from mairl.population import WeightPopulation
+from mairl.population import WeightPopulation, hand_set_population
 from socnav.crowds import (
     MairlCrowd,
     closest_approach,
@@ -44,9 +45,10 @@ HANDSET: dict[str, str] = {}
 
 @pytest.fixture(autouse=True, scope="module")
 def handset_weights(tmp_path_factory: pytest.TempPathFactory) -> None:
-    """The hand-set prior (mairl WeightPopulation.default) as a weights file for every scenario of this module."""
+    """The hand-set prior (mairl.population.hand_set_population) as a weights file for every scenario of this
+    module."""
     path = tmp_path_factory.mktemp("weights") / "handset.json"
-    WeightPopulation.default().save(path)
+    hand_set_population().save(path)
     HANDSET["path"] = str(path)
 
 

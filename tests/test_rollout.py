@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from socnav.crowds import make_crowd
-from socnav.episode import Episode, Forecast, Observation, Outcome, PlanOutput, load_episode
+from socnav.episode import Episode, FailureKind, Forecast, Observation, Outcome, PlanOutput, load_episode
 from socnav.planners import GoalSeek, Planner, make_planner, planner_names
 from socnav.rollout import Forecaster, Parked, run_episode
 from socnav.scenario import CrowdSpec, PedestrianSpec, RobotSpec, Scenario, Wall, WorldSpec, load_scenario
@@ -185,21 +185,35 @@ class FailingAt:
 
 def test_a_robot_driving_into_a_pedestrian_ends_as_collision_but_drives_on_to_its_goal() -> None:
     ep = run_episode(head_on_with_one_pedestrian(), GoalSeek(), make_crowd("cv"), seed=0)
-    assert ep.outcome is Outcome.COLLISION and ep.error == ""
+    assert ep.outcome is Outcome.COLLISION and ep.error == "" and ep.failure is FailureKind.NONE
     assert np.linalg.norm(ep.robot_states[-1, :2] - ep.robot_goal) <= ep.robot_goal_tolerance  # it went on
 
 
-@pytest.mark.parametrize(("nan", "words"), [(False, "tick 5: planner: RuntimeError: solver exploded"),
-                                            (True, "tick 5: planner: returned velocity [nan, 0.0]")])
-def test_a_planner_that_raises_or_returns_nan_ends_its_episode_as_planner_error_with_the_message(
-        nan: bool, words: str) -> None:
+@pytest.mark.parametrize(("nan", "words", "kind"), [
+    (False, "tick 5: planner: RuntimeError: solver exploded", FailureKind.PLANNER_RAISED),
+    (True, "tick 5: planner: returned velocity [nan, 0.0]", FailureKind.PLANNER_NAN)])
+def test_a_planner_that_raises_or_returns_nan_ends_its_episode_as_planner_error_with_the_message_and_kind(
+        nan: bool, words: str, kind: FailureKind) -> None:
     planner = FailingAt(5, nan=nan)
     ep = run_episode(head_on_with_one_pedestrian(), planner, make_crowd("cv"), seed=0)
-    assert ep.outcome is Outcome.PLANNER_ERROR and ep.error.startswith(words)
+    assert ep.outcome is Outcome.PLANNER_ERROR and ep.error.startswith(words) and ep.failure is kind
     assert ep.num_ticks == 5 and ep.robot_states.shape == (6, 4) and planner.calls == 6
     assert np.all(np.isfinite(ep.robot_states)) and ep.plans.time_s.shape == (5,)
     # and the next episode of a batch runs normally
-    assert run_episode(head_on_with_one_pedestrian(3.0), GoalSeek(), make_crowd("cv"), seed=0).error == ""
+    fine = run_episode(head_on_with_one_pedestrian(3.0), GoalSeek(), make_crowd("cv"), seed=0)
+    assert fine.error == "" and fine.failure is FailureKind.NONE and fine.outcome is Outcome.TIMEOUT
+
+
+def test_a_planner_message_that_looks_like_another_kind_keeps_the_kind_it_had() -> None:
+    """The kind is set where the failure happens, not read back from the message: a planner raising with the words
+    of a NaN velocity or of a predictor failure is planner_raised."""
+
+    class Misleading(GoalSeek):
+        def plan(self, observation: Observation) -> PlanOutput:
+            raise RuntimeError("x: predictor: returned velocity [nan]")
+
+    ep = run_episode(head_on_with_one_pedestrian(3.0), Misleading(), make_crowd("cv"), seed=0)
+    assert ep.failure is FailureKind.PLANNER_RAISED and ep.outcome is Outcome.PLANNER_ERROR and ep.num_ticks == 0
 
 
 class NanForecaster(ConstantVelocityForecaster):
@@ -221,6 +235,7 @@ def test_a_nan_forecast_is_rejected_before_the_planner_sees_it() -> None:
     ep = run_episode(head_on_with_one_pedestrian(), Recording(), make_crowd("cv"), seed=0, predictor=NanForecaster())
     assert ep.outcome is Outcome.PLANNER_ERROR
     assert ep.error == "tick 2: predictor: ValueError: forecast.mean: NaN or inf for pedestrian 0"
+    assert ep.failure is FailureKind.PREDICTOR_ERROR
     assert seen == [0, 1] and ep.forecasts is not None and ep.forecasts.mean.shape[0] == 2
 
 
