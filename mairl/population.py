@@ -63,7 +63,8 @@ class WeightPopulation:
 
     @staticmethod
     def default() -> WeightPopulation:
-        """A hand-set prior (the demo weights, 20% log-spread) for use when no learned weights are available."""
+        """A hand-set prior (the demo weights, 20% log-spread), for code that wants weights independent of the
+        learned ones (also by name: :func:`hand_set_population`); never a silent stand-in for missing weights."""
         mean = np.log([DEFAULT_THETA[f] for f in DEFAULT_FEATURES])
         return WeightPopulation(DEFAULT_FEATURES, mean, 0.2**2 * np.eye(len(DEFAULT_FEATURES)), 0,
                                 {"source": "hand-set default (mairl.scenes.DEFAULT_THETA), not learned"})

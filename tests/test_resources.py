@@ -20,6 +20,7 @@ from mairl.population import (
     shipped_weights_path,
 )
 from socnav.batch import Job, expand_grid, job_resources, job_weights_sha256, run_job, shipped_weights_sha256
+from socnav.cli import main
 from socnav.crowds import MairlCrowd, make_crowd
 from socnav.crowds.mairl import load_weight_population, weights_path
 from socnav.planners import make_planner
@@ -237,3 +238,14 @@ def test_without_shipped_weights_mairl_jobs_are_refused_and_the_others_run(tmp_p
     outcome = socnav.batch.execute_job(dataclasses.replace(spec, crowd="mairl"), load_scenario(path))
     assert outcome.episode is None and outcome.row["failure"] == "crash"
     assert outcome.row["error"].startswith("MissingWeightsError: ") and str(no_shipped_weights) in outcome.row["error"]
+
+
+def test_socnav_run_without_shipped_weights_is_a_one_line_error_naming_the_file(
+        tmp_path: Path, no_shipped_weights: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = mairl_crossing(tmp_path / "scen")
+    for extra in (["--crowd", "mairl"], ["--crowd", "cv", "--predictor", "mairl"]):
+        with pytest.raises(SystemExit) as err:
+            main(["run", str(path), "--seeds", "0", "--no-progress", "--out", str(tmp_path / "out"), *extra])
+        assert err.value.code == 2, extra
+        lines = [ln for ln in capsys.readouterr().err.splitlines() if "error:" in ln]
+        assert len(lines) == 1 and str(no_shipped_weights) in lines[0] and "--settings shipped" in lines[0], extra
