@@ -16,11 +16,11 @@ models; the counterfactual run and the episode share them. Isolation: a planner 
 non-finite velocity ends its episode as planner_error (socnav.rollout.run_episode) and the row says why (`failure`:
 the episode's socnav.episode.FailureKind, its string in the CSV); a job over the wall-clock limit, or whose
 simulation raises, becomes a row with failure `wall_clock` or `crash`, its message in `error`, NaN metrics and no
-episode file. A job that raises SystemExit or KeyboardInterrupt itself (a
-plug-in calling sys.exit, say) gets failure `worker_died` (what it would have done to its process), in every
-executor; so does, in the process pool, a job whose worker process dies (os._exit, abort, a fatal signal: the
-exit code or signal in `error`), and under Dask a job whose workers keep dying (KilledWorker). The batch goes on
-in every case. Only os._exit and fatal signals of a serial (in-process) run cannot be caught: they end the run.
+episode file. A job that raises SystemExit or KeyboardInterrupt itself (a plug-in calling sys.exit, say) gets
+failure `worker_died` (what it would have done to its process), in every executor; so does, in the process
+pool, a job whose worker process dies (os._exit, abort, a fatal signal: the exit code or signal in `error`), and
+under Dask a job whose workers keep dying (KilledWorker). The batch goes on in every case. Only os._exit and
+fatal signals of a serial (in-process) run cannot be caught: they end the run.
 
 The user's Ctrl-C (SIGINT while run_batch runs in the main thread) is not a KeyboardInterrupt of a plug-in:
 run_batch turns it into BatchInterrupted, stops the workers, rebuilds the table from the rows finished so far and
