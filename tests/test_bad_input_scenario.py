@@ -166,6 +166,7 @@ FINITE_KEYS = [
     (("pedestrians", 0, "preferred_speed"), "pedestrians[0].preferred_speed"),
     (("pedestrians", 0, "radius"), "pedestrians[0].radius"),
     (("pedestrians", 0, "spawn_time"), "pedestrians[0].spawn_time"),
+    (("pedestrians", 0, "stay_until"), "pedestrians[0].stay_until"),
     (("flows", 0, "rate"), "flows[0].rate"),
     (("flows", 0, "radius"), "flows[0].radius"),
     (("flows", 0, "start_time"), "flows[0].start_time"),
