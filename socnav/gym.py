@@ -51,7 +51,7 @@ except ImportError as exc:  # pragma: no cover - the core never imports this mod
     raise ImportError("socnav.gym needs Gymnasium: pip install 'socnav[gym]'") from exc
 
 from socnav.crowds import make_crowd
-from socnav.episode import Episode, Observation, PlanOutput
+from socnav.episode import Episode, FailureKind, Observation, PlanOutput
 from socnav.metrics import DEFAULT_THRESHOLDS, classify_outcome, compute_metrics
 from socnav.predictors import ForecastSetup, make_forecaster
 from socnav.rollout import run_episode
@@ -310,7 +310,7 @@ class SocnavEnv(gymnasium.Env):
                 self._from_env.put(TERMINATE)
                 kind, ep = self._next()
                 self._thread = None
-                ep = dataclasses.replace(ep, error="")
+                ep = dataclasses.replace(ep, error="", failure=FailureKind.NONE)
                 self.episode = dataclasses.replace(ep, outcome=classify_outcome(ep))
                 info = {"collision": True, "episode": self.episode, "metrics": compute_metrics(self.episode)}
                 return self._encode(), float(reward), True, False, info
