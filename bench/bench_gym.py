@@ -4,12 +4,13 @@ socnav's loop directly (what `socnav run` executes), pair by pair.
     .venv/bin/python bench/bench_gym.py [--scenario intersection_wes] [--crowd mairl] [--duration 60]
                                         [--repeats 3] [--out results/bench/gym.md]
 
-Both sides drive the robot with goal_seek's rule (socnav.planners.GoalSeek: the cheapest planner, so the
-environment's own overhead weighs the most) among the same crowd, seed by seed: the direct side is
-socnav.rollout.run_episode with the GoalSeek planner, the environment side is reset(seed) then step() with the
-same rule computed on the Dict observation until the episode ends. The two episodes are checked to be equal (robot
-and pedestrian states), then timed alternately `repeats` times; reported: each side's median wall time and the
-ratio of the medians. Target (issue 17): environment / direct <= 1.2.
+Both sides drive the robot with the cheapest possible planner, so the environment's own overhead weighs the most:
+by default it stands still (socnav.rollout.Parked; zero actions), so the episode lasts the whole duration among
+the crowd; `--policy goal_seek` uses goal_seek's rule instead (the episode ends at the goal). The direct side is
+socnav.rollout.run_episode with that planner, the environment side reset(seed) then step() with the same rule on
+the Dict observation until the episode ends (collisions do not end it, as in socnav run). The two episodes are
+checked to be equal (robot and pedestrian states), then timed alternately `repeats` times; reported: each side's
+median wall time and the ratio of the medians. Target (issue 17): environment / direct <= 1.2.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import numpy as np  # noqa: E402
 from socnav.crowds import make_crowd  # noqa: E402
 from socnav.gym import SocnavEnv, resolve_scenario  # noqa: E402
 from socnav.planners import make_planner  # noqa: E402
-from socnav.rollout import run_episode  # noqa: E402
+from socnav.rollout import Parked, run_episode  # noqa: E402
 
 
 def goal_seek_rule(obs: dict, dt: float, speed: float, max_accel: float) -> np.ndarray:
@@ -55,20 +56,28 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--policy", choices=("goal_seek", "still"), default="still",
+                        help="goal_seek's rule (the episode ends at the goal), or a robot that stands still, so the "
+                        "episode lasts the whole duration (default)")
     parser.add_argument("--out", default=None, help="also write the table to this Markdown file")
     args = parser.parse_args(argv)
     scenario = dataclasses.replace(resolve_scenario(args.scenario), duration=args.duration)
     r = scenario.robot
-    env = SocnavEnv(scenario, crowd=args.crowd)
+    env = SocnavEnv(scenario, crowd=args.crowd, terminate_on_collision=False)
 
     def direct() -> object:
-        return run_episode(scenario, make_planner("goal_seek"), make_crowd(args.crowd), args.seed)
+        planner = make_planner("goal_seek") if args.policy == "goal_seek" else Parked()
+        return run_episode(scenario, planner, make_crowd(args.crowd), args.seed)
+
+    def act(obs: dict) -> np.ndarray:
+        if args.policy == "still":
+            return np.zeros(2)
+        return goal_seek_rule(obs, scenario.dt, r.preferred_speed, r.max_accel)
 
     def through_env() -> object:
         obs, _ = env.reset(seed=args.seed)
         while True:
-            obs, _, terminated, truncated, info = env.step(goal_seek_rule(obs, scenario.dt, r.preferred_speed,
-                                                                          r.max_accel))
+            obs, _, terminated, truncated, info = env.step(act(obs))
             if terminated or truncated:
                 return info.get("episode")
 
