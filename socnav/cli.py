@@ -97,7 +97,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a grid of episodes (scenarios x planners x predictors x crowds x seeds); write "
                        "DIR/episodes/*.npz, DIR/episodes.csv (a column per metric), DIR/episodes.units.json (units, "
                        "thresholds) and DIR/run.json (the job list); the same command again resumes where it stopped")
-    p.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario TOML files or directories of them")
+    p.add_argument("scenarios", nargs="+", metavar="SCENARIO",
+                   help="scenario TOML files, directories of them, or names of shipped scenarios (intersection_wes)")
     p.add_argument("--planner", default=None,
                    help="robot planner: a registered name or a plug-in package.module:Class (default: goal_seek)")
     p.add_argument("--planners", default=None, help="comma list of planners (registered names or package.module:Class)")
@@ -164,6 +165,7 @@ def _scenario_files(parser: argparse.ArgumentParser, items: list[str]) -> list:
     from pathlib import Path
 
     from socnav.check import is_suite_file
+    from socnav.scenario import find_shipped_scenario, shipped_scenario_names
 
     files: list[Path] = []
     for item in items:
@@ -172,8 +174,11 @@ def _scenario_files(parser: argparse.ArgumentParser, items: list[str]) -> list:
             files.extend(f for f in sorted(path.glob("*.toml")) if not is_suite_file(f))
         elif path.is_file():
             files.append(path)
+        elif (shipped := find_shipped_scenario(item)) is not None:  # a shipped scenario by name
+            files.append(shipped)
         else:
-            parser.error(f"argument SCENARIO: no such file or directory: '{item}'")
+            parser.error(f"argument SCENARIO: no such file or directory, and no shipped scenario called '{item}' "
+                         f"(shipped: {', '.join(n for n in shipped_scenario_names() if 'regression' not in n)})")
     if not files:
         parser.error("argument SCENARIO: no scenario files found")
     return files

@@ -55,11 +55,7 @@ from socnav.episode import Episode, FailureKind, Observation, PlanOutput
 from socnav.metrics import DEFAULT_THRESHOLDS, classify_outcome, compute_metrics
 from socnav.predictors import ForecastSetup, make_forecaster
 from socnav.rollout import run_episode
-from socnav.scenario import Scenario, load_scenario
-
-SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "scenarios"
-"""Where scenario names are looked up (`scenario="intersection_wes"` is SCENARIOS_DIR/intersection_wes.toml, or
-SCENARIOS_DIR/francis/NAME.toml)."""
+from socnav.scenario import Scenario, find_shipped_scenario, load_scenario, shipped_scenario_names
 
 ENV_IDS = {
     "socnav/Intersection-v0": "intersection_wes",
@@ -73,18 +69,16 @@ ACTIONS = ("holonomic", "unicycle")
 
 
 def resolve_scenario(scenario: str | Path | Scenario) -> Scenario:
-    """A Scenario, a path to a scenario file, or the name of a shipped one (see SCENARIOS_DIR)."""
+    """A Scenario, a path to a scenario file, or the name of a shipped one (socnav.scenario.find_shipped_scenario)."""
     if isinstance(scenario, Scenario):
         return scenario
     path = Path(scenario)
-    if path.suffix != ".toml":
-        for candidate in (SCENARIOS_DIR / f"{scenario}.toml", SCENARIOS_DIR / "francis" / f"{scenario}.toml"):
-            if candidate.is_file():
-                path = candidate
-                break
     if not path.is_file():
-        raise ValueError(f"scenario '{scenario}': no such file, and no shipped scenario of that name in "
-                         f"{SCENARIOS_DIR}")
+        shipped = find_shipped_scenario(str(scenario))
+        if shipped is None:
+            raise ValueError(f"scenario '{scenario}': no such file, and no shipped scenario of that name "
+                             f"(shipped: {', '.join(shipped_scenario_names())})")
+        path = shipped
     return load_scenario(path)
 
 

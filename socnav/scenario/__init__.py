@@ -21,7 +21,7 @@ from socnav.scenario.checks import (
     sink_depth,
     validate_scenario,
 )
-from socnav.scenario.loader import load_scenario
+from socnav.scenario.loader import SHIPPED_SCENARIOS, find_shipped_scenario, load_scenario, shipped_scenario_names
 from socnav.scenario.pedestrians import (
     SOURCE_EXPLICIT,
     SOURCE_REPLAY,

@@ -31,3 +31,28 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     return scenario
 
 
+
+
+SHIPPED_SCENARIOS = Path(__file__).resolve().parents[1] / "scenario_files"
+"""The scenario files shipped with the package (the repository's scenarios/ folder, installed with the wheel)."""
+
+
+def find_shipped_scenario(name: str) -> Path | None:
+    """The shipped scenario file called `name` (its file stem or its scenario name, e.g. 'intersection_wes' or
+    'frontal_approach'; 'francis/frontal_approach' also works), or None."""
+    if not SHIPPED_SCENARIOS.is_dir() or not name or ".." in Path(name).parts or Path(name).is_absolute():
+        return None
+    direct = SHIPPED_SCENARIOS / f"{name}.toml"
+    if direct.is_file():
+        return direct
+    for path in sorted(SHIPPED_SCENARIOS.rglob("*.toml")):
+        if path.stem == name:
+            return path
+    return None
+
+
+def shipped_scenario_names() -> list[str]:
+    """Stems of the shipped scenario files (suite files included), relative to the shipped folder."""
+    if not SHIPPED_SCENARIOS.is_dir():
+        return []
+    return sorted(str(p.relative_to(SHIPPED_SCENARIOS).with_suffix("")) for p in SHIPPED_SCENARIOS.rglob("*.toml"))
