@@ -42,6 +42,8 @@ __all__ = [
     "displacement_error",
     "evaluate",
     "fde",
+    "error_mahalanobis2",
+    "error_nll",
     "gaussian_nll",
     "mahalanobis2",
     "metric_units",
@@ -88,30 +90,38 @@ def min_ade_fde(samples: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.
     return err.mean(axis=2).min(axis=0), err[:, :, -1].min(axis=0)
 
 
-def mahalanobis2(forecast: GaussianForecast, truth: np.ndarray) -> np.ndarray:
-    """(N, H) squared Mahalanobis distance of truth (N, H, 2) [m] under each step's N(mean, cov)."""
-    d = truth - forecast.mean  # (N, H, 2)
-    c = forecast.cov
-    a, b, cc = c[..., 0, 0], 0.5 * (c[..., 0, 1] + c[..., 1, 0]), c[..., 1, 1]  # (N, H) each
+def error_mahalanobis2(error: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """(...) squared Mahalanobis distance e^T S^-1 e of errors e = truth - mean (..., 2) [m] under covariances
+    S (..., 2, 2) [m^2] (the off-diagonal symmetrized); singular covariances give inf or NaN."""
+    a, b, cc = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]  # (...) each
     det = a * cc - b * b
     with np.errstate(divide="ignore", invalid="ignore"):
-        return (cc * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
+        return (cc * error[..., 0] ** 2 - 2.0 * b * error[..., 0] * error[..., 1] + a * error[..., 1] ** 2) / det
+
+
+def error_nll(error: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """(...) negative log-density [nats] of errors e = truth - mean (..., 2) [m] under 2-D N(0, S), S (..., 2, 2)
+    [m^2]: ``0.5 e^T S^-1 e + 0.5 log det(S) + log(2 pi)``; singular covariances give inf."""
+    det = cov[..., 0, 0] * cov[..., 1, 1] - cov[..., 0, 1] * cov[..., 1, 0]  # (...)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return 0.5 * error_mahalanobis2(error, cov) + 0.5 * np.log(det) + LOG_2PI
+
+
+def mahalanobis2(forecast: GaussianForecast, truth: np.ndarray) -> np.ndarray:
+    """(N, H) squared Mahalanobis distance of truth (N, H, 2) [m] under each step's N(mean, cov)."""
+    return error_mahalanobis2(truth - forecast.mean, forecast.cov)
 
 
 def gaussian_nll(forecast: GaussianForecast, truth: np.ndarray) -> np.ndarray:
-    """(N, H) negative log-density [nats] of truth (N, H, 2) [m] under each step's 2-D N(mean, cov).
-
-    ``0.5 d^2 + 0.5 log det(cov) + log(2 pi)``; singular covariances give inf.
-    """
-    c = forecast.cov
-    det = c[..., 0, 0] * c[..., 1, 1] - c[..., 0, 1] * c[..., 1, 0]  # (N, H)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return 0.5 * mahalanobis2(forecast, truth) + 0.5 * np.log(det) + LOG_2PI
+    """(N, H) negative log-density [nats] of truth (N, H, 2) [m] under each step's 2-D N(mean, cov)
+    (:func:`error_nll` of the errors)."""
+    return error_nll(truth - forecast.mean, forecast.cov)
 
 
 def coverage(m2: np.ndarray, level: float) -> float:
-    """Fraction of squared Mahalanobis distances (any shape) inside the ``level`` ellipse of a 2-D Gaussian."""
-    return float(np.mean(m2 <= -2.0 * np.log1p(-level)))
+    """Fraction of squared Mahalanobis distances (any shape) inside the ``level`` ellipse of a 2-D Gaussian,
+    m2 <= chi2_2(level) = -2 ln(1 - level) [1]; NaN when there are none."""
+    return float(np.mean(m2 <= -2.0 * np.log1p(-level))) if m2.size else float("nan")
 
 
 # --------------------------------------------------------------------------------------------------------------

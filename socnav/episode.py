@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from mairl.types import GaussianForecast
+
 ROBOT = -1
 """Contact participant code of the robot (pedestrians are 0..N-1)."""
 WALL = -2
@@ -81,14 +83,9 @@ class RobotState:
         return np.concatenate([self.position, self.velocity])
 
 
-@dataclass(frozen=True, eq=False)
-class Forecast:
-    """Predicted Gaussian futures of the pedestrians: mean (N, H, 2) [m], cov (N, H, 2, 2) [m^2], step dt [s].
-    Step h is the prediction for time t + (h + 1) dt."""
-
-    mean: np.ndarray
-    cov: np.ndarray
-    dt: float
+Forecast = GaussianForecast
+"""A forecaster's output: mairl's one forecast type (mairl.types.GaussianForecast, the same class under its socnav
+name): mean (N, H, 2) [m], cov (N, H, 2, 2) [m^2], step dt [s]; step h is the prediction for t + (h + 1) dt."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,7 +104,7 @@ class Observation:
     goal: np.ndarray
     pedestrians: WorldState
     walls: np.ndarray
-    forecast: Forecast | None = None
+    forecast: GaussianForecast | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,11 +166,16 @@ class PlanLog:
 
 @dataclass(frozen=True, eq=False)
 class ForecastLog:
-    """The forecasts the planner saw: mean (T, N, H, 2) [m], cov (T, N, H, 2, 2) [m^2], step dt [s]."""
+    """The forecasts the planner saw, stacked over ticks: mean (T, N, H, 2) [m], cov (T, N, H, 2, 2) [m^2], step
+    dt [s]; :meth:`at` gives tick k's GaussianForecast back."""
 
     mean: np.ndarray
     cov: np.ndarray
     dt: float
+
+    def at(self, tick: int) -> GaussianForecast:
+        """The forecast the planner saw at `tick` (views of the logged arrays)."""
+        return GaussianForecast(mean=self.mean[tick], cov=self.cov[tick], dt=self.dt)
 
 
 @dataclass(frozen=True, eq=False)
@@ -247,7 +249,7 @@ def _first_bad(value: Any) -> int | None:
     return int(bad[0]) if bad.size else None
 
 
-def validate_forecast(forecast: Forecast, active: np.ndarray) -> None:
+def validate_forecast(forecast: GaussianForecast, active: np.ndarray) -> None:
     """Raise ValueError naming the field when `forecast` has the wrong shape or a NaN/inf for a present pedestrian.
 
     active (N,) bool: which pedestrians are present (rows of absent ones are not checked). Expected shapes:

@@ -8,8 +8,21 @@ from pathlib import Path
 
 import numpy as np
 
+from mairl.types import GaussianForecast
 from socnav.crowds import make_crowd
-from socnav.episode import Episode, Forecast, Observation, PlanOutput, episode_paths, load_episode, save_episode
+from socnav.episode import (
+    Episode,
+    Forecast,
+    ForecastLog,
+    Observation,
+    PlanOutput,
+    episode_paths,
+    load_episode,
+    save_episode,
+)
+from socnav.metrics import compute_metrics
+from socnav.planners import make_planner
+from socnav.predictors import ForecastSetup, make_forecaster
 from socnav.rollout import run_episode
 from socnav.scenario import load_scenario
 
@@ -36,10 +49,10 @@ class Forecasts:
     def reset(self, scenario, seed: int) -> None:
         pass
 
-    def forecast(self, observation: Observation) -> Forecast:
+    def forecast(self, observation: Observation) -> GaussianForecast:
         n = observation.pedestrians.position.shape[0]
         mean = np.repeat(observation.pedestrians.position[:, None, :], 4, axis=1)
-        return Forecast(mean=mean, cov=np.tile(np.eye(2), (n, 4, 1, 1)) * 0.2, dt=0.4)
+        return GaussianForecast(mean=mean, cov=np.tile(np.eye(2), (n, 4, 1, 1)) * 0.2, dt=0.4)
 
 
 def assert_same(a: object, b: object, where: str = "episode") -> None:
@@ -79,8 +92,6 @@ def test_save_load_round_trip_keeps_every_field(tmp_path: Path) -> None:
 
 def test_round_trip_without_forecasts_or_paths(tmp_path: Path) -> None:
     s = dataclasses.replace(load_scenario(REPO / "scenarios" / "crossing_low.toml"), duration=2.0)
-    from socnav.planners import make_planner
-
     ep = run_episode(s, make_planner("goal_seek"), make_crowd("cv"), seed=0)
     save_episode(ep, tmp_path / "ep.json")  # any of the two suffixes names the pair
     assert all(p.is_file() for p in episode_paths(tmp_path / "ep"))
@@ -99,3 +110,42 @@ def test_an_episode_written_before_a_field_was_added_loads_with_its_default(tmp_
     js.write_text(json.dumps(doc))
     old = load_episode(npz)
     assert old.error == "" and old.predictor == ""
+
+
+OLD_EPISODE = REPO / "tests" / "golden" / "episode_format" / "crossing_low_cv_v1"
+"""Written by socnav before socnav.episode.Forecast became mairl.types.GaussianForecast: crossing_low for 1 s,
+seed 3, goal_seek, the social_force crowd, the cv forecaster with a 4-step horizon."""
+
+
+def rerun_old_episode() -> Episode:
+    s = dataclasses.replace(load_scenario(REPO / "scenarios" / "crossing_low.toml"), duration=1.0)
+    return run_episode(s, make_planner("goal_seek"), make_crowd("social_force"), 3,
+                       predictor=make_forecaster("cv", ForecastSetup(horizon=4)), planner_name="goal_seek",
+                       crowd_name="social_force", predictor_name="cv")
+
+
+def test_the_forecast_type_is_mairls_one_type() -> None:
+    assert Forecast is GaussianForecast  # the socnav name is the same class, not a copy
+
+
+def test_an_episode_written_before_the_one_forecast_type_loads_and_matches_a_rerun() -> None:
+    old = load_episode(OLD_EPISODE)
+    assert old.forecasts is not None and old.forecasts.mean.shape == (10, 3, 4, 2) and old.predictor == "cv"
+    new = rerun_old_episode()
+    for timing in ("crowd_time_s", "physics_time_s"):  # wall clock: never reproducible
+        new = dataclasses.replace(new, **{timing: getattr(old, timing)})
+    new = dataclasses.replace(new, plans=dataclasses.replace(new.plans, time_s=old.plans.time_s))
+    assert_same(old, new)
+    # every reader of episode.forecasts: the metrics and the per-tick forecasts
+    m_old, m_new = compute_metrics(old), compute_metrics(new)
+    np.testing.assert_equal({k: v for k, v in m_old.items() if k.startswith("pred_")},
+                            {k: v for k, v in m_new.items() if k.startswith("pred_")})  # NaN == NaN here
+    assert np.isfinite(m_old["pred_nll"]) and m_old["pred_coverage_90"] > 0.0
+
+
+def test_the_forecast_log_gives_back_each_ticks_gaussian_forecast() -> None:
+    log = ForecastLog(mean=np.arange(2 * 3 * 4 * 2, dtype=float).reshape(2, 3, 4, 2),
+                      cov=np.tile(np.eye(2), (2, 3, 4, 1, 1)) * 0.5, dt=0.4)
+    f = log.at(1)
+    assert isinstance(f, GaussianForecast) and f.dt == 0.4 and f.n_agents == 3 and f.horizon == 4
+    assert np.array_equal(f.mean, log.mean[1]) and np.array_equal(f.cov, log.cov[1])

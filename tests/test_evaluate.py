@@ -20,6 +20,8 @@ from mairl.evaluate import (
     ade,
     coverage,
     displacement_error,
+    error_mahalanobis2,
+    error_nll,
     evaluate,
     fde,
     gaussian_nll,
@@ -142,6 +144,26 @@ def test_coverage_of_truth_drawn_from_the_forecast_itself_is_nominal():
     for level in (0.5, 0.9, 0.95):
         assert coverage(m2, level) == pytest.approx(level, abs=0.015)  # 6,000 draws: 3 sigma < 0.02
     assert -2 * np.log1p(-0.9) == pytest.approx(chi2.ppf(0.9, 2))
+
+
+def test_the_scores_of_errors_are_the_scores_of_forecasts_for_any_batch_shape():
+    """error_mahalanobis2 / error_nll on (M, 2) errors, the functions socnav's closed-loop metrics use, are the
+    forecast scores on the same numbers, and agree with a linear solve and scipy."""
+    rng = np.random.default_rng(1)
+    a = rng.normal(0.0, 1.0, (7, 2, 2))
+    cov = a @ np.swapaxes(a, -1, -2) + 0.05 * np.eye(2)  # (7, 2, 2)
+    err = rng.normal(0.0, 1.0, (7, 2))
+    f = GaussianForecast(mean=np.zeros((7, 1, 2)), cov=cov[:, None], dt=DT)
+    assert np.array_equal(error_mahalanobis2(err, cov), mahalanobis2(f, err[:, None])[:, 0])
+    assert np.array_equal(error_nll(err, cov), gaussian_nll(f, err[:, None])[:, 0])
+    np.testing.assert_allclose(error_mahalanobis2(err, cov), np.einsum("mi,mi->m", err, np.linalg.solve(
+        cov, err[..., None])[..., 0]), rtol=1e-12)
+    np.testing.assert_allclose(error_nll(err, cov), [-multivariate_normal(np.zeros(2), c).logpdf(e)
+                                                     for e, c in zip(err, cov, strict=True)], rtol=1e-12)
+
+
+def test_coverage_of_no_scores_is_nan():
+    assert np.isnan(coverage(np.zeros(0), 0.9))
 
 
 def test_summarize_reports_every_metric_and_mean_scene_averages_and_sums_counts():

@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from mairl.evaluate import coverage, gaussian_nll, mahalanobis2
+from mairl.types import GaussianForecast
 from socnav.episode import ROBOT, ContactLog, Episode, ForecastLog, Outcome, PlanLog
 from socnav.metrics import (
     DEFAULT_THRESHOLDS,
@@ -340,6 +342,36 @@ def test_coverage_and_nll_of_a_calibrated_gaussian_forecast() -> None:
         assert pred.coverage_of(d2, level) == pytest.approx(level, abs=0.03)
     expected = 1.0 + 0.5 * math.log((2 * math.pi) ** 2 * np.linalg.det(cov))  # E[0.5 chi2_2] + 0.5 log det(2 pi S)
     assert pred.nll_of(nll) == pytest.approx(expected, abs=0.06)
+
+
+def test_closed_loop_scores_are_mairls_gaussian_scores_on_the_floored_covariance() -> None:
+    """pred_nll / pred_coverage use mairl.evaluate's scores: the per-(k, i, h) values equal mairl's gaussian_nll
+    and mahalanobis2 of each tick's forecast (ForecastLog.at) against the recorded truth, with S = Sigma + floor I."""
+    rng = np.random.default_rng(5)
+    cov = np.array([[0.04, 0.01], [0.01, 0.09]])
+    vel = np.array([[1.0, 0.0], [0.0, -1.0]])
+    lead = 0.1 * np.arange(1, 4)
+
+    def noisy(k: int, ped: np.ndarray) -> np.ndarray:
+        return ped[k][:, None] + vel[:, None] * lead[:, None] + rng.normal(0.0, 0.1, (2, 3, 2))
+
+    ep = walking_with_forecasts(noisy, cov, ticks=20, h=3, dt_f=0.1)
+    floor = 1e-3
+    d2, nll = pred.score_forecasts(ep, floor)
+    x, ok = pred.truth_at(ep, lead)  # (K, H, N, 2), (K, H, N): the recorded truth at each forecast step
+    want_d2, want_nll = [], []
+    for k in range(ep.forecasts.mean.shape[0]):
+        f = ep.forecasts.at(k)
+        floored = GaussianForecast(mean=f.mean, cov=f.cov + floor * np.eye(2), dt=f.dt)
+        scorable = ok[k].T  # (N, H)
+        want_d2.append(mahalanobis2(floored, x[k].swapaxes(0, 1))[scorable])
+        want_nll.append(gaussian_nll(floored, x[k].swapaxes(0, 1))[scorable])
+    assert d2.size == 2 * sum(21 - h for h in range(1, 4))  # (k, i, h) with the truth t_k + h dt <= 2 s
+    np.testing.assert_array_equal(d2, np.concatenate(want_d2))
+    np.testing.assert_array_equal(nll, np.concatenate(want_nll))
+    th = MetricThresholds(nll_cov_floor=floor)
+    m = compute_metrics(ep, th)
+    assert m["pred_nll"] == float(np.mean(nll)) and m["pred_coverage_90"] == coverage(d2, 0.9)
 
 
 def test_a_pedestrian_who_leaves_is_not_scored_after_leaving() -> None:

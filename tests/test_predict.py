@@ -9,7 +9,7 @@ import pytest
 
 from mairl.data import Window
 from mairl.predictors import Predictor, UnknownPredictorError, get_predictor, predictor_names, register_predictor
-from mairl.predictors.cv import ConstantVelocity, constant_velocity_mean
+from mairl.predictors.cv import ConstantVelocity, constant_velocity_mean, constant_velocity_rollout
 from mairl.types import GaussianForecast, Observation
 
 DT = 0.4
@@ -138,6 +138,15 @@ def test_cv_uses_only_the_last_step_velocity():
     xy = np.array([[[0.0, 0.0], [5.0, 5.0], [1.0, 0.0], [2.0, 0.0]]])  # a wild early step, then 1 m per step
     mean = constant_velocity_mean(Observation(xy=xy, dt=0.5, agent=np.array([1])), 3)
     np.testing.assert_allclose(mean[0], [[3.0, 0.0], [4.0, 0.0], [5.0, 0.0]])
+
+
+def test_the_constant_velocity_rollout_moves_each_agent_by_velocity_times_lead_time():
+    """1.5 m/s along x for 2 s is 3 m; a standing agent stays; lead time 0 is the present position."""
+    pos = np.array([[1.0, 2.0], [-3.0, 0.5]])
+    vel = np.array([[1.5, 0.0], [0.0, 0.0]])
+    out = constant_velocity_rollout(pos, vel, np.array([0.0, 1.0, 2.0]))  # (2, 3, 2)
+    np.testing.assert_allclose(out[0], [[1.0, 2.0], [2.5, 2.0], [4.0, 2.0]])
+    np.testing.assert_array_equal(out[1], np.tile(pos[1], (3, 1)))
 
 
 def test_cv_fit_recovers_the_variance_growth_of_a_known_velocity_error():

@@ -14,21 +14,9 @@ from mairl.predictors.game import (
     GamePredictorConfig,
     MAIRLPredictor,
     companion_pair_weights,
-    group_agents,
     infer_start,
 )
 from mairl.types import Observation
-
-
-def test_groups_cover_every_agent_once_and_respect_the_cap():
-    rng = np.random.default_rng(0)
-    pos = np.concatenate([rng.normal(0, 1.0, (9, 2)), rng.normal(50, 1.0, (4, 2))])
-    groups = group_agents(pos, radius=4.0, max_size=5)
-    flat = np.concatenate(groups)
-    assert sorted(flat.tolist()) == list(range(13))
-    assert max(len(g) for g in groups) <= 5
-    for g in groups:  # the far cluster never shares a game with the near one
-        assert np.all(g < 9) or np.all(g >= 9)
 
 
 def test_start_state_and_goal_come_from_the_observed_past():

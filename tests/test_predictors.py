@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from mairl.predictors.cv import ConstantVelocity
+from mairl.types import GaussianForecast
 from socnav.crowds import make_crowd
 from socnav.episode import Observation, RobotState, WorldState
 from socnav.metrics import compute_metrics
@@ -165,10 +166,22 @@ def test_every_registered_predictor_gives_finite_gaussians_for_the_present_pedes
         act = ep.ped_active[k]
         assert np.all(np.isfinite(ep.forecasts.mean[k][act])) and np.all(np.isfinite(ep.forecasts.cov[k][act]))
         assert np.all(np.linalg.eigvalsh(ep.forecasts.cov[k][act]) >= -1e-9)
-    # deterministic for a seed
+    # deterministic for a seed, and every forecast is mairl's one forecast type
     fresh = make_forecaster(name, ForecastSetup(crowd="cv"))
-    again = run_episode(s, Parked(), make_crowd("cv"), seed=1, predictor=fresh)
+    kinds: set[type] = set()
+
+    class Spy:
+        def reset(self, scenario, seed: int) -> None:
+            fresh.reset(scenario, seed)
+
+        def forecast(self, observation):
+            out = fresh.forecast(observation)
+            kinds.add(type(out))
+            return out
+
+    again = run_episode(s, Parked(), make_crowd("cv"), seed=1, predictor=Spy())
     assert np.array_equal(again.forecasts.mean, ep.forecasts.mean)
+    assert kinds == {GaussianForecast}
 
 
 def test_between_refreshes_the_mairl_adapter_shifts_its_last_forecast_exactly_for_straight_walkers() -> None:

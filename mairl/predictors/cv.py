@@ -1,6 +1,6 @@
 """``cv`` (:class:`ConstantVelocity`): constant velocity from the last observed step, with a covariance that grows
 with the horizon, fitted by maximum likelihood on the training windows only; and the one constant-velocity rollout
-(:func:`constant_velocity_mean`)."""
+(:func:`constant_velocity_rollout`, :func:`constant_velocity_mean`)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,16 @@ import numpy as np
 from mairl.estimate import track_frames
 from mairl.types import GaussianForecast, Observation, Window
 
-__all__ = ["ConstantVelocity", "constant_velocity_mean"]
+__all__ = ["ConstantVelocity", "constant_velocity_mean", "constant_velocity_rollout"]
+
+
+def constant_velocity_rollout(position: np.ndarray, velocity: np.ndarray, lead_time: np.ndarray) -> np.ndarray:
+    """(N, L, 2) positions [m] of agents keeping their velocity: p + tau v for every lead time tau.
+
+    position, velocity (N, 2) [m, m/s]; lead_time (L,) [s]. The one constant-velocity rollout of mairl and socnav
+    (the cv predictor and forecaster, the game predictor's and game crowd's non-reactive obstacles).
+    """
+    return position[:, None, :] + np.asarray(lead_time)[None, :, None] * velocity[:, None, :]  # (N, L, 2)
 
 
 def constant_velocity_mean(observation: Observation, horizon: int) -> np.ndarray:
@@ -22,7 +31,7 @@ def constant_velocity_mean(observation: Observation, horizon: int) -> np.ndarray
     Uses the last two observed positions only.
     """
     steps = np.arange(1, horizon + 1) * observation.dt  # (H,) [s]
-    return observation.position[:, None, :] + steps[None, :, None] * observation.last_velocity[:, None, :]
+    return constant_velocity_rollout(observation.position, observation.last_velocity, steps)
 
 
 @dataclass(frozen=True, eq=False)

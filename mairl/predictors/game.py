@@ -20,8 +20,8 @@ games. The forecast mean is the game's nominal trajectory; its covariance is the
 state covariance, scaled per lead time by factors fitted on the training windows (maximum likelihood).
 
 Scenes with many agents are split into games of at most ``max_game_size`` agents: agents closer than
-``group_radius`` are linked, and connected groups are cut greedily, nearest first. Companions (close, with
-nearly equal velocities) do not avoid each other: people walking together keep their spacing.
+``group_radius`` are linked, and connected groups are cut greedily, nearest first (:mod:`mairl.grouping`).
+Companions (close, with nearly equal velocities) do not avoid each other: people walking together keep their spacing.
 """
 
 from __future__ import annotations
@@ -35,13 +35,15 @@ import numpy as np
 from mairl.dynamics import DoubleIntegrator
 from mairl.estimate import TrackFilter, track_frames
 from mairl.features import DEFAULT_FEATURES, FeatureParams
+from mairl.grouping import GroupSplit, group_neighbours
 from mairl.irl import Demonstration, IRLConfig, adapt_weights, fit_mairl, single_agent_demo
 from mairl.policy import propagate_moments
 from mairl.population import WeightPopulation, load_default_population
+from mairl.predictors.cv import constant_velocity_rollout
 from mairl.solver import Game, GameSolverConfig, solve_game
 from mairl.types import GaussianForecast, Observation, Window
 
-__all__ = ["GamePredictor", "GamePredictorConfig", "group_agents", "infer_start"]
+__all__ = ["GamePredictor", "GamePredictorConfig", "infer_start"]
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,8 @@ class GamePredictorConfig:
     """At most this many agents share one game."""
     group_radius: float = 4.0
     """Agents closer than this [m] at the present are linked into one game (maxent: obstacles considered)."""
+    group_split: GroupSplit = GroupSplit.NEAREST_FIRST
+    """How a linked group larger than ``max_game_size`` is cut (:func:`mairl.grouping.group_neighbours`)."""
     solver: GameSolverConfig = field(default_factory=lambda: GameSolverConfig(tol=1e-2, max_iterations=30))
     """Game solver settings for prediction."""
     fit_windows: int = 100
@@ -182,35 +186,6 @@ def _demo_arrays(x0: np.ndarray, future: np.ndarray, dt: float) -> tuple[np.ndar
     return states, controls
 
 
-def group_agents(positions: np.ndarray, radius: float, max_size: int) -> list[np.ndarray]:
-    """Split agents (positions (N, 2)) into groups of at most max_size: within-radius links, connected groups
-    cut greedily from their first member by distance. Returns index arrays covering every agent once."""
-    n = positions.shape[0]
-    dist = np.linalg.norm(positions[:, None] - positions[None], axis=-1)  # (N, N)
-    unassigned = np.ones(n, bool)
-    groups = []
-    for seed in range(n):
-        if not unassigned[seed]:
-            continue
-        # the connected component of seed among unassigned agents
-        comp = np.zeros(n, bool)
-        comp[seed] = True
-        frontier = [seed]
-        while frontier:
-            i = frontier.pop()
-            new = unassigned & ~comp & (dist[i] < radius)
-            comp |= new
-            frontier.extend(np.flatnonzero(new))
-        members = np.flatnonzero(comp)
-        while members.size:
-            order = members[np.argsort(dist[members[0], members], kind="stable")]
-            take = order[:max_size]
-            groups.append(np.sort(take))
-            unassigned[take] = False
-            members = np.setdiff1d(members, take)
-    return groups
-
-
 @dataclass(frozen=True, eq=False)
 class GamePredictor:
     """The ``mairl`` (joint=True) or ``maxent`` (joint=False) predictor; see the module docstring.
@@ -243,16 +218,23 @@ class GamePredictor:
         if self.joint:
             adapt = cfg.adapt and self.population is not None and obs.n_steps >= 4
             theta = self.adapted_weights(obs, weights) if adapt else np.tile(weights, (obs.n_agents, 1))
-            for g in group_agents(obs.position, cfg.group_radius, cfg.max_game_size):
+            for g in self._groups(obs.position):
                 game = self._game(obs.dt, horizon, x0[g], goals[g], vpref[g])
                 out.append((g, game, x0[g].reshape(-1), theta[g]))
             return out
         steps = np.arange(horizon + 1) * obs.dt
-        cv = obs.position[None] + steps[:, None, None] * x0[None, :, 2:]  # (H+1, N, 2)
+        cv = constant_velocity_rollout(obs.position, x0[:, 2:], steps).transpose(1, 0, 2)  # (H+1, N, 2)
         for i in range(obs.n_agents):
             game = self._single_agent_game(obs.dt, horizon, i, goals, vpref, cv, self._near(obs.position, i))
             out.append((np.array([i]), game, x0[i], weights[None]))
         return out
+
+    def _groups(self, positions: np.ndarray) -> list[np.ndarray]:
+        """The games' agent indices (ascending) for present positions (N, 2) [m]: agents within ``group_radius``
+        linked, at most ``max_game_size`` per game, cut as ``group_split`` says; every agent once."""
+        cfg = self.config
+        return [g.members for g in group_neighbours(positions, cfg.group_radius, cfg.max_game_size,
+                                                    split=cfg.group_split)]
 
     def _near(self, positions: np.ndarray, i: int) -> np.ndarray:
         """Indices of the agents other than i within 2 ``group_radius`` of agent i (positions (N, 2))."""
@@ -377,7 +359,7 @@ class GamePredictor:
             own = []
             for k in ks:
                 w = train[k]
-                groups = group_agents(w.observation.position, self.config.group_radius, self.config.max_game_size)
+                groups = self._groups(w.observation.position)
                 i = int(np.flatnonzero(w.agent == agent)[0])
                 for g, d in zip(groups, replace(self, joint=True)._demos(w), strict=True):
                     if i in g:

@@ -11,7 +11,9 @@ import numpy as np
 
 from mairl import DoubleIntegrator, Game, GameSolverConfig, solve_game
 from mairl.features import FeatureParams
+from mairl.grouping import NeighbourGroup, closest_approach, group_neighbours  # noqa: F401 (socnav.crowds re-exports)
 from mairl.population import WeightPopulation, load_default_population
+from mairl.predictors.cv import constant_velocity_rollout
 from socnav.crowds.base import RouteFollower, unit
 from socnav.episode import RobotState, WorldState
 from socnav.scenario import Pedestrians, Scenario
@@ -23,97 +25,6 @@ prediction of the robot, not a controller)."""
 ARRIVAL_DISTANCE = 1.0
 """Within goal_tolerance + this [m] of its final goal a pedestrian walks straight onto it: the game has no notion
 of leaving, and a noisy walker could otherwise pass its goal just outside the tolerance and circle it."""
-
-
-@dataclass(frozen=True, eq=False)
-class NeighbourGroup:
-    """The agents of one game: members (M,) indices of pedestrians, ascending; with_robot: the robot is the game's
-    last agent."""
-
-    members: np.ndarray
-    with_robot: bool
-
-    @property
-    def size(self) -> int:
-        """Number of agents in the game (pedestrians + the robot)."""
-        return int(self.members.shape[0]) + int(self.with_robot)
-
-
-def closest_approach(position: np.ndarray, velocity: np.ndarray, horizon_time: float,
-                     other_position: np.ndarray | None = None, other_velocity: np.ndarray | None = None) -> np.ndarray:
-    """Closest distances (M, K) [m] within [0, horizon_time] [s] if everyone kept their velocity.
-
-    position, velocity (M, 2) [m, m/s]; the others (K, 2), default the same set (then (M, M)).
-    min over tau in [0, H] of |dp + dv tau|, tau* = clip(-dp.dv / |dv|^2, 0, H).
-    """
-    q = position if other_position is None else other_position
-    w = velocity if other_velocity is None else other_velocity
-    dp = position[:, None, :] - q[None, :, :]  # (M, K, 2)
-    dv = velocity[:, None, :] - w[None, :, :]  # (M, K, 2)
-    vv = np.sum(dv * dv, axis=-1)  # (M, K)
-    tau = np.clip(-np.sum(dp * dv, axis=-1) / np.maximum(vv, 1e-12), 0.0, horizon_time)  # (M, K)
-    return np.linalg.norm(dp + dv * tau[..., None], axis=-1)
-
-
-def group_neighbours(position: np.ndarray, radius: float, max_size: int, robot_position: np.ndarray | None = None,
-                     velocity: np.ndarray | None = None, horizon_time: float = 0.0, robot_velocity: np.ndarray | None
-                     = None, contact_time: float = 0.0) -> list[NeighbourGroup]:
-    """Partition pedestrians into games of at most `max_size` agents, most urgent pairs together first.
-
-    Neighbours: two pedestrians whose centres are, or at constant velocity will be within `contact_time` [s] (the
-    time to the next pass), within `radius` of each other — so fast walkers closing in are grouped before they
-    meet. These pairs are the edges of the neighbour graph; groups never span two of its connected components.
-    Every pedestrian starts alone; pairs are taken in order of urgency — the closest approach within
-    `horizon_time` at constant velocity when `velocity` is given, else the current distance (ties: current
-    distance, then indices) — and a pair's two groups merge when the merged group fits. This is single-linkage
-    clustering with a size cap: a component that fits in one game becomes one game; a larger one is split so that,
-    e.g., an oncoming walker 5 m away is grouped before a companion walking alongside at 1 m.
-
-    The robot: a group with a member that is (or within contact_time will be) within `radius` of it
-    (robot_position not None) has the robot as an extra agent, which counts toward `max_size` (with max_size 1 it
-    is left out). The robot may be in several games: it is only a prediction there.
-
-    position (M, 2) [m]; velocity (M, 2) [m/s] or None (= at rest); robot_position, robot_velocity (2,) or None
-    (the robot is not seen; its velocity defaults to zero). Returns the groups ordered by their lowest index,
-    members ascending, indices into `position`; every index is in exactly one group.
-    """
-    m = position.shape[0]
-    if m == 0:
-        return []
-    vel = np.zeros_like(position) if velocity is None else velocity
-    dist = np.linalg.norm(position[:, None, :] - position[None, :, :], axis=-1)  # (M, M)
-    soon = closest_approach(position, vel, contact_time)  # (M, M): nearest before the next pass
-    urgency = dist if velocity is None else closest_approach(position, vel, horizon_time)  # (M, M)
-    near_robot = np.zeros(m, dtype=bool)
-    if robot_position is not None:
-        rv = np.zeros(2) if robot_velocity is None else robot_velocity
-        near_robot = closest_approach(position, vel, contact_time, robot_position[None], rv[None])[:, 0] < radius
-    ii, jj = np.nonzero(np.triu(soon < radius, k=1))  # candidate pairs i < j, row-major
-    order = np.lexsort((jj, ii, dist[ii, jj], urgency[ii, jj]))
-    root = np.arange(m)  # union-find without path compression: groups are small
-    size = np.ones(m, dtype=np.int64)
-    robot = near_robot.copy()  # per root: the group needs the robot
-
-    def find(x: int) -> int:
-        while root[x] != x:
-            x = int(root[x])
-        return x
-
-    for e in order:
-        a, b = find(int(ii[e])), find(int(jj[e]))
-        if a == b:
-            continue
-        need = bool(robot[a] or robot[b])
-        if size[a] + size[b] + int(need) > max_size:
-            continue
-        a, b = min(a, b), max(a, b)
-        root[b], size[a], robot[a] = a, size[a] + size[b], need
-    roots = np.array([find(x) for x in range(m)])
-    groups = []
-    for r in np.unique(roots):  # ascending = ordered by the lowest member index (roots are the minima)
-        members = np.flatnonzero(roots == r)
-        groups.append(NeighbourGroup(members, bool(robot[r]) and members.shape[0] + 1 <= max_size))
-    return groups
 
 
 def equilibrium_lookahead_time(theta_goal: np.ndarray, theta_speed: np.ndarray, theta_effort: np.ndarray,
@@ -452,8 +363,9 @@ class MairlCrowd:
                 others = others[np.any(gap < p.neighbour_radius, axis=1)]
             obstacles, obstacle_radii = None, 0.0
             if others.size:
-                t = p.game_dt * np.arange(horizon + 1)[:, None, None]  # (T+1, 1, 1)
-                obstacles = world.position[others][None] + world.velocity[others][None] * t  # (T+1, K, 2)
+                t = p.game_dt * np.arange(horizon + 1)  # (T+1,)
+                obstacles = constant_velocity_rollout(world.position[others], world.velocity[others],
+                                                      t).transpose(1, 0, 2)  # (T+1, K, 2)
                 obstacle_radii = world.radius[others]
             params = FeatureParams.create(g, v_pref, radii, pair, obstacles, obstacle_radii)
             game = Game(DoubleIntegrator(p.game_dt), horizon, params, self.features, p.terminal_goal_scale)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mairl.evaluate import coverage, error_mahalanobis2, error_nll
 from socnav.episode import Episode
 
 PREDICTION_HORIZONS_S: tuple[float, ...] = (1.0, 2.0, 4.0)
@@ -85,7 +86,8 @@ def compute_ade_fde(ep: Episode, horizon: float | None = None) -> tuple[float, f
 
 def score_forecasts(ep: Episode, cov_floor: float) -> tuple[np.ndarray, np.ndarray]:
     """Squared Mahalanobis distances e^T S^-1 e and NLLs [nats] of the scorable (k, i, h) at the forecast's own
-    steps, both (M,); empty without forecasts."""
+    steps, both (M,); empty without forecasts. The scores are mairl's (mairl.evaluate.error_mahalanobis2 and
+    error_nll), on S = Sigma + cov_floor I."""
     fc = ep.forecasts
     if fc is None or fc.mean.shape[0] == 0 or fc.mean.shape[2] == 0:
         return np.zeros(0), np.zeros(0)
@@ -94,11 +96,7 @@ def score_forecasts(ep: Episode, cov_floor: float) -> tuple[np.ndarray, np.ndarr
     ok = np.swapaxes(ok, 1, 2)  # (K, N, H)
     e = np.swapaxes(x, 1, 2)[ok] - fc.mean[ok]  # (M, 2)
     s = fc.cov[ok] + cov_floor * np.eye(2)  # (M, 2, 2)
-    det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
-    inv = np.stack([np.stack([s[:, 1, 1], -s[:, 0, 1]], -1), np.stack([-s[:, 1, 0], s[:, 0, 0]], -1)], 1)
-    d2 = np.einsum("mi,mij,mj->m", e, inv, e) / det
-    nll = 0.5 * d2 + 0.5 * np.log((2.0 * np.pi) ** 2 * det)
-    return d2, nll
+    return error_mahalanobis2(e, s), error_nll(e, s)
 
 
 def nll_of(nll: np.ndarray) -> float:
@@ -106,9 +104,8 @@ def nll_of(nll: np.ndarray) -> float:
     return float(nll.mean()) if nll.size else float("nan")
 
 
-def coverage_of(d2: np.ndarray, level: float) -> float:
-    """Share of squared Mahalanobis distances within chi2_2(level) = -2 ln(1 - level) [1] (NaN if none)."""
-    return float(np.mean(d2 <= -2.0 * np.log1p(-level))) if d2.size else float("nan")
+coverage_of = coverage
+"""Share of squared Mahalanobis distances within chi2_2(level) (mairl.evaluate.coverage; NaN if none)."""
 
 
 def compute_nll(ep: Episode, cov_floor: float = 1e-4) -> float:

@@ -73,7 +73,8 @@ from typing import Any
 
 import numpy as np
 
-from socnav.episode import Forecast, Observation, PlanOutput
+from mairl.types import GaussianForecast
+from socnav.episode import Observation, PlanOutput
 from socnav.geometry import closest_points, segment_distances
 from socnav.scenario import Scenario
 
@@ -422,7 +423,7 @@ def check_finite(observation: Observation) -> None:
             raise ValueError(f"mpc: observation.{name} contains NaN or inf{where}; refusing to pass it to the solver")
 
 
-def _check_forecast(forecast: Forecast, n: int) -> None:
+def _check_forecast(forecast: GaussianForecast, n: int) -> None:
     mean, cov = np.asarray(forecast.mean), np.asarray(forecast.cov)
     if mean.ndim != 3 or mean.shape[0] != n or mean.shape[2] != 2 or mean.shape[1] < 1:
         raise ValueError(f"mpc: observation.forecast.mean must have shape ({n}, F >= 1, 2), got {mean.shape}")

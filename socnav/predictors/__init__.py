@@ -1,7 +1,7 @@
 """Predictor plug-ins for planners: Forecasters by name (`none`, `cv`, `oracle`, `mairl`, `maxent`, `mairl:NAME`).
 
 A Forecaster (socnav.rollout.Forecaster) is reset once per episode and asked every tick for Gaussian futures of all
-N pedestrians (socnav.episode.Forecast: mean (N, H, 2), cov (N, H, 2, 2), step dt). Rows of absent pedestrians hold
+N pedestrians (mairl.types.GaussianForecast: mean (N, H, 2), cov (N, H, 2, 2), step dt). Rows of absent pedestrians hold
 their current position with zero covariance (planners and metrics ignore them). Forecasters see only what the
 observation holds, tick by tick, and keep their own history; none of them looks into the simulator, except the
 labelled upper bound `oracle`.

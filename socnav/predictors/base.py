@@ -50,8 +50,8 @@ class ForecastSetup:
             raise ValueError(f"ForecastSetup.dt must be > 0, got {self.dt}")
 
 
-FORECASTERS: Registry[Forecaster | None] = Registry("predictor", Forecaster,
-                                                   "reset(scenario, seed) and forecast(observation) -> Forecast")
+FORECASTERS: Registry[Forecaster | None] = Registry(
+    "predictor", Forecaster, "reset(scenario, seed) and forecast(observation) -> GaussianForecast")
 """The forecaster registry: factories called with a ForecastSetup (registered names and package.module:Class
 plug-ins)."""
 

@@ -6,7 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from socnav.episode import Forecast, Observation
+from mairl.predictors.cv import constant_velocity_rollout
+from mairl.types import GaussianForecast
+from socnav.episode import Observation
 from socnav.predictors.base import ForecastSetup, absent_rows, require_finite_present
 from socnav.scenario import Scenario
 
@@ -68,14 +70,14 @@ class ConstantVelocityForecaster:
         disp = pos[-1] - pos[first, np.arange(pos.shape[1])]  # (N, 2)
         return np.where((elapsed > 0.0)[:, None], disp / np.where(elapsed > 0.0, elapsed, 1.0)[:, None], 0.0)
 
-    def forecast(self, observation: Observation) -> Forecast:
+    def forecast(self, observation: Observation) -> GaussianForecast:
         self._remember(observation)
         cfg, h, dt = self.config, self.setup.horizon, self.setup.dt
         ws = observation.pedestrians
         pos = np.asarray(ws.position, dtype=float)
         v = self.velocity()  # (N, 2)
         tau = dt * np.arange(1, h + 1)  # (H,)
-        mean = pos[:, None, :] + tau[None, :, None] * v[:, None, :]  # (N, H, 2)
+        mean = constant_velocity_rollout(pos, v, tau)  # (N, H, 2)
         speed = np.linalg.norm(v, axis=1)
         moving = speed >= cfg.static_speed
         e = np.where(moving[:, None], v / np.maximum(speed, 1e-12)[:, None], np.array([1.0, 0.0]))  # (N, 2)
@@ -86,7 +88,7 @@ class ConstantVelocityForecaster:
         nn = np.einsum("ni,nj->nij", n, n)[:, None]
         cov = (s_a**2)[None, :, None, None] * ee + (s_c**2)[..., None, None] * nn  # (N, H, 2, 2)
         absent_rows(mean, cov, pos, np.asarray(ws.active, dtype=bool))
-        return Forecast(mean=mean, cov=cov, dt=dt)
+        return GaussianForecast(mean=mean, cov=cov, dt=dt)
 
 
 # ----------------------------------------------------------------------------------------------------------------

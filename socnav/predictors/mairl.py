@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from socnav.episode import Forecast, Observation
+from mairl.types import GaussianForecast
+from socnav.episode import Observation
 from socnav.predictors.base import ForecastSetup, absent_rows, require_finite_present
 from socnav.scenario import Scenario
 
@@ -104,7 +105,7 @@ class MairlForecaster:
         x = np.where(before[..., None], back, x)
         return x.transpose(1, 0, 2), act[-1]
 
-    def forecast(self, observation: Observation) -> Forecast:
+    def forecast(self, observation: Observation) -> GaussianForecast:
         from mairl.types import Observation as MairlObservation
 
         s = self.setup
@@ -141,9 +142,9 @@ class MairlForecaster:
             mean[rows], cov[rows] = m[: rows.size], c[: rows.size]
         absent_rows(mean, cov, pos, active)
         self._last = (observation.tick, active.copy(), float(observation.time), pos.copy(), mean, cov)
-        return Forecast(mean=mean, cov=cov, dt=s.dt)
+        return GaussianForecast(mean=mean, cov=cov, dt=s.dt)
 
-    def _shifted(self, last, time: float, pos: np.ndarray, active: np.ndarray) -> Forecast:
+    def _shifted(self, last, time: float, pos: np.ndarray, active: np.ndarray) -> GaussianForecast:
         """The last forecast moved to ``time``: lead times shifted, positions re-anchored at the present."""
         s = self.setup
         _, _, t0, p0, mean0, cov0 = last
@@ -158,6 +159,6 @@ class MairlForecaster:
         mean = m[:, 1:] + (pos - m[:, 0])[:, None]  # re-anchored at the current positions
         cov = c[:, 1:]
         absent_rows(mean, cov, pos, active)
-        return Forecast(mean=mean, cov=cov, dt=s.dt)
+        return GaussianForecast(mean=mean, cov=cov, dt=s.dt)
 
 

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from mairl.types import GaussianForecast
 from socnav.crowds import make_crowd
-from socnav.episode import Episode, Forecast, Observation
+from socnav.episode import Episode, Observation
 from socnav.predictors.base import ForecastSetup, absent_rows, require_finite_present
 from socnav.rollout import run_counterfactual
 from socnav.scenario import Scenario
@@ -41,7 +42,7 @@ class OracleForecaster:
         self.future = run_counterfactual(scenario, make_crowd(crowd), seed, data_dir=self.setup.data_dir,
                                          crowd_name=crowd)
 
-    def forecast(self, observation: Observation) -> Forecast:
+    def forecast(self, observation: Observation) -> GaussianForecast:
         if self.future is None:
             raise RuntimeError("oracle: call reset(scenario, seed) first")
         fut, h, dt = self.future, self.setup.horizon, self.setup.dt
@@ -68,7 +69,7 @@ class OracleForecaster:
         mean = np.where(known[None, :, None], shifted, pos[None]).transpose(1, 0, 2).copy()  # (N, H, 2)
         cov = np.zeros((*mean.shape, 2))
         absent_rows(mean, cov, pos, np.asarray(ws.active, dtype=bool))
-        return Forecast(mean=mean, cov=cov, dt=dt)
+        return GaussianForecast(mean=mean, cov=cov, dt=dt)
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -1,0 +1,154 @@
+"""The one neighbour grouper: which agents of a scene play one game together.
+
+Used by socnav's MAIRL game crowd (:attr:`GroupSplit.LINKAGE`, with velocities, the robot and a contact time) and by
+mairl's game predictor (:attr:`GroupSplit.NEAREST_FIRST`, positions only). Both link two agents whose centres are,
+or at constant velocity within ``contact_time`` will be, closer than ``radius``; groups never span two connected
+components of that neighbour graph and hold at most ``max_size`` agents. They differ in how a component too large
+for one game is split (see :class:`GroupSplit`); on the ETH/UCY development windows the two splits differ in about
+one window in five, which moves the game predictor's ADE/FDE (see the commit that unified them), so each caller
+keeps its own.
+
+numpy only; imports nothing else of mairl.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+__all__ = ["GroupSplit", "NeighbourGroup", "closest_approach", "group_neighbours"]
+
+
+class GroupSplit(StrEnum):
+    """How a connected group of neighbours larger than ``max_size`` is cut into games."""
+
+    LINKAGE = "linkage"
+    """Single-linkage clustering with a size cap: every agent starts alone, pairs are taken in order of urgency
+    (closest approach within ``horizon_time`` at constant velocity, ties by current distance, then indices) and
+    merge two groups when the merged group fits. Groups come ordered by their lowest index."""
+    NEAREST_FIRST = "nearest_first"
+    """Cut greedily: from each component's lowest unassigned index, its ``max_size`` nearest unassigned members
+    of the component (by current distance, ties by index) form a game; repeat on the rest. Groups come in the
+    order they are cut (components by their lowest index)."""
+
+
+@dataclass(frozen=True, eq=False)
+class NeighbourGroup:
+    """The agents of one game: members (M,) indices of agents, ascending; with_robot: the robot is the game's
+    last agent."""
+
+    members: np.ndarray
+    with_robot: bool
+
+    @property
+    def size(self) -> int:
+        """Number of agents in the game (members + the robot)."""
+        return int(self.members.shape[0]) + int(self.with_robot)
+
+
+def closest_approach(position: np.ndarray, velocity: np.ndarray, horizon_time: float,
+                     other_position: np.ndarray | None = None, other_velocity: np.ndarray | None = None) -> np.ndarray:
+    """Closest distances (M, K) [m] within [0, horizon_time] [s] if everyone kept their velocity.
+
+    position, velocity (M, 2) [m, m/s]; the others (K, 2), default the same set (then (M, M)).
+    min over tau in [0, H] of |dp + dv tau|, tau* = clip(-dp.dv / |dv|^2, 0, H).
+    """
+    q = position if other_position is None else other_position
+    w = velocity if other_velocity is None else other_velocity
+    dp = position[:, None, :] - q[None, :, :]  # (M, K, 2)
+    dv = velocity[:, None, :] - w[None, :, :]  # (M, K, 2)
+    vv = np.sum(dv * dv, axis=-1)  # (M, K)
+    tau = np.clip(-np.sum(dp * dv, axis=-1) / np.maximum(vv, 1e-12), 0.0, horizon_time)  # (M, K)
+    return np.linalg.norm(dp + dv * tau[..., None], axis=-1)
+
+
+def group_neighbours(position: np.ndarray, radius: float, max_size: int, robot_position: np.ndarray | None = None,
+                     velocity: np.ndarray | None = None, horizon_time: float = 0.0, robot_velocity: np.ndarray | None
+                     = None, contact_time: float = 0.0,
+                     split: GroupSplit = GroupSplit.LINKAGE) -> list[NeighbourGroup]:
+    """Partition agents into games of at most `max_size` agents.
+
+    Neighbours: two agents whose centres are, or at constant velocity will be within `contact_time` [s] (the
+    time to the next pass), within `radius` of each other — so fast walkers closing in are grouped before they
+    meet. These pairs are the edges of the neighbour graph; groups never span two of its connected components.
+    A component that fits in one game becomes one game; a larger one is cut as `split` says. With
+    GroupSplit.LINKAGE the most urgent pairs are together first, so that, e.g., an oncoming walker 5 m away is
+    grouped before a companion walking alongside at 1 m.
+
+    The robot: a group with a member that is (or within contact_time will be) within `radius` of it
+    (robot_position not None) has the robot as an extra agent, which counts toward `max_size` (with max_size 1 it
+    is left out; GroupSplit.NEAREST_FIRST cuts without reserving its place, so a full group leaves it out). The
+    robot may be in several games: it is only a prediction there.
+
+    position (M, 2) [m]; velocity (M, 2) [m/s] or None (= at rest); robot_position, robot_velocity (2,) or None
+    (the robot is not seen; its velocity defaults to zero). Returns the groups (order: see `split`), members
+    ascending, indices into `position`; every index is in exactly one group.
+    """
+    m = position.shape[0]
+    if m == 0:
+        return []
+    vel = np.zeros_like(position) if velocity is None else velocity
+    dist = np.linalg.norm(position[:, None, :] - position[None, :, :], axis=-1)  # (M, M)
+    soon = closest_approach(position, vel, contact_time)  # (M, M): nearest before the next pass
+    near_robot = np.zeros(m, dtype=bool)
+    if robot_position is not None:
+        rv = np.zeros(2) if robot_velocity is None else robot_velocity
+        near_robot = closest_approach(position, vel, contact_time, robot_position[None], rv[None])[:, 0] < radius
+    if split is GroupSplit.NEAREST_FIRST:
+        return [NeighbourGroup(g, bool(near_robot[g].any()) and g.shape[0] + 1 <= max_size)
+                for g in _cut_nearest_first(soon < radius, dist, max_size)]
+    urgency = dist if velocity is None else closest_approach(position, vel, horizon_time)  # (M, M)
+    ii, jj = np.nonzero(np.triu(soon < radius, k=1))  # candidate pairs i < j, row-major
+    order = np.lexsort((jj, ii, dist[ii, jj], urgency[ii, jj]))
+    root = np.arange(m)  # union-find without path compression: groups are small
+    size = np.ones(m, dtype=np.int64)
+    robot = near_robot.copy()  # per root: the group needs the robot
+
+    def find(x: int) -> int:
+        while root[x] != x:
+            x = int(root[x])
+        return x
+
+    for e in order:
+        a, b = find(int(ii[e])), find(int(jj[e]))
+        if a == b:
+            continue
+        need = bool(robot[a] or robot[b])
+        if size[a] + size[b] + int(need) > max_size:
+            continue
+        a, b = min(a, b), max(a, b)
+        root[b], size[a], robot[a] = a, size[a] + size[b], need
+    roots = np.array([find(x) for x in range(m)])
+    groups = []
+    for r in np.unique(roots):  # ascending = ordered by the lowest member index (roots are the minima)
+        members = np.flatnonzero(roots == r)
+        groups.append(NeighbourGroup(members, bool(robot[r]) and members.shape[0] + 1 <= max_size))
+    return groups
+
+
+def _cut_nearest_first(linked: np.ndarray, dist: np.ndarray, max_size: int) -> list[np.ndarray]:
+    """GroupSplit.NEAREST_FIRST on the neighbour graph `linked` (M, M) bool with distances `dist` (M, M) [m]:
+    index arrays (ascending) in the order they are cut."""
+    m = linked.shape[0]
+    unassigned = np.ones(m, dtype=bool)
+    groups = []
+    for seed in range(m):
+        if not unassigned[seed]:
+            continue
+        comp = np.zeros(m, dtype=bool)  # the connected component of seed among unassigned agents
+        comp[seed] = True
+        frontier = [seed]
+        while frontier:
+            i = frontier.pop()
+            new = unassigned & ~comp & linked[i]
+            comp |= new
+            frontier.extend(np.flatnonzero(new))
+        members = np.flatnonzero(comp)
+        while members.size:
+            take = members[np.argsort(dist[members[0], members], kind="stable")][:max_size]
+            groups.append(np.sort(take))
+            unassigned[take] = False
+            members = np.setdiff1d(members, take)
+    return groups
