@@ -16,6 +16,16 @@ CONTROL_DIM = 2
 """Per-agent control dimension (ax, ay)."""
 
 
+def constant_velocity_rollout(position: np.ndarray, velocity: np.ndarray, lead_time: np.ndarray) -> np.ndarray:
+    """(..., N, L, 2) positions [m] of agents keeping their velocity: p + tau v for every lead time tau.
+
+    position, velocity (..., N, 2) [m, m/s]; lead_time (L,) [s]. The one constant-velocity rollout of mairl and
+    socnav: the cv predictor and forecaster, the track filter's extrapolation, the u = 0 rollout of
+    :meth:`DoubleIntegrator.constant_velocity`, the games' non-reactive obstacles.
+    """
+    return position[..., :, None, :] + np.asarray(lead_time)[:, None] * velocity[..., :, None, :]  # (..., N, L, 2)
+
+
 def agent_slice(i: int) -> slice:
     """Slice of agent i's state inside the joint state vector."""
     return slice(STATE_DIM * i, STATE_DIM * (i + 1))
@@ -80,5 +90,5 @@ class DoubleIntegrator:
         """The u = 0 rollout: initial (..., N, 4) -> states (..., horizon+1, N, 4)."""
         steps = np.arange(horizon + 1) * self.dt  # (T+1,)
         out = np.repeat(initial[..., None, :, :], horizon + 1, axis=-3).copy()
-        out[..., :, :, :2] += steps[:, None, None] * initial[..., None, :, 2:]
+        out[..., :, :, :2] = np.swapaxes(constant_velocity_rollout(initial[..., :2], initial[..., 2:], steps), -2, -3)
         return out

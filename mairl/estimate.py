@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from mairl.dynamics import constant_velocity_rollout
 from mairl.types import Observation
 
 if TYPE_CHECKING:
@@ -105,7 +106,7 @@ class TrackFilter:
         """(N, horizon, 2) positions p_T + kappa h dt v_T, h = 1..horizon."""
         p, v = self.state(obs)
         steps = np.arange(1, horizon + 1) * obs.dt * self.speed_gain
-        return p[:, None] + steps[None, :, None] * v[:, None]
+        return constant_velocity_rollout(p, v, steps)
 
     @classmethod
     def fit(cls, train: Sequence[Window], grid: Sequence[float | None] = SMOOTHING_GRID,

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from mairl.data import Window
+from mairl.dynamics import DoubleIntegrator, constant_velocity_rollout
 from mairl.predictors import Predictor, UnknownPredictorError, get_predictor, predictor_names, register_predictor
-from mairl.predictors.cv import ConstantVelocity, constant_velocity_mean, constant_velocity_rollout
+from mairl.predictors.cv import ConstantVelocity, constant_velocity_mean
 from mairl.types import GaussianForecast, Observation
 
 DT = 0.4
@@ -147,6 +148,12 @@ def test_the_constant_velocity_rollout_moves_each_agent_by_velocity_times_lead_t
     out = constant_velocity_rollout(pos, vel, np.array([0.0, 1.0, 2.0]))  # (2, 3, 2)
     np.testing.assert_allclose(out[0], [[1.0, 2.0], [2.5, 2.0], [4.0, 2.0]])
     np.testing.assert_array_equal(out[1], np.tile(pos[1], (3, 1)))
+    batch = constant_velocity_rollout(np.stack([pos, pos + 1.0]), np.stack([vel, -vel]), np.array([2.0]))  # (2,2,1,2)
+    np.testing.assert_allclose(batch[:, 0, 0], [[4.0, 2.0], [-1.0, 3.0]])
+    # the double integrator's u = 0 rollout is the same positions, time-major
+    states = DoubleIntegrator(0.5).constant_velocity(np.hstack([pos, vel]), 4)  # (5, 2, 4)
+    expected = constant_velocity_rollout(pos, vel, 0.5 * np.arange(5)).swapaxes(0, 1)  # (5, 2, 2)
+    np.testing.assert_array_equal(states[..., :2], expected)
 
 
 def test_cv_fit_recovers_the_variance_growth_of_a_known_velocity_error():

@@ -1,6 +1,6 @@
 """``cv`` (:class:`ConstantVelocity`): constant velocity from the last observed step, with a covariance that grows
 with the horizon, fitted by maximum likelihood on the training windows only; and the one constant-velocity rollout
-(:func:`constant_velocity_rollout`, :func:`constant_velocity_mean`)."""
+(:func:`constant_velocity_mean`, on :func:`mairl.dynamics.constant_velocity_rollout`)."""
 
 from __future__ import annotations
 
@@ -10,19 +10,11 @@ from typing import ClassVar
 
 import numpy as np
 
+from mairl.dynamics import constant_velocity_rollout
 from mairl.estimate import track_frames
 from mairl.types import GaussianForecast, Observation, Window
 
-__all__ = ["ConstantVelocity", "constant_velocity_mean", "constant_velocity_rollout"]
-
-
-def constant_velocity_rollout(position: np.ndarray, velocity: np.ndarray, lead_time: np.ndarray) -> np.ndarray:
-    """(N, L, 2) positions [m] of agents keeping their velocity: p + tau v for every lead time tau.
-
-    position, velocity (N, 2) [m, m/s]; lead_time (L,) [s]. The one constant-velocity rollout of mairl and socnav
-    (the cv predictor and forecaster, the game predictor's and game crowd's non-reactive obstacles).
-    """
-    return position[:, None, :] + np.asarray(lead_time)[None, :, None] * velocity[:, None, :]  # (N, L, 2)
+__all__ = ["ConstantVelocity", "constant_velocity_mean"]
 
 
 def constant_velocity_mean(observation: Observation, horizon: int) -> np.ndarray:

@@ -32,14 +32,13 @@ from typing import ClassVar
 
 import numpy as np
 
-from mairl.dynamics import DoubleIntegrator
+from mairl.dynamics import DoubleIntegrator, constant_velocity_rollout
 from mairl.estimate import TrackFilter, track_frames
 from mairl.features import DEFAULT_FEATURES, FeatureParams
 from mairl.grouping import GroupSplit, group_neighbours
 from mairl.irl import Demonstration, IRLConfig, adapt_weights, fit_mairl, single_agent_demo
 from mairl.policy import propagate_moments
 from mairl.population import WeightPopulation, load_default_population
-from mairl.predictors.cv import constant_velocity_rollout
 from mairl.solver import Game, GameSolverConfig, solve_game
 from mairl.types import GaussianForecast, Observation, Window
 

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from mairl import DoubleIntegrator, Game, GameSolverConfig, solve_game
+from mairl.dynamics import constant_velocity_rollout
 from mairl.features import FeatureParams
 from mairl.grouping import NeighbourGroup, closest_approach, group_neighbours  # noqa: F401 (socnav.crowds re-exports)
 from mairl.population import WeightPopulation, load_default_population
-from mairl.predictors.cv import constant_velocity_rollout
 from socnav.crowds.base import RouteFollower, unit
 from socnav.episode import RobotState, WorldState
 from socnav.scenario import Pedestrians, Scenario

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mairl.predictors.cv import constant_velocity_rollout
+from mairl.dynamics import constant_velocity_rollout
 from mairl.types import GaussianForecast
 from socnav.episode import Observation
 from socnav.predictors.base import ForecastSetup, absent_rows, require_finite_present
