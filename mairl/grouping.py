@@ -4,9 +4,10 @@ Used by socnav's MAIRL game crowd (:attr:`GroupSplit.LINKAGE`, with velocities, 
 mairl's game predictor (:attr:`GroupSplit.NEAREST_FIRST`, positions only). Both link two agents whose centres are,
 or at constant velocity within ``contact_time`` will be, closer than ``radius``; groups never span two connected
 components of that neighbour graph and hold at most ``max_size`` agents. They differ in how a component too large
-for one game is split (see :class:`GroupSplit`); on the ETH/UCY development windows the two splits differ in about
-one window in five, which moves the game predictor's ADE/FDE (see the commit that unified them), so each caller
-keeps its own.
+for one game is split (see :class:`GroupSplit`). The predictor keeps its nearest-first cut so that its forecasts
+(and every socnav episode that used them) stay bit-identical: on the development split (mairl.data.development_splits)
+the two cuts partition 36 of 157 ETH/UCY scored windows differently, and LINKAGE would move the fitted mairl
+predictor's ADE / FDE there by -0.0004 / -0.0008 m (dense Speedway: +0.00003 / +0.00006 m; small: 0).
 
 numpy only; imports nothing else of mairl.
 """
