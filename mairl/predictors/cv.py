@@ -1,6 +1,6 @@
 """``cv`` (:class:`ConstantVelocity`): constant velocity from the last observed step, with a covariance that grows
 with the horizon, fitted by maximum likelihood on the training windows only; and the one constant-velocity rollout
-(:func:`constant_velocity_mean`)."""
+(:func:`constant_velocity_mean`, on :func:`mairl.dynamics.constant_velocity_rollout`)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from mairl.dynamics import constant_velocity_rollout
 from mairl.estimate import track_frames
 from mairl.types import GaussianForecast, Observation, Window
 
@@ -22,7 +23,7 @@ def constant_velocity_mean(observation: Observation, horizon: int) -> np.ndarray
     Uses the last two observed positions only.
     """
     steps = np.arange(1, horizon + 1) * observation.dt  # (H,) [s]
-    return observation.position[:, None, :] + steps[None, :, None] * observation.last_velocity[:, None, :]
+    return constant_velocity_rollout(observation.position, observation.last_velocity, steps)
 
 
 @dataclass(frozen=True, eq=False)
