@@ -27,6 +27,8 @@ import numpy as np
 from mairl import __version__
 from mairl.data.protocols import SceneSplit
 from mairl.evaluate import MEAN_SCENE, Evaluation, evaluate, metric_units
+from mairl.report import jsonable
+from mairl.report import write_report as write_experiment_report
 
 __all__ = ["evaluate_with_progress", "write_report"]
 
@@ -64,20 +66,6 @@ def evaluate_with_progress(
         return evaluate(predictors, scenes, seed=seed, k=k, progress=bar.update)
 
 
-def _jsonable(x: object) -> object:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.floating):
-        return _jsonable(float(x))
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    return x
-
-
 def _round(x: float, nd: int = 6) -> float:
     return round(float(x), nd) if isinstance(x, float) else x
 
@@ -88,7 +76,7 @@ def metrics_document(evaluation: Evaluation, *, dataset: str, command: str) -> d
         p: {s: {m: _round(v) for m, v in row.items()} for s, row in per_scene.items()}
         for p, per_scene in evaluation.results().items()
     }
-    return _jsonable(
+    return jsonable(
         {
             "command": command,
             "dataset": dataset,
@@ -260,21 +248,18 @@ def _plot_qualitative(evaluation: Evaluation, path: Path, n_panels: int = 4) -> 
 def write_report(
     evaluation: Evaluation, out_dir: str | Path, *, dataset: str, command: str, figures: bool = True
 ) -> dict[str, Path]:
-    """Write metrics.json, timing.json, table.md and (unless ``figures`` is False) the figures; return the paths."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {
-        "metrics": out / "metrics.json",
-        "timing": out / "timing.json",
-        "table": out / "table.md",
+    """Write metrics.json, timing.json, table.md and (unless ``figures`` is False) the figures with
+    :func:`mairl.report.write_report`; return the paths."""
+    drawings = {
+        "rmse_cdf.png": lambda path: _plot_rmse_cdf(evaluation, path),
+        "qualitative.png": lambda path: _plot_qualitative(evaluation, path),
     }
-    doc = metrics_document(evaluation, dataset=dataset, command=command)
-    paths["metrics"].write_text(json.dumps(doc, indent=2) + "\n")
-    paths["timing"].write_text(json.dumps(timing_document(evaluation), indent=2) + "\n")
-    paths["table"].write_text(table_markdown(evaluation, dataset=dataset, command=command))
-    if figures:
-        paths["rmse_cdf"] = out / "rmse_cdf.png"
-        paths["qualitative"] = out / "qualitative.png"
-        _plot_rmse_cdf(evaluation, paths["rmse_cdf"])
-        _plot_qualitative(evaluation, paths["qualitative"])
-    return paths
+    return write_experiment_report(
+        out_dir,
+        command=command,
+        versions={"mairl": __version__},
+        document=metrics_document(evaluation, dataset=dataset, command=command),
+        table=table_markdown(evaluation, dataset=dataset, command=command),
+        files={"timing.json": json.dumps(timing_document(evaluation), indent=2) + "\n"},
+        figures=drawings if figures else None,
+    )

@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import wasserstein_distance
 
+from mairl import __version__ as mairl_version
+from mairl.report import write_report
 from socnav.crowds import make_crowd
 from socnav.episode import Episode
 from socnav.rollout import Parked, run_episode
@@ -40,6 +42,7 @@ from socnav.scenario import (
     WorldSpec,
     expand_pedestrians,
 )
+from socnav.version import __version__ as socnav_version
 
 MAX_REPLAY_FRAMES = 36_000
 """Default cap on the frames a realism replay simulates (1 h at 10 Hz; the shipped recordings have 401 and 439).
@@ -470,18 +473,14 @@ REALISM_NOTES = (
 
 def write_realism_report(results: list[RecordingResult], out: str | os.PathLike[str], *, command: str,
                          meta: dict) -> list[Path]:
-    """Write out/metrics.json, out/table.md and out/realism.png; returns the paths."""
-    import json
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    doc = {"command": command, **meta, "notes": REALISM_NOTES, "recordings": realism_to_dict(results)}
-    paths = [out / "metrics.json", out / "table.md", out / "realism.png"]
-    paths[0].write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    """Write out/metrics.json, out/table.md and out/realism.png with mairl.report.write_report; returns the
+    paths."""
     lines = ["# Crowd realism against real Speedway tracks", "", f"`{command}`", "",
              f"Weights of the mairl crowd: {meta.get('weights_source', '?')}. Seeds: {meta.get('seeds')}. "
              "Lower is closer to the real tracks on every measure.", "", *realism_table(results),
              "![speed and nearest-neighbour distance histograms](realism.png)", "", REALISM_NOTES, ""]
-    paths[1].write_text("\n".join(lines))
-    save_realism_figure(results, paths[2])
-    return paths
+    paths = write_report(out, command=command, versions={"socnav": socnav_version, "mairl": mairl_version},
+                         document={**meta, "notes": REALISM_NOTES, "recordings": realism_to_dict(results)},
+                         table="\n".join(lines), indent=1, json_default=float,
+                         figures={"realism.png": lambda path: save_realism_figure(results, path)})
+    return [paths["metrics"], paths["table"], paths["realism"]]
