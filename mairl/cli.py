@@ -79,7 +79,6 @@ def build_parser() -> argparse.ArgumentParser:
     _add_solve(sub)
     _add_evaluate(sub)
     _add_fit(sub)
-    _add_paper(sub)
     return parser
 
 
@@ -282,44 +281,6 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
                    "fitted with (mairl.predictors.game.SHIPPED_CONFIG)")
     p.add_argument("--out", type=Path, required=True, help="weights JSON to write")
     p.set_defaults(func=_cmd_fit, _parser=p)
-
-
-def _add_paper(sub: argparse._SubParsersAction) -> None:
-    """``mairl paper``: the MAIRL paper's Speedway experiment (mairl/paper.py); defaults = mairl.paper.PaperConfig."""
-    p = sub.add_parser(
-        "paper",
-        help="the paper's Speedway experiment: MAIRL vs MaxEnt IRL vs constant velocity on paper_tracks.csv",
-        description="Build the four categories (triplets of the left/right/up/down groups, 125 demos of 3 agents "
-        "each) from paper_tracks.csv, fit MAIRL and single-agent MaxEnt IRL on 60% of each category's demos and "
-        "score ADE/FDE on the other 40%. Writes OUT/metrics.json, table.md, README.md and figures.",
-    )
-    p.add_argument("--data-dir", type=Path, default=None,
-                   help="the speedway folder holding paper_tracks.csv (default: $SOCNAV_DATA/speedway)")
-    p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--horizon", type=_int_at_least(2), default=None, help="predicted steps (default 18 = 7.2 s)")
-    p.add_argument("--stride", type=_positive_int, default=None,
-                   help="frames per game step at 10 Hz (default 4 = 0.4 s)")
-    p.add_argument("--seed", type=_seed, default=None, help="seed of the split and the IRL rollouts (default 0)")
-    p.add_argument("--iterations", type=_positive_int, default=None, help="IRL sweeps of MaxEnt (default 3)")
-    p.add_argument("--mairl-init", choices=["maxent", "unit"], default=None,
-                   help="MAIRL start: the category's MaxEnt weights (default) or unit weights (then --iterations)")
-    p.add_argument("--mairl-iterations", type=_positive_int, default=None,
-                   help="MAIRL sweeps after the MaxEnt start (default 2)")
-    p.add_argument("--objective", choices=["likelihood", "feature_matching"], default=None,
-                   help="IRL objective (default likelihood)")
-    p.add_argument("--fit-demos", type=_positive_int, default=None,
-                   help="fit on a seeded subsample of this many training demos (default: all 75)")
-    p.add_argument("--workers", type=_positive_int, default=None, help="processes (default min(2, cores))")
-    p.add_argument("--no-oracle", action="store_true", help="skip the oracle-goal upper bound")
-    p.add_argument("--no-figures", action="store_true", help="skip the figures")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-    def run(args: argparse.Namespace) -> int:
-        from mairl.paper import cmd_paper
-
-        return cmd_paper(args)
-
-    p.set_defaults(func=run, _parser=p)
 
 
 def _fit_command(args: argparse.Namespace) -> str:

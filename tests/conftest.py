@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:  # the experiments (REPO/experiments, scripts above the library) import as a package
+    sys.path.insert(0, str(REPO))
 
 
 def data_dir() -> Path:

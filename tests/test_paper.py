@@ -1,4 +1,4 @@
-"""The paper's Speedway experiment (mairl/paper.py): categories, split, goals from training only, the CSV reader,
+"""The paper's Speedway experiment (experiments/paper.py): categories, split, goals from training only, the CSV reader,
 a tiny end-to-end run, and the facts of the real paper_tracks.csv (skipped when the data is absent)."""
 
 from __future__ import annotations
@@ -10,10 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mairl.cli import build_parser, main
-from mairl.data import DataFormatError
-from mairl.irl import IRLResult
-from mairl.paper import (
+from experiments.paper import (
     CATEGORIES,
     GROUPS,
     METHODS,
@@ -27,8 +24,12 @@ from mairl.paper import (
     run_paper,
     split_demos,
     start_state,
+    build_parser,
+    main,
     write_outputs,
 )
+from mairl.data import DataFormatError
+from mairl.irl import IRLResult
 
 HEADER = "frame,agent_id,agent_class,x_m,y_m,speed_kmh,rotation_rad,width_m,length_m,paper_group"
 FRAMES = 30
@@ -185,7 +186,7 @@ def _drop_frame_5_of_third_agent(rows: list[str]) -> list[str]:
          "non-numeric"),
         (lambda rows: rows[:3] + [rows[3].rsplit(",", 1)[0] + ",north"] + rows[4:], 4, 10, "unknown group"),
         (lambda rows: [rows[0].replace(",paper_group", "")] + rows[1:], 1, 10, "missing column 'paper_group'"),
-        (lambda rows: rows[:3] + [rows[2]] + rows[4:], 4, 1, "duplicate row"),
+        (lambda rows: rows[:3] + [rows[2]] + rows[4:], 4, 2, "duplicate row"),  # the agent_id column
         (_drop_frame_5_of_third_agent, 1 + 6 * (len(GROUPS) * 5 + 1) + 2, 1, "frame 6 follows frame 4"),
     ],
 )
@@ -207,7 +208,7 @@ def test_missing_file_is_a_clear_error(tmp_path):
 
 
 def test_shifted_copies_are_found():
-    from mairl.paper import PaperTrack
+    from experiments.paper import PaperTrack
 
     base = np.cumsum(np.random.default_rng(0).standard_normal((20, 2)), axis=0)
     drift = np.stack([0.01 * np.arange(20), np.zeros(20)], axis=1)
@@ -242,10 +243,10 @@ def test_tiny_run_writes_every_output(tmp_path, synthetic):
 
 
 def test_cli_defaults_are_the_config_defaults_and_errors_are_reported(tmp_path, capsys):
-    args = build_parser().parse_args(["paper", "--out", str(tmp_path)])
+    args = build_parser().parse_args(["--out", str(tmp_path)])
     assert config_from_args(args) == PaperConfig()
     with pytest.raises(SystemExit) as info:
-        main(["paper", "--data-dir", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o"), "--no-progress"])
+        main(["--data-dir", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o"), "--no-progress"])
     assert info.value.code == 2
     assert "no such file" in capsys.readouterr().err
 
@@ -288,14 +289,14 @@ def test_process_pool_gives_the_serial_results(synthetic):
 def test_cli_runs_end_to_end_on_a_small_file(tmp_path, capsys):
     write_csv(tmp_path, synthetic_rows())
     out = tmp_path / "out"
-    code = main(["paper", "--data-dir", str(tmp_path), "--out", str(out), "--horizon", "3", "--iterations", "1",
+    code = main(["--data-dir", str(tmp_path), "--out", str(out), "--horizon", "3", "--iterations", "1",
                  "--fit-demos", "2", "--workers", "1", "--no-figures", "--no-progress", "--no-oracle",
                  "--mairl-init", "unit"])
     assert code == 0
     printed = capsys.readouterr().out
     assert "left+right+up" in printed and "wrote" in printed
     doc = json.loads((out / "metrics.json").read_text())
-    assert doc["command"].startswith("mairl paper --data-dir")
+    assert doc["command"].startswith("python experiments/paper.py --data-dir")
     assert "--horizon 3" in doc["command"] and "--no-oracle" in doc["command"]
     assert "--mairl-init unit" in doc["command"] and doc["config"]["mairl_init"] == "unit"
     assert "mairl_oracle_goal" not in doc["overall"]

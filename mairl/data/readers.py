@@ -150,6 +150,10 @@ class Recording:
         dt: duration of one sample step [s].
         source: path of the file (or a label).
         summary: what was read and what was filtered.
+        line: (M,) int64 1-based line of each row in the file, or None (to name a row in a caller's error).
+        extra: {column name: (M,) str values (stripped)} of the extra columns a reader was asked for.
+        column: {column name: its 1-based column in the file} of every column the reader used (empty when the
+            format has no header).
     """
 
     frame: np.ndarray
@@ -160,6 +164,9 @@ class Recording:
     dt: float
     source: str
     summary: ReadSummary
+    line: np.ndarray | None = None
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+    column: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         m = self.frame.shape[0]
@@ -167,6 +174,11 @@ class Recording:
             raise ValueError(
                 f"Recording fields disagree: frame {self.frame.shape}, agent {self.agent.shape}, xy {self.xy.shape}"
             )
+        if self.line is not None and self.line.shape != (m,):
+            raise ValueError(f"Recording.line must have shape ({m},), got {self.line.shape}")
+        for name, values in self.extra.items():
+            if values.shape != (m,):
+                raise ValueError(f"Recording.extra[{name!r}] must have shape ({m},), got {values.shape}")
         if self.speed is not None and self.speed.shape != (m,):
             raise ValueError(f"Recording.speed must have shape ({m},), got {self.speed.shape}")
         if self.frame_step < 1 or not self.dt > 0:
@@ -374,6 +386,7 @@ def load_speedway(
     classes: Sequence[str] | None = ("pedestrian",),
     min_track_length: int = 1,
     dt: float = 0.1,
+    extra_columns: Sequence[str] = (),
 ) -> Recording:
     """Read a Speedway (BlueCity LiDAR) CSV: 10 Hz frames, speed converted from km/h to m/s.
 
@@ -383,6 +396,8 @@ def load_speedway(
             summary.
         min_track_length: tracks (of kept classes) with fewer rows are filtered out and counted.
         dt: duration of one frame [s] (10 Hz).
+        extra_columns: further columns the header must hold, returned as strings in ``Recording.extra`` (e.g.
+            ``paper_group`` of paper_tracks.csv); every recording carries each row's line (``Recording.line``).
 
     Raises:
         ValueError: dt not a positive finite number.
@@ -397,6 +412,8 @@ def load_speedway(
     agents: list[int] = []
     xy: list[tuple[float, float]] = []
     speeds: list[float] = []
+    lines: list[int] = []
+    extras: dict[str, list[str]] = {name: [] for name in extra_columns}
     all_agents: set[int] = set()
     rows_by_class: Counter[str] = Counter()
     agents_by_class: dict[str, set[int]] = {}
@@ -409,10 +426,11 @@ def load_speedway(
         if header is None:
             raise DataFormatError(path, 1, 1, SPEEDWAY_COLUMNS[0], "empty file (no header)")
         header = [h.strip() for h in header]
-        for name in SPEEDWAY_COLUMNS:
+        needed = (*SPEEDWAY_COLUMNS, *(c for c in extra_columns if c not in SPEEDWAY_COLUMNS))
+        for name in needed:
             if name not in header:
                 raise DataFormatError(path, 1, len(header) + 1, name, f"missing column {name!r} in the header")
-        idx = {name: header.index(name) for name in SPEEDWAY_COLUMNS}
+        idx = {name: header.index(name) for name in needed}
         checker = _RowChecker(
             path, (idx["frame"] + 1, "frame"), (idx["agent_id"] + 1, "agent_id")
         )
@@ -421,7 +439,7 @@ def load_speedway(
             if not row or all(not c.strip() for c in row):
                 continue
             n_rows += 1
-            for name in SPEEDWAY_COLUMNS:
+            for name in needed:
                 if idx[name] >= len(row):
                     raise DataFormatError(
                         path, lineno, idx[name] + 1, name, f"missing (the row has {len(row)} of {len(header)} columns)"
@@ -446,6 +464,9 @@ def load_speedway(
             agents.append(agent)
             xy.append((x, y))
             speeds.append(v * KMH_TO_MS)
+            lines.append(lineno)
+            for name, values in extras.items():
+                values.append(row[idx[name]].strip())
     if n_rows == 0:
         raise DataError(path, "no data rows (the file holds only the header)")
     frame_a = np.asarray(frames, dtype=np.int64)
@@ -473,4 +494,7 @@ def load_speedway(
         dt=dt,
         source=str(path),
         summary=summary,
+        line=np.asarray(lines, dtype=np.int64)[keep],
+        extra={name: np.asarray(values, dtype=str)[keep] for name, values in extras.items()},
+        column={name: i + 1 for name, i in idx.items()},
     )

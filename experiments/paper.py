@@ -1,9 +1,19 @@
-"""The MAIRL paper's own Speedway experiment: ``mairl paper --data-dir ../shared/data/speedway --out results/paper``.
+"""The MAIRL paper's own Speedway experiment; writes OUT/metrics.json, table.md, timing.json, README.md and two
+figures (rmse_cdf.png, qualitative.png)::
+
+    python experiments/paper.py --data-dir ../shared/data/speedway --out results/paper
 
 Data: ``paper_tracks.csv``, the pedestrian tracks behind the paper's Speedway experiments, each with a
 ``paper_group`` (left / right / up / down). Frames are at 10 Hz; every track is re-indexed here to start at its own
 first frame (the tracks were recorded at different times, so the scenes built from them are synthetic). Positions
 only are used; the ``speed_kmh`` column is ignored (the paper's code read it as m/s).
+
+The file is read by mairl's Speedway reader (:func:`mairl.data.load_speedway`, with the extra ``paper_group``
+column); ADE/FDE use :func:`mairl.evaluate.displacement_error` and the constant-velocity baseline is
+:func:`mairl.predictors.cv.constant_velocity_mean`. The two learned methods are not :mod:`mairl.predictors`'
+``mairl`` and ``maxent`` on purpose: the paper's protocol gives them the goals and speeds of the category's
+training groups (not an estimated goal per agent) and the weights learned on that category (not a population),
+so they solve :mod:`mairl.solver` games directly (:func:`predict_joint_game`, :func:`predict_alone_against_cv`).
 
 Protocol (one function per step, all pure; I/O, plots and the CLI at the end of the module):
 
@@ -31,8 +41,7 @@ and kept out of the headline table.
 
 from __future__ import annotations
 
-import csv
-import io
+import argparse
 import itertools
 import json
 import math
@@ -47,10 +56,14 @@ from pathlib import Path
 import numpy as np
 
 from mairl import __version__
-from mairl.data.readers import DataFormatError, parse_float, parse_int, read_text
+from mairl.data import DataFormatError, load_speedway
+from mairl.evaluate import displacement_error
 from mairl.features import DEFAULT_FEATURES
 from mairl.irl import Demonstration, IRLConfig, IRLResult, fit_mairl, fit_maxent_irl, single_agent_demo
+from mairl.predictors.cv import constant_velocity_mean
+from mairl.report import write_report
 from mairl.solver import Game, GameSolverConfig, solve_game
+from mairl.types import Observation
 
 __all__ = [
     "CATEGORIES",
@@ -67,13 +80,14 @@ __all__ = [
     "PaperRun",
     "PaperTrack",
     "build_category_demos",
-    "cmd_paper",
+    "build_parser",
     "find_shifted_copies",
     "group_priors",
     "load_paper_tracks",
+    "main",
+    "predict_alone_against_cv",
     "predict_cv",
-    "predict_mairl",
-    "predict_maxent",
+    "predict_joint_game",
     "run_category",
     "run_paper",
     "score_prediction",
@@ -86,8 +100,9 @@ __all__ = [
 GROUPS = ("left", "right", "up", "down")
 """The paper's four flows at the Speedway intersection (``paper_group`` values)."""
 
-PAPER_COLUMNS = ("frame", "agent_id", "agent_class", "x_m", "y_m", "paper_group")
-"""Columns the reader needs (speed_kmh, rotation_rad, width_m, length_m are ignored)."""
+PAPER_COLUMNS = ("frame", "agent_id", "agent_class", "x_m", "y_m", "speed_kmh", "paper_group")
+"""Columns the reader needs: the Speedway reader's and paper_group (rotation_rad, width_m, length_m are ignored;
+speed_kmh is read and checked, but not used)."""
 
 METHODS = ("mairl", "maxent", "cv")
 """Headline methods: multi-agent IRL game, single-agent MaxEnt IRL, constant velocity."""
@@ -249,80 +264,51 @@ class PaperData:
 
 
 def load_paper_tracks(path: str | Path) -> PaperData:
-    """Read paper_tracks.csv (a directory holding it may be given).
+    """Read paper_tracks.csv (a directory holding it may be given) with :func:`mairl.data.load_speedway` (every
+    class, plus the ``paper_group`` column), then group its rows into tracks.
 
     Raises:
         FileNotFoundError: no such file.
-        DataFormatError: naming file, line and column: a missing header column, a short row, a non-numeric,
-            non-finite or non-integer value, an unknown paper_group, an agent whose group changes, a duplicate
-            (frame, agent) row, a gap in a track's frames, or a group without tracks.
+        DataError / DataFormatError: naming file, line (and column): what the Speedway reader rejects (a missing
+            header column, a short row, a non-numeric or non-finite value, decreasing frames, a duplicate
+            (frame, agent) row, a binary or non-UTF-8 file, no data rows), and here an unknown paper_group, an agent
+            whose group changes, a gap in a track's frames, or a group without tracks.
     """
     path = Path(path)
     if path.is_dir():
         path = path / "paper_tracks.csv"
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
+    rec = load_speedway(path, classes=None, extra_columns=("paper_group",))
+    group_col, frame_col = rec.column["paper_group"], rec.column["frame"]
     rows: dict[int, dict] = {}
-    n_rows = 0
-    with io.StringIO(read_text(path), newline="") as fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
-        if header is None:
-            raise DataFormatError(path, 1, 1, PAPER_COLUMNS[0], "empty file (no header)")
-        header = [h.strip() for h in header]
-        for name in PAPER_COLUMNS:
-            if name not in header:
-                raise DataFormatError(path, 1, len(header) + 1, name, f"missing column {name!r} in the header")
-        idx = {name: header.index(name) for name in PAPER_COLUMNS}
-
-        def cell(row, lineno, name):
-            if idx[name] >= len(row):
-                raise DataFormatError(path, lineno, idx[name] + 1, name,
-                                      f"missing (the row has {len(row)} of {len(header)} columns)")
-            return row[idx[name]].strip()
-
-        def number(row, lineno, name, integer=False):
-            parse = parse_int if integer else parse_float
-            return parse(path, lineno, idx[name] + 1, name, cell(row, lineno, name))
-
-        for row in reader:
-            lineno = reader.line_num
-            if not row or all(not c.strip() for c in row):
-                continue
-            n_rows += 1
-            frame = number(row, lineno, "frame", integer=True)
-            agent = number(row, lineno, "agent_id", integer=True)
-            group = cell(row, lineno, "paper_group")
-            if group and group not in GROUPS:
-                raise DataFormatError(path, lineno, idx["paper_group"] + 1, "paper_group",
-                                      f"unknown group {group!r}; expected one of {', '.join(GROUPS)} or empty")
-            x = number(row, lineno, "x_m")
-            y = number(row, lineno, "y_m")
-            track = rows.get(agent)
-            if track is None:
-                rows[agent] = {"group": group, "frame": [frame], "xy": [(x, y)], "line": lineno}
-                continue
-            if group != track["group"]:
-                raise DataFormatError(path, lineno, idx["paper_group"] + 1, "paper_group",
-                                      f"agent {agent} changes group from {track['group']!r} to {group!r}")
-            last = track["frame"][-1]
-            if frame == last:
-                raise DataFormatError(path, lineno, idx["frame"] + 1, "frame",
-                                      f"duplicate row for frame {frame}, agent {agent}")
-            if frame != last + 1:
-                raise DataFormatError(path, lineno, idx["frame"] + 1, "frame",
-                                      f"agent {agent}: frame {frame} follows frame {last}; tracks must be "
-                                      "contiguous and in increasing frame order")
-            track["frame"].append(frame)
-            track["xy"].append((x, y))
-    made = [PaperTrack(a, r["group"], r["frame"][0], np.asarray(r["xy"], dtype=float), r["line"])
-            for a, r in sorted(rows.items())]
+    for k, (frame, agent, group, lineno) in enumerate(zip(rec.frame.tolist(), rec.agent.tolist(),
+                                                          rec.extra["paper_group"].tolist(), rec.line.tolist(),
+                                                          strict=True)):
+        if group and group not in GROUPS:
+            raise DataFormatError(path, lineno, group_col, "paper_group",
+                                  f"unknown group {group!r}; expected one of {', '.join(GROUPS)} or empty")
+        track = rows.get(agent)
+        if track is None:
+            rows[agent] = {"group": group, "frame": [frame], "rows": [k], "line": lineno}
+            continue
+        if group != track["group"]:
+            raise DataFormatError(path, lineno, group_col, "paper_group",
+                                  f"agent {agent} changes group from {track['group']!r} to {group!r}")
+        last = track["frame"][-1]
+        if frame != last + 1:
+            raise DataFormatError(path, lineno, frame_col, "frame",
+                                  f"agent {agent}: frame {frame} follows frame {last}; tracks must be "
+                                  "contiguous and in increasing frame order")
+        track["frame"].append(frame)
+        track["rows"].append(k)
+    made = [PaperTrack(a, r["group"], r["frame"][0], rec.xy[r["rows"]], r["line"]) for a, r in sorted(rows.items())]
     tracks = {g: tuple(t for t in made if t.group == g) for g in GROUPS}
     for g in GROUPS:
         if not tracks[g]:
-            raise DataFormatError(path, 1, idx["paper_group"] + 1, "paper_group", f"no track has group {g!r}")
+            raise DataFormatError(path, 1, group_col, "paper_group", f"no track has group {g!r}")
     return PaperData(tracks=tracks, ungrouped=tuple(t for t in made if not t.group), source=str(path),
-                     n_rows=n_rows)
+                     n_rows=rec.summary.n_rows)
 
 
 def find_shifted_copies(tracks: Sequence[PaperTrack], tol: float = 1e-6) -> list[dict[str, object]]:
@@ -460,23 +446,28 @@ def training_demonstration(demo: PaperDemo, priors: GroupPriors, config: PaperCo
     return Demonstration(_game(priors.goals, priors.v_pref, config), states, controls, np.arange(n))
 
 
-def predict_cv(x0: np.ndarray, config: PaperConfig) -> np.ndarray:
-    """(T+1, N, 2) constant-velocity rollout of the start state (N, 4)."""
-    steps = np.arange(config.horizon + 1)[:, None, None] * config.dt
-    return x0[None, :, :2] + steps * x0[None, :, 2:]
+def predict_cv(xy: np.ndarray, config: PaperConfig) -> np.ndarray:
+    """(T+1, N, 2): the start position, then mairl's constant-velocity rollout
+    (:func:`mairl.predictors.cv.constant_velocity_mean`) of a demo's first ``obs_steps`` positions (N, S, 2)."""
+    obs = Observation(np.asarray(xy, dtype=float)[:, : config.obs_steps], config.dt, np.arange(xy.shape[0]))
+    future = constant_velocity_mean(obs, config.horizon)  # (N, T, 2)
+    return np.concatenate([obs.position[:, None], future], axis=1).transpose(1, 0, 2)
 
 
-def predict_mairl(x0: np.ndarray, goals: np.ndarray, v_pref: np.ndarray, weights: np.ndarray,
-                  config: PaperConfig) -> tuple[np.ndarray, bool]:
-    """(T+1, N, 2) mean of the 3-player max-ent game with per-role weights (N, F); and its converged flag."""
+def predict_joint_game(x0: np.ndarray, goals: np.ndarray, v_pref: np.ndarray, weights: np.ndarray,
+                       config: PaperConfig) -> tuple[np.ndarray, bool]:
+    """MAIRL's prediction in this protocol: (T+1, N, 2) mean of the 3-player max-ent game from the start state
+    (N, 4) with the category's per-role weights (N, F) and the training groups' goals (N, 2) and speeds (N,);
+    and its converged flag."""
     sol = solve_game(_game(goals, v_pref, config), x0.reshape(-1), weights, config.solver())
     return sol.agent_states[:, :, :2], bool(sol.converged)
 
 
-def predict_maxent(x0: np.ndarray, goals: np.ndarray, v_pref: np.ndarray, weight: np.ndarray,
-                   config: PaperConfig) -> tuple[np.ndarray, bool]:
-    """(T+1, N, 2): each agent plans alone with the shared weight (F,) against the others' constant-velocity
-    futures (their start states rolled forward); and whether every solve converged."""
+def predict_alone_against_cv(x0: np.ndarray, goals: np.ndarray, v_pref: np.ndarray, weight: np.ndarray,
+                             config: PaperConfig) -> tuple[np.ndarray, bool]:
+    """MaxEnt's prediction in this protocol: (T+1, N, 2), each agent plans alone with the shared weight (F,)
+    against the others' constant-velocity futures (their start states rolled forward); and whether every solve
+    converged."""
     game = _game(goals, v_pref, config)
     n = x0.shape[0]
     # A start-only demonstration: its states are the constant-velocity rollout (no future information); only its
@@ -496,7 +487,7 @@ def predict_maxent(x0: np.ndarray, goals: np.ndarray, v_pref: np.ndarray, weight
 def score_prediction(pred: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
     """Per agent (N,) ADE, FDE and RMSE [m] over the predicted steps 1..T of (T+1, N, 2) arrays (step 0 is the
     shared start)."""
-    err = np.linalg.norm(pred[1:] - truth[1:], axis=-1)  # (T, N)
+    err = displacement_error(pred[1:], truth[1:])  # (T, N)
     return {"ade": err.mean(axis=0), "fde": err[-1], "rmse": np.sqrt((err**2).mean(axis=0))}
 
 
@@ -581,19 +572,19 @@ def predict_category(demos: Sequence[PaperDemo], test_idx: np.ndarray, priors: G
         d = demos[i]
         x0 = start_state(d.xy, config)
         truth.append(d.xy[:, o:].transpose(1, 0, 2))
-        p, ok = predict_mairl(x0, priors.goals, priors.v_pref, mairl.weights, config)
+        p, ok = predict_joint_game(x0, priors.goals, priors.v_pref, mairl.weights, config)
         preds["mairl"].append(p)
         conv["mairl"].append(ok)
-        p, ok = predict_maxent(x0, priors.goals, priors.v_pref, maxent.weights[0], config)
+        p, ok = predict_alone_against_cv(x0, priors.goals, priors.v_pref, maxent.weights[0], config)
         preds["maxent"].append(p)
         conv["maxent"].append(ok)
-        preds["cv"].append(predict_cv(x0, config))
+        preds["cv"].append(predict_cv(d.xy, config))
         if oracle:  # upper bound: the test agents' own final positions as goals
             own = d.xy[:, -1]
-            p, ok = predict_mairl(x0, own, priors.v_pref, mairl.weights, config)
+            p, ok = predict_joint_game(x0, own, priors.v_pref, mairl.weights, config)
             preds["mairl_oracle_goal"].append(p)
             conv["mairl_oracle_goal"].append(ok)
-            p, ok = predict_maxent(x0, own, priors.v_pref, maxent.weights[0], config)
+            p, ok = predict_alone_against_cv(x0, own, priors.v_pref, maxent.weights[0], config)
             preds["maxent_oracle_goal"].append(p)
             conv["maxent_oracle_goal"].append(ok)
     truth_a = np.stack(truth)
@@ -1083,8 +1074,8 @@ def readme_markdown(run: PaperRun, command: str, table: str, variant: dict | Non
         f"`run_paper` took {run.seconds:.0f} s of wall time and {run.cpu_seconds:.0f} s of CPU time with "
         f"{run.workers} worker process(es) (a wall time well above CPU time / workers means that other jobs shared "
         "the machine); the whole command's wall time is in timing.json. "
-        "Code: `mairl/paper.py`; every number below is also in `metrics.json` (with the protocol, the priors, the "
-        "learned weights, the IRL objective per sweep and the data findings). Figures: `rmse_cdf.png` (CDF of the "
+        "Code: `experiments/paper.py`; every number below is also in `metrics.json` (with the protocol, the priors, "
+        "the learned weights, the IRL objective per sweep and the data findings). Figures: `rmse_cdf.png` (CDF of the "
         "per-trajectory RMSE, all methods, oracle-goal upper bounds dotted) and `qualitative.png` (the held-out demo "
         "of median MAIRL error in each category: demonstration solid, its observed start dark and the rest faded; "
         "predictions dashed).", "",
@@ -1169,27 +1160,23 @@ def _variant_lines(run: PaperRun, variant: dict | None) -> list[str]:
 
 def write_outputs(run: PaperRun, out_dir: str | Path, command: str, *, figures: bool = True,
                   extra_timing: dict[str, float] | None = None) -> dict[str, Path]:
-    """Write metrics.json, timing.json, table.md, README.md and (unless figures is False) the two figures."""
+    """Write metrics.json, table.md, timing.json, README.md and (unless figures is False) the two figures with
+    :func:`mairl.report.write_report`."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {"metrics": out / "metrics.json", "timing": out / "timing.json", "table": out / "table.md",
-             "readme": out / "README.md"}
-    paths["metrics"].write_text(json.dumps(metrics_document(run, command), indent=2) + "\n")
     timing = {"run_seconds": round(run.seconds, 2), "run_cpu_seconds": round(run.cpu_seconds, 2),
               "fit_seconds": {r.category.name: {k: round(v, 2) for k, v in r.fit_seconds.items()}
                               for r in run.categories}} | (extra_timing or {})
-    paths["timing"].write_text(json.dumps(timing, indent=2) + "\n")
     table = table_markdown(run, command)
-    paths["table"].write_text(table)
     variant_path = out / UNIT_INIT_DIR / "metrics.json"
     variant = json.loads(variant_path.read_text()) if variant_path.is_file() else None
-    paths["readme"].write_text(readme_markdown(run, command, table[table.index("## Headline"):], variant))
-    if figures:
-        paths["rmse_cdf"] = out / "rmse_cdf.png"
-        paths["qualitative"] = out / "qualitative.png"
-        plot_rmse_cdf(run, paths["rmse_cdf"])
-        plot_qualitative(run, paths["qualitative"])
-    return paths
+    drawings = {"rmse_cdf.png": lambda path: plot_rmse_cdf(run, path),
+                "qualitative.png": lambda path: plot_qualitative(run, path)}
+    return write_report(out, command=command, versions={"mairl": __version__},
+                        document=metrics_document(run, command), table=table,
+                        files={"timing.json": json.dumps(timing, indent=2) + "\n",
+                               "README.md": readme_markdown(run, command, table[table.index("## Headline"):],
+                                                            variant)},
+                        figures=drawings if figures else None)
 
 
 _CLI_FLAGS = (("--horizon", "horizon"), ("--stride", "stride"), ("--seed", "seed"), ("--iterations", "iterations"),
@@ -1200,7 +1187,7 @@ _CLI_FLAGS = (("--horizon", "horizon"), ("--stride", "stride"), ("--seed", "seed
 
 def paper_command(args) -> str:
     """The canonical command line of a run (written into the outputs)."""
-    parts = ["mairl", "paper", "--data-dir", str(args.data_dir), "--out", str(args.out)]
+    parts = ["python", "experiments/paper.py", "--data-dir", str(args.data_dir), "--out", str(args.out)]
     defaults = PaperConfig()
     for flag, name in _CLI_FLAGS:
         value = getattr(args, name, None)
@@ -1217,18 +1204,64 @@ def config_from_args(args) -> PaperConfig:
     return PaperConfig(**kw)
 
 
-def cmd_paper(args) -> int:
-    """``mairl paper``: run the experiment and write the outputs (see the module docstring).
+def _int_at_least(low: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The experiment's options; the defaults (None) are :class:`PaperConfig`'s."""
+    positive = _int_at_least(1)
+    p = argparse.ArgumentParser(
+        prog="experiments/paper.py",
+        description="The paper's Speedway experiment: build the four categories (triplets of the left/right/up/down "
+        "groups, 125 demos of 3 agents each) from paper_tracks.csv, fit MAIRL and single-agent MaxEnt IRL on 60% of "
+        "each category's demos and score ADE/FDE on the other 40%. Writes OUT/metrics.json, table.md, timing.json, "
+        "README.md and figures.",
+    )
+    p.add_argument("--data-dir", type=Path, default=None,
+                   help="the speedway folder holding paper_tracks.csv (default: $SOCNAV_DATA/speedway)")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--horizon", type=_int_at_least(2), default=None, help="predicted steps (default 18 = 7.2 s)")
+    p.add_argument("--stride", type=positive, default=None, help="frames per game step at 10 Hz (default 4 = 0.4 s)")
+    p.add_argument("--seed", type=_int_at_least(0), default=None,
+                   help="seed of the split and the IRL rollouts (default 0)")
+    p.add_argument("--iterations", type=positive, default=None, help="IRL sweeps of MaxEnt (default 3)")
+    p.add_argument("--mairl-init", choices=["maxent", "unit"], default=None,
+                   help="MAIRL start: the category's MaxEnt weights (default) or unit weights (then --iterations)")
+    p.add_argument("--mairl-iterations", type=positive, default=None,
+                   help="MAIRL sweeps after the MaxEnt start (default 2)")
+    p.add_argument("--objective", choices=["likelihood", "feature_matching"], default=None,
+                   help="IRL objective (default likelihood)")
+    p.add_argument("--fit-demos", type=positive, default=None,
+                   help="fit on a seeded subsample of this many training demos (default: all 75)")
+    p.add_argument("--workers", type=positive, default=None, help="processes (default min(2, cores))")
+    p.add_argument("--no-oracle", action="store_true", help="skip the oracle-goal upper bound")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the experiment and write the outputs (see the module docstring).
 
     A user error (no data directory, a bad or missing file, a horizon the tracks are too short for, an --out that
-    is a file) is one line on stderr and exit code 2 (``parser.error`` when the CLI's parser is at hand).
+    is a file) is one line on stderr and exit code 2 (``parser.error``).
     """
-    parser = getattr(args, "_parser", None)
+    parser = build_parser()
+    args = parser.parse_args(argv)
 
     def fail(message: str) -> int:
-        if parser is not None:
-            parser.error(message)  # exits 2
-        print(f"mairl paper: error: {message}", file=sys.stderr)
+        parser.error(message)  # exits 2
         return 2
 
     t0 = time.perf_counter()
@@ -1260,7 +1293,7 @@ def cmd_paper(args) -> int:
     from tqdm import tqdm
 
     workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
-    with tqdm(total=3 * len(CATEGORIES), desc="mairl paper", unit="task", file=sys.stderr,
+    with tqdm(total=3 * len(CATEGORIES), desc="experiments/paper.py", unit="task", file=sys.stderr,
               disable=True if args.no_progress else None) as bar:
         def tick(label: str) -> None:
             bar.set_postfix_str(label)
@@ -1277,3 +1310,7 @@ def cmd_paper(args) -> int:
     print(f"{'all':>16s}  ADE/FDE  {cells}")
     print(f"wrote {', '.join(str(p) for p in paths.values())} in {time.perf_counter() - t0:.0f} s")
     return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
