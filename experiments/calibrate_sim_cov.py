@@ -1,6 +1,6 @@
 """Fit the simulator calibration of the shipped mairl forecaster's covariance (``sim_cov_scale`` in the weights file).
 
-    python results/planners/calibrate_sim_cov.py --seeds 20:25 --out scales.json [--write-weights]
+    python experiments/calibrate_sim_cov.py --seeds 20:25 --out scales.json [--out-weights weights.json]
 
 Runs the four intersection scenarios x the given seeds (the planner comparison reports seeds 0:20, so the shipped
 scales were fitted on seeds 20:25, which it does not report) with mpc + mairl forecasts among the mairl crowd,
@@ -9,18 +9,26 @@ fits per-lead-time scales with the estimator of ``GamePredictor._fit_cov_scale``
 (the forecaster's raw velocity estimate, the backward difference over one 0.4 s step), along and across
 mean(r^2 / C) for moving pedestrians (estimated speed >= 0.1 m/s), mean(r^T C^-1 r) / 2 for standing ones,
 r the realized position minus the forecast mean at each lead. Every tick's forecast counts (the planner uses the
-shifted ones between game solves too). --write-weights stores the scales in mairl/weights/speedway_dense.json's
-provenance (the population, which the crowd samples, is not touched).
+shifted ones between game solves too).
+
+Makes ``--out`` (the (3, H) scales and the first-lead counts) and, with ``--out-weights PATH``, a copy of the
+shipped weights file (mairl/weights/speedway_dense.json, or ``--weights``) whose provenance holds the scales as
+``sim_cov_scale`` (the population, which the crowd samples, is not touched). Nothing is written into the installed
+packages: a path inside mairl/ or socnav/ is refused. Shipping the result is a copy
+(``cp weights.json mairl/weights/speedway_dense.json``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shlex
 from pathlib import Path
 
 import numpy as np
 
+import mairl
+import socnav
 from mairl.estimate import track_frames
 from mairl.population import shipped_weights_path
 from mairl.predictors.game import MAIRLPredictor, ml_scale_terms, pooled_ml_scales
@@ -30,7 +38,7 @@ from socnav.predictors import ForecastSetup, MairlForecaster
 from socnav.rollout import run_episode
 from socnav.scenario import load_scenario
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ["intersection_wes", "intersection_wen", "intersection_snw", "intersection_sne"]
 
 
@@ -60,18 +68,76 @@ def residual_terms(ep, terms: list[list[list[np.ndarray]]], static_speed: float 
             terms[row][h].append(part)
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+PACKAGE_DIRS = tuple(Path(p.__file__).resolve().parent for p in (mairl, socnav))
+"""The installed packages' directories: never written by an experiment."""
+
+
+def inside_package(path: Path) -> Path | None:
+    """The package directory that ``path`` lies in (resolved, symlinks followed), or None."""
+    target = path.resolve()
+    return next((d for d in PACKAGE_DIRS if target == d or d in target.parents), None)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="experiments/calibrate_sim_cov.py", description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="20:25", help="A:B seeds (default 20:25)")
     ap.add_argument("--out", type=Path, required=True, help="JSON file for the (3, H) scales")
-    ap.add_argument("--write-weights", action="store_true", help="store them as the weights file's sim_cov_scale")
-    args = ap.parse_args()
-    a, b = (int(x) for x in args.seeds.split(":"))
+    ap.add_argument("--out-weights", type=Path, default=None, metavar="PATH",
+                    help="write a weights file with these scales as sim_cov_scale to PATH (outside the packages)")
+    ap.add_argument("--weights", type=Path, default=None,
+                    help="weights file copied into --out-weights (default: the shipped one)")
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma list of scenarios/NAME.toml "
+                    "(default: the four intersection scenarios)")
+    return ap
+
+
+def parse_seeds(parser: argparse.ArgumentParser, text: str) -> tuple[int, int]:
+    try:
+        a, b = (int(x) for x in text.split(":"))
+    except ValueError:
+        parser.error(f"argument --seeds: expected A:B, got {text!r}")
+    if not 0 <= a < b:
+        parser.error(f"argument --seeds: expected 0 <= A < B, got {text!r}")
+    return a, b
+
+
+def weights_document(base: dict, scale: list, counts: list[int], seeds: str, scenarios: list[str],
+                     command: str) -> dict:
+    """A copy of the weights document ``base`` with ``sim_cov_scale`` and how it was fitted in its provenance."""
+    data = json.loads(json.dumps(base))
+    data["provenance"]["sim_cov_scale"] = scale
+    data["provenance"]["sim_cov_scale_fit"] = (
+        f"{command}: maximum-likelihood per-lead scales (rows along, across, standing) of the game's max-ent "
+        f"covariance on socnav episodes ({len(scenarios)} scenarios {', '.join(scenarios)}, mpc + mairl among the "
+        f"mairl crowd, seeds {seeds}); pedestrian-forecast pairs at the first lead (along, across, standing): "
+        f"{counts}")
+    return data
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    a, b = parse_seeds(ap, args.seeds)
+    for flag, path in (("--out", args.out), ("--out-weights", args.out_weights)):
+        package = inside_package(path) if path is not None else None
+        if package is not None:
+            ap.error(f"argument {flag}: {path} is inside the package directory {package}; write it elsewhere "
+                     "(shipping the weights file is a copy)")
+    scenarios = [s for s in args.scenarios.split(",") if s]
+    for name in scenarios:
+        if not (ROOT / "scenarios" / f"{name}.toml").is_file():
+            ap.error(f"argument --scenarios: no such file: {ROOT / 'scenarios' / f'{name}.toml'}")
+    base_path = args.weights or shipped_weights_path()
+    try:
+        base = json.loads(base_path.read_text())
+        base["provenance"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        ap.error(f"argument --weights: {base_path}: not a weights file ({exc})")
     predictor = MAIRLPredictor.with_default_weights(calibration="none")
     horizon = ForecastSetup().horizon
     terms: list[list[list[np.ndarray]]] = [[[] for _ in range(horizon)] for _ in range(4)]
     planner = make_planner("mpc")
-    for name in SCENARIOS:
+    for name in scenarios:
         scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml")
         for seed in range(a, b):
             forecaster = MairlForecaster("mairl", ForecastSetup(crowd="mairl", predictor=predictor))
@@ -84,18 +150,13 @@ def main() -> int:
     counts = [int(sum(x.size for x in terms[row][0])) for row in range(3)]
     args.out.write_text(json.dumps({"sim_cov_scale": scale, "counts_lead1": counts}, indent=1) + "\n")
     print(np.round(np.array(scale), 3))
-    if args.write_weights:
-        path = shipped_weights_path()
-        data = json.loads(path.read_text())
-        data["provenance"]["sim_cov_scale"] = scale
-        data["provenance"]["sim_cov_scale_fit"] = (
-            f"python results/planners/calibrate_sim_cov.py --seeds {args.seeds} --out {args.out.name} "
-            "--write-weights: maximum-likelihood per-lead scales (rows along, across, standing) of the game's "
-            "max-ent covariance on socnav episodes (4 intersection scenarios, mpc + mairl among the mairl crowd, "
-            f"seeds {args.seeds}); pedestrian-forecast pairs at the first lead (along, across, standing): "
-            f"{counts}")
-        path.write_text(json.dumps(data, indent=2) + "\n")
-        print(f"wrote {path}")
+    if args.out_weights is not None:
+        command = shlex.join(["python", "experiments/calibrate_sim_cov.py", "--seeds", args.seeds, "--out",
+                              args.out.name, "--out-weights", args.out_weights.name]
+                             + ([] if args.scenarios == ",".join(SCENARIOS) else ["--scenarios", args.scenarios]))
+        doc = weights_document(base, scale, counts, args.seeds, scenarios, command)
+        args.out_weights.write_text(json.dumps(doc, indent=2) + "\n")
+        print(f"wrote {args.out_weights}")
     return 0
 
 

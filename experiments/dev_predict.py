@@ -8,7 +8,9 @@
 
 Prints ADE / FDE of cv, of the fitted track filter's extrapolation (``track``) and of each game-predictor variant.
 
-    python bench/dev_predict.py --data-dir ../shared/data [--variants default,tgs5,nocompanion,minspeed]
+    python experiments/dev_predict.py --data-dir ../shared/data [--variants default,tgs5,nocompanion,minspeed]
+
+Makes a Markdown table on stdout (the tables of results/prediction/dev*.md were made this way).
 """
 
 from __future__ import annotations
@@ -63,12 +65,18 @@ def scores(model, windows) -> str:
             f"{m['coverage_90']:.2f}")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="experiments/dev_predict.py", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data-dir", type=Path, default=Path("../shared/data"))
     ap.add_argument("--variants", default="default", help=f"comma-separated, of {', '.join(VARIANTS)}")
     ap.add_argument("--maxent", action="store_true", help="also the maxent predictor with each variant")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    unknown = [v for v in args.variants.split(",") if v not in VARIANTS]
+    if unknown:
+        ap.error(f"argument --variants: unknown variant(s) {unknown} (choose from: {', '.join(VARIANTS)})")
+    if not args.data_dir.is_dir():
+        ap.error(f"argument --data-dir: not a directory: {args.data_dir}")
     print("| set | predictor | variant | ADE | FDE | minADE / minFDE@20 | NLL | cov90 | fit [s] | predict [s] "
           "| fit windows / scored agent-windows |")
     print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|")
@@ -89,7 +97,8 @@ def main() -> None:
                 pred_s = time.perf_counter() - t0
                 print(f"| {set_name} | {cls.name} | {variant} | {cells} | {fit_s:.0f} | {pred_s:.0f} | {count} |",
                       flush=True)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -270,16 +270,17 @@ def load_paper_tracks(path: str | Path) -> PaperData:
     Raises:
         FileNotFoundError: no such file.
         DataError / DataFormatError: naming file, line (and column): what the Speedway reader rejects (a missing
-            header column, a short row, a non-numeric or non-finite value, decreasing frames, a duplicate
+            header column, a short row, a non-numeric or non-finite value, a track's frames decreasing, a duplicate
             (frame, agent) row, a binary or non-UTF-8 file, no data rows), and here an unknown paper_group, an agent
-            whose group changes, a gap in a track's frames, or a group without tracks.
+            whose group changes, a gap in a track's frames, or a group without tracks. Tracks may follow one
+            another in the file (``frame_order="track"``).
     """
     path = Path(path)
     if path.is_dir():
         path = path / "paper_tracks.csv"
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
-    rec = load_speedway(path, classes=None, extra_columns=("paper_group",))
+    rec = load_speedway(path, classes=None, extra_columns=("paper_group",), frame_order="track")
     group_col, frame_col = rec.column["paper_group"], rec.column["frame"]
     rows: dict[int, dict] = {}
     for k, (frame, agent, group, lineno) in enumerate(zip(rec.frame.tolist(), rec.agent.tolist(),

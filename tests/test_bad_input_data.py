@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from experiments.paper import load_paper_tracks
+from experiments.paper import main as paper_experiment
 from mairl.cli import main as mairl_main
 from mairl.data import (
     DataError,
@@ -24,7 +26,6 @@ from mairl.data import (
     speedway_split,
     standard_split,
 )
-from mairl.paper import load_paper_tracks
 from mairl.population import WeightPopulation
 from mairl.types import Observation, ObservationError
 
@@ -207,8 +208,7 @@ def test_realism_replay_of_a_far_off_frame_id_is_capped_naming_the_file(tmp_path
 
 STANDARD_EXPECTED = {"empty": DataError, "header_only": DataFormatError, "binary": DataError, "not_utf8": DataError}
 SPEEDWAY_EXPECTED = {"empty": DataFormatError, "header_only": DataError, "binary": DataError, "not_utf8": DataError}
-PAPER_EXPECTED = {"empty": DataFormatError, "header_only": DataFormatError, "binary": DataError,
-                  "not_utf8": DataError}
+PAPER_EXPECTED = SPEEDWAY_EXPECTED  # the paper experiment reads paper_tracks.csv with the Speedway reader
 
 
 @pytest.mark.parametrize("kind", BAD_FILE_KINDS)
@@ -261,6 +261,11 @@ def test_bad_weights_file_is_a_value_error_naming_it(tmp_path, blob):
     assert type(info.value) is ValueError and str(info.value).startswith(f"{path}: ")
 
 
+def paper_main(argv: list[str]) -> int:
+    """experiments/paper.py, called like the other commands here (argv[0] == "paper")."""
+    return paper_experiment(argv[1:])
+
+
 def run_cli(main, argv: list[str], capsys) -> str:
     """Run a CLI that must stop with a usage error: exit code 2, one 'error:' line; returns that line."""
     with pytest.raises(SystemExit) as info:
@@ -296,7 +301,7 @@ def test_mairl_cli_bad_speedway_recording_exits_2_naming_it(tmp_path, capsys, ki
 def test_mairl_paper_bad_file_exits_2_naming_it(tmp_path, capsys, kind):
     bad = bad_file(tmp_path, kind, PAPER_HEADER, ".csv")
     bad.rename(tmp_path / "paper_tracks.csv")
-    line = run_cli(mairl_main, ["paper", "--data-dir", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"],
+    line = run_cli(paper_main, ["paper", "--data-dir", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"],
                    capsys)
     assert str(tmp_path / "paper_tracks.csv") in line
 
@@ -321,7 +326,7 @@ def test_mairl_paper_too_few_tracks_for_a_split_exits_2(tmp_path, capsys):
     rows = [PAPER_HEADER] + [f"{f},{a},pedestrian,{0.1 * f:.2f},{float(a)},3.6,{g}"
                              for a, g in enumerate(("left", "right", "up", "down")) for f in range(100)]
     write(tmp_path / "paper_tracks.csv", rows)
-    line = run_cli(mairl_main, ["paper", "--data-dir", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"],
+    line = run_cli(paper_main, ["paper", "--data-dir", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"],
                    capsys)
     assert "paper_tracks.csv" in line and "0 to test" in line
 
@@ -350,7 +355,7 @@ def test_mairl_cli_bad_argument_exits_2_naming_it(tmp_path, capsys, argv, flag):
     extra = {"evaluate": ["--dataset", "sgan", "--train", good, "--test", good, "--out", str(tmp_path / "o")],
              "fit": ["--dataset", "sgan", "--train", good, "--test", good, "--out", str(tmp_path / "w.json")],
              "solve": [], "paper": ["--data-dir", str(tmp_path), "--out", str(tmp_path / "o")]}[argv[0]]
-    line = run_cli(mairl_main, [*argv, *extra], capsys)
+    line = run_cli(paper_main if argv[0] == "paper" else mairl_main, [*argv, *extra], capsys)
     assert f"argument {flag}" in line
 
 
@@ -364,7 +369,7 @@ def test_mairl_cli_out_that_is_a_file_or_a_directory_exits_2(tmp_path, capsys, c
             "fit_dir": ["fit", "--dataset", "sgan", "--train", good, "--test", good, "--out", str(tmp_path)],
             "fit_parent": ["fit", "--dataset", "sgan", "--train", good, "--test", good, "--out",
                            str(blocker / "w.json")]}[command]
-    line = run_cli(mairl_main, argv, capsys)
+    line = run_cli(paper_main if command == "paper" else mairl_main, argv, capsys)
     assert "argument --out" in line and str(tmp_path) in line
 
 

@@ -16,16 +16,16 @@ from experiments.paper import (
     METHODS,
     PaperConfig,
     build_category_demos,
+    build_parser,
     config_from_args,
     find_shifted_copies,
     group_priors,
     load_paper_tracks,
+    main,
     predict_category,
     run_paper,
     split_demos,
     start_state,
-    build_parser,
-    main,
     write_outputs,
 )
 from mairl.data import DataFormatError
@@ -301,3 +301,36 @@ def test_cli_runs_end_to_end_on_a_small_file(tmp_path, capsys):
     assert "--mairl-init unit" in doc["command"] and doc["config"]["mairl_init"] == "unit"
     assert "mairl_oracle_goal" not in doc["overall"]
     assert (out / "README.md").read_text().count("synthetic") >= 1
+
+
+# ---- the Speedway reader's options the paper experiment uses ------------------------------------------------------
+
+
+def test_speedway_reader_returns_extra_columns_lines_and_track_ordered_files(tmp_path):
+    from mairl.data import load_speedway
+
+    rows = [HEADER, "1,7,pedestrian,0.0,0.0,3.6,,,,left", "2,7,pedestrian,0.1,0.0,3.6,,,,left",
+            "0,8,pedestrian,5.0,5.0,3.6,,,,", "1,8,pedestrian,5.0,5.1,3.6,,,,"]  # track 8 follows track 7
+    path = write_csv(tmp_path, rows, "tracks.csv")
+    with pytest.raises(DataFormatError, match="frame 0 comes after frame 2") as info:
+        load_speedway(path, classes=None)  # a recording's frames never decrease
+    assert (info.value.line, info.value.column) == (4, 1)
+    rec = load_speedway(path, classes=None, extra_columns=("paper_group",), frame_order="track")
+    np.testing.assert_array_equal(rec.frame, [0, 1, 1, 2])  # sorted by frame, stably
+    np.testing.assert_array_equal(rec.agent, [8, 7, 8, 7])
+    np.testing.assert_array_equal(rec.line, [4, 2, 5, 3])
+    assert rec.extra["paper_group"].tolist() == ["", "left", "", "left"]
+    assert rec.column["paper_group"] == 10 and rec.column["frame"] == 1
+    np.testing.assert_allclose(rec.speed, 1.0)  # 3.6 km/h
+    assert (rec.summary.first_frame, rec.summary.last_frame) == (0, 2)
+    back = write_csv(tmp_path, rows[:3] + ["1,7,pedestrian,0.2,0.0,3.6,,,,left"], "back.csv")
+    with pytest.raises(DataFormatError, match="agent 7: frame 1 comes after its frame 2") as info:
+        load_speedway(back, frame_order="track")
+    assert (info.value.line, info.value.column) == (4, 1)
+    again = write_csv(tmp_path, rows[:3] + ["2,7,pedestrian,0.2,0.0,3.6,,,,left"], "again.csv")
+    with pytest.raises(DataFormatError, match="duplicate row for frame 2, agent 7") as info:
+        load_speedway(again, frame_order="track")
+    assert (info.value.line, info.value.column) == (4, 2)
+    with pytest.raises(DataFormatError, match="missing column 'paper_group'"):
+        load_speedway(write_csv(tmp_path, [HEADER.replace(",paper_group", "")] + rows[1:2], "no_group.csv"),
+                      extra_columns=("paper_group",))

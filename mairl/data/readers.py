@@ -222,20 +222,39 @@ def parse_int(path: Path, line: int, col: int, name: str, token: str) -> int:
 
 
 class _RowChecker:
-    """Checks, row by row, that frames never decrease and that (frame, agent) pairs are unique."""
+    """Checks, row by row, that frames never decrease and that (frame, agent) pairs are unique.
 
-    def __init__(self, path: Path, frame_col: tuple[int, str], agent_col: tuple[int, str]) -> None:
+    ``per_track``: frames need only increase along each agent's rows (the file may list one track after another).
+    """
+
+    def __init__(self, path: Path, frame_col: tuple[int, str], agent_col: tuple[int, str],
+                 per_track: bool = False) -> None:
         self.path = path
         self.frame_col = frame_col
         self.agent_col = agent_col
+        self.per_track = per_track
         self.prev_frame: int | None = None
         self.prev_line = 0
         self.current: dict[int, int] = {}  # agent -> line, for the current frame
+        self.last: dict[int, tuple[int, int]] = {}  # per_track: agent -> (its last frame, line)
 
     def check(self, line: int, frame: int, agent: int) -> None:
         for value, (col, name) in ((frame, self.frame_col), (agent, self.agent_col)):
             if abs(value) > ID_LIMIT:
                 raise DataFormatError(self.path, line, col, name, f"id {value} is out of range (|id| <= 2**53)")
+        if self.per_track:
+            prev = self.last.get(agent)
+            if prev is not None and frame == prev[0]:
+                col, name = self.agent_col
+                raise DataFormatError(self.path, line, col, name,
+                                      f"duplicate row for frame {frame}, agent {agent} (first at line {prev[1]})")
+            if prev is not None and frame < prev[0]:
+                col, name = self.frame_col
+                raise DataFormatError(self.path, line, col, name,
+                                      f"agent {agent}: frame {frame} comes after its frame {prev[0]} (line "
+                                      f"{prev[1]}); a track's frames must increase")
+            self.last[agent] = (frame, line)
+            return
         if self.prev_frame is not None and frame < self.prev_frame:
             col, name = self.frame_col
             raise DataFormatError(
@@ -387,6 +406,7 @@ def load_speedway(
     min_track_length: int = 1,
     dt: float = 0.1,
     extra_columns: Sequence[str] = (),
+    frame_order: str = "file",
 ) -> Recording:
     """Read a Speedway (BlueCity LiDAR) CSV: 10 Hz frames, speed converted from km/h to m/s.
 
@@ -398,6 +418,9 @@ def load_speedway(
         dt: duration of one frame [s] (10 Hz).
         extra_columns: further columns the header must hold, returned as strings in ``Recording.extra`` (e.g.
             ``paper_group`` of paper_tracks.csv); every recording carries each row's line (``Recording.line``).
+        frame_order: "file" (a recording: frames never decrease down the file) or "track" (frames increase along
+            each agent's rows, tracks may follow one another, as in paper_tracks.csv); the rows are returned sorted
+            by frame (stably) either way.
 
     Raises:
         ValueError: dt not a positive finite number.
@@ -407,6 +430,8 @@ def load_speedway(
     """
     path = Path(path)
     _check_clock(1, dt)
+    if frame_order not in ("file", "track"):
+        raise ValueError(f"frame_order must be 'file' or 'track', got {frame_order!r}")
     keep_classes = None if classes is None else set(classes)
     frames: list[int] = []
     agents: list[int] = []
@@ -432,7 +457,7 @@ def load_speedway(
                 raise DataFormatError(path, 1, len(header) + 1, name, f"missing column {name!r} in the header")
         idx = {name: header.index(name) for name in needed}
         checker = _RowChecker(
-            path, (idx["frame"] + 1, "frame"), (idx["agent_id"] + 1, "agent_id")
+            path, (idx["frame"] + 1, "frame"), (idx["agent_id"] + 1, "agent_id"), per_track=frame_order == "track"
         )
         for row in reader:
             lineno = reader.line_num
@@ -453,8 +478,8 @@ def load_speedway(
             y = parse_float(path, lineno, idx["y_m"] + 1, "y_m", row[idx["y_m"]])
             v = parse_float(path, lineno, idx["speed_kmh"] + 1, "speed_kmh", row[idx["speed_kmh"]])
             checker.check(lineno, frame, agent)
-            first_frame = frame if first_frame is None else first_frame
-            last_frame = frame
+            first_frame = frame if first_frame is None else min(first_frame, frame)
+            last_frame = frame if last_frame is None else max(last_frame, frame)
             all_agents.add(agent)
             if keep_classes is not None and cls not in keep_classes:
                 rows_by_class[cls] += 1
@@ -472,10 +497,13 @@ def load_speedway(
     frame_a = np.asarray(frames, dtype=np.int64)
     agent_a = np.asarray(agents, dtype=np.int64)
     keep, n_short, rows_short = _drop_short_tracks(frame_a, agent_a, min_track_length)
+    if frame_order == "track":  # rows sorted by frame, stably (each track's rows keep their order)
+        order = np.argsort(frame_a, kind="stable")
+        keep = order[keep[order]]  # (K,) indices of the kept rows, in frame order
     summary = ReadSummary(
         source=str(path),
         n_rows=n_rows,
-        n_rows_kept=int(keep.sum()),
+        n_rows_kept=int(keep.sum()) if keep.dtype == bool else int(keep.size),
         n_agents=len(all_agents),
         n_agents_kept=int(np.unique(agent_a[keep]).size),
         rows_dropped_by_class=dict(sorted(rows_by_class.items())),

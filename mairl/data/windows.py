@@ -107,6 +107,8 @@ def resample(recording: Recording, every: int, *, origin: int | None = None) -> 
         agent=recording.agent[keep],
         xy=recording.xy[keep],
         speed=None if recording.speed is None else recording.speed[keep],
+        line=None if recording.line is None else recording.line[keep],
+        extra={name: values[keep] for name, values in recording.extra.items()},
         frame_step=recording.frame_step * every,
         dt=recording.dt * every,
     )
