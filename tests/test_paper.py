@@ -231,7 +231,7 @@ def test_tiny_run_writes_every_output(tmp_path, synthetic):
         assert r.mairl.weights.shape == (3, 4) and r.maxent.weights.shape == (1, 4)
         assert r.scores["mairl"]["ade"].shape == (50, 3)
         assert np.all(np.isfinite(r.scores["maxent"]["fde"]))
-    paths = write_outputs(run, tmp_path / "out", "mairl paper --test", figures=True)
+    paths = write_outputs(run, tmp_path / "out", "python experiments/paper.py --test", figures=True)
     for p in paths.values():
         assert p.is_file() and p.stat().st_size > 0
     doc = json.loads(paths["metrics"].read_text())
