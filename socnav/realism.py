@@ -27,6 +27,7 @@ import numpy as np
 from scipy.stats import wasserstein_distance
 
 from mairl import __version__ as mairl_version
+from mairl.data import DataError, load_speedway
 from mairl.report import write_report
 from socnav.crowds import make_crowd
 from socnav.episode import Episode
@@ -213,8 +214,6 @@ def load_recording(path: str | os.PathLike[str], classes: tuple[str, ...] = ("pe
     """A Speedway CSV read and validated by mairl.data.load_speedway (rows of `classes`; the summary spans every
     class). Raises mairl.data.DataError naming the file (and line, column) for a malformed, binary, non-UTF-8,
     empty or header-only file."""
-    from mairl.data import load_speedway
-
     return load_speedway(path, classes=classes)
 
 
@@ -263,8 +262,6 @@ def replay_tracks_scenario(data_dir: str | os.PathLike[str], file: str, *, min_f
 
 def _frame_count(rec, max_frames: int) -> int:
     """Frames 0 .. the last frame id of any class (the replay clock), at most `max_frames`."""
-    from mairl.data import DataError
-
     last = max(int(rec.summary.last_frame), 0)
     if last + 1 > max_frames:
         raise DataError(rec.source, f"the last frame id is {last}: the replay would simulate frames 0..{last} "
@@ -352,8 +349,6 @@ def evaluate_realism(data_dir: str | os.PathLike[str], crowds: list[str], seeds:
                                           max_frames=max_frames)
         peds = expand_pedestrians(scenario, np.random.default_rng(0), data_dir)
         if peds.count == 0:
-            from mairl.data import DataError
-
             raise DataError(Path(data_dir) / rec, f"no pedestrian track piece of >= {min_frames} consecutive frames")
         metrics: dict[str, dict[str, RealismMetrics]] = {}
         runs: dict[str, list[RealismRun]] = {}
