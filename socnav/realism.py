@@ -26,6 +26,9 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import wasserstein_distance
 
+from mairl import __version__ as mairl_version
+from mairl.data import DataError, load_speedway
+from mairl.report import write_report
 from socnav.crowds import make_crowd
 from socnav.episode import Episode
 from socnav.rollout import Parked, run_episode
@@ -40,6 +43,7 @@ from socnav.scenario import (
     WorldSpec,
     expand_pedestrians,
 )
+from socnav.version import __version__ as socnav_version
 
 MAX_REPLAY_FRAMES = 36_000
 """Default cap on the frames a realism replay simulates (1 h at 10 Hz; the shipped recordings have 401 and 439).
@@ -210,8 +214,6 @@ def load_recording(path: str | os.PathLike[str], classes: tuple[str, ...] = ("pe
     """A Speedway CSV read and validated by mairl.data.load_speedway (rows of `classes`; the summary spans every
     class). Raises mairl.data.DataError naming the file (and line, column) for a malformed, binary, non-UTF-8,
     empty or header-only file."""
-    from mairl.data import load_speedway
-
     return load_speedway(path, classes=classes)
 
 
@@ -260,8 +262,6 @@ def replay_tracks_scenario(data_dir: str | os.PathLike[str], file: str, *, min_f
 
 def _frame_count(rec, max_frames: int) -> int:
     """Frames 0 .. the last frame id of any class (the replay clock), at most `max_frames`."""
-    from mairl.data import DataError
-
     last = max(int(rec.summary.last_frame), 0)
     if last + 1 > max_frames:
         raise DataError(rec.source, f"the last frame id is {last}: the replay would simulate frames 0..{last} "
@@ -349,8 +349,6 @@ def evaluate_realism(data_dir: str | os.PathLike[str], crowds: list[str], seeds:
                                           max_frames=max_frames)
         peds = expand_pedestrians(scenario, np.random.default_rng(0), data_dir)
         if peds.count == 0:
-            from mairl.data import DataError
-
             raise DataError(Path(data_dir) / rec, f"no pedestrian track piece of >= {min_frames} consecutive frames")
         metrics: dict[str, dict[str, RealismMetrics]] = {}
         runs: dict[str, list[RealismRun]] = {}
@@ -470,18 +468,14 @@ REALISM_NOTES = (
 
 def write_realism_report(results: list[RecordingResult], out: str | os.PathLike[str], *, command: str,
                          meta: dict) -> list[Path]:
-    """Write out/metrics.json, out/table.md and out/realism.png; returns the paths."""
-    import json
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    doc = {"command": command, **meta, "notes": REALISM_NOTES, "recordings": realism_to_dict(results)}
-    paths = [out / "metrics.json", out / "table.md", out / "realism.png"]
-    paths[0].write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    """Write out/metrics.json, out/table.md and out/realism.png with mairl.report.write_report; returns the
+    paths."""
     lines = ["# Crowd realism against real Speedway tracks", "", f"`{command}`", "",
              f"Weights of the mairl crowd: {meta.get('weights_source', '?')}. Seeds: {meta.get('seeds')}. "
              "Lower is closer to the real tracks on every measure.", "", *realism_table(results),
              "![speed and nearest-neighbour distance histograms](realism.png)", "", REALISM_NOTES, ""]
-    paths[1].write_text("\n".join(lines))
-    save_realism_figure(results, paths[2])
-    return paths
+    paths = write_report(out, command=command, versions={"socnav": socnav_version, "mairl": mairl_version},
+                         document={**meta, "notes": REALISM_NOTES, "recordings": realism_to_dict(results)},
+                         table="\n".join(lines), indent=1, json_default=float,
+                         figures={"realism.png": lambda path: save_realism_figure(results, path)})
+    return [paths["metrics"], paths["table"], paths["realism"]]

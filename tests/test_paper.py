@@ -1,4 +1,4 @@
-"""The paper's Speedway experiment (mairl/paper.py): categories, split, goals from training only, the CSV reader,
+"""The paper's Speedway experiment (experiments/paper.py): categories, split, goals from training only, the CSV reader,
 a tiny end-to-end run, and the facts of the real paper_tracks.csv (skipped when the data is absent)."""
 
 from __future__ import annotations
@@ -10,25 +10,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mairl.cli import build_parser, main
-from mairl.data import DataFormatError
-from mairl.irl import IRLResult
-from mairl.paper import (
+from experiments.paper import (
     CATEGORIES,
     GROUPS,
     METHODS,
     PaperConfig,
     build_category_demos,
+    build_parser,
     config_from_args,
     find_shifted_copies,
     group_priors,
     load_paper_tracks,
+    main,
     predict_category,
     run_paper,
     split_demos,
     start_state,
     write_outputs,
 )
+from mairl.data import DataFormatError
+from mairl.irl import IRLResult
 
 HEADER = "frame,agent_id,agent_class,x_m,y_m,speed_kmh,rotation_rad,width_m,length_m,paper_group"
 FRAMES = 30
@@ -185,7 +186,7 @@ def _drop_frame_5_of_third_agent(rows: list[str]) -> list[str]:
          "non-numeric"),
         (lambda rows: rows[:3] + [rows[3].rsplit(",", 1)[0] + ",north"] + rows[4:], 4, 10, "unknown group"),
         (lambda rows: [rows[0].replace(",paper_group", "")] + rows[1:], 1, 10, "missing column 'paper_group'"),
-        (lambda rows: rows[:3] + [rows[2]] + rows[4:], 4, 1, "duplicate row"),
+        (lambda rows: rows[:3] + [rows[2]] + rows[4:], 4, 2, "duplicate row"),  # the agent_id column
         (_drop_frame_5_of_third_agent, 1 + 6 * (len(GROUPS) * 5 + 1) + 2, 1, "frame 6 follows frame 4"),
     ],
 )
@@ -207,7 +208,7 @@ def test_missing_file_is_a_clear_error(tmp_path):
 
 
 def test_shifted_copies_are_found():
-    from mairl.paper import PaperTrack
+    from experiments.paper import PaperTrack
 
     base = np.cumsum(np.random.default_rng(0).standard_normal((20, 2)), axis=0)
     drift = np.stack([0.01 * np.arange(20), np.zeros(20)], axis=1)
@@ -230,7 +231,7 @@ def test_tiny_run_writes_every_output(tmp_path, synthetic):
         assert r.mairl.weights.shape == (3, 4) and r.maxent.weights.shape == (1, 4)
         assert r.scores["mairl"]["ade"].shape == (50, 3)
         assert np.all(np.isfinite(r.scores["maxent"]["fde"]))
-    paths = write_outputs(run, tmp_path / "out", "mairl paper --test", figures=True)
+    paths = write_outputs(run, tmp_path / "out", "python experiments/paper.py --test", figures=True)
     for p in paths.values():
         assert p.is_file() and p.stat().st_size > 0
     doc = json.loads(paths["metrics"].read_text())
@@ -242,10 +243,10 @@ def test_tiny_run_writes_every_output(tmp_path, synthetic):
 
 
 def test_cli_defaults_are_the_config_defaults_and_errors_are_reported(tmp_path, capsys):
-    args = build_parser().parse_args(["paper", "--out", str(tmp_path)])
+    args = build_parser().parse_args(["--out", str(tmp_path)])
     assert config_from_args(args) == PaperConfig()
     with pytest.raises(SystemExit) as info:
-        main(["paper", "--data-dir", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o"), "--no-progress"])
+        main(["--data-dir", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o"), "--no-progress"])
     assert info.value.code == 2
     assert "no such file" in capsys.readouterr().err
 
@@ -288,15 +289,48 @@ def test_process_pool_gives_the_serial_results(synthetic):
 def test_cli_runs_end_to_end_on_a_small_file(tmp_path, capsys):
     write_csv(tmp_path, synthetic_rows())
     out = tmp_path / "out"
-    code = main(["paper", "--data-dir", str(tmp_path), "--out", str(out), "--horizon", "3", "--iterations", "1",
+    code = main(["--data-dir", str(tmp_path), "--out", str(out), "--horizon", "3", "--iterations", "1",
                  "--fit-demos", "2", "--workers", "1", "--no-figures", "--no-progress", "--no-oracle",
                  "--mairl-init", "unit"])
     assert code == 0
     printed = capsys.readouterr().out
     assert "left+right+up" in printed and "wrote" in printed
     doc = json.loads((out / "metrics.json").read_text())
-    assert doc["command"].startswith("mairl paper --data-dir")
+    assert doc["command"].startswith("python experiments/paper.py --data-dir")
     assert "--horizon 3" in doc["command"] and "--no-oracle" in doc["command"]
     assert "--mairl-init unit" in doc["command"] and doc["config"]["mairl_init"] == "unit"
     assert "mairl_oracle_goal" not in doc["overall"]
     assert (out / "README.md").read_text().count("synthetic") >= 1
+
+
+# ---- the Speedway reader's options the paper experiment uses ------------------------------------------------------
+
+
+def test_speedway_reader_returns_extra_columns_lines_and_track_ordered_files(tmp_path):
+    from mairl.data import load_speedway
+
+    rows = [HEADER, "1,7,pedestrian,0.0,0.0,3.6,,,,left", "2,7,pedestrian,0.1,0.0,3.6,,,,left",
+            "0,8,pedestrian,5.0,5.0,3.6,,,,", "1,8,pedestrian,5.0,5.1,3.6,,,,"]  # track 8 follows track 7
+    path = write_csv(tmp_path, rows, "tracks.csv")
+    with pytest.raises(DataFormatError, match="frame 0 comes after frame 2") as info:
+        load_speedway(path, classes=None)  # a recording's frames never decrease
+    assert (info.value.line, info.value.column) == (4, 1)
+    rec = load_speedway(path, classes=None, extra_columns=("paper_group",), frame_order="track")
+    np.testing.assert_array_equal(rec.frame, [0, 1, 1, 2])  # sorted by frame, stably
+    np.testing.assert_array_equal(rec.agent, [8, 7, 8, 7])
+    np.testing.assert_array_equal(rec.line, [4, 2, 5, 3])
+    assert rec.extra["paper_group"].tolist() == ["", "left", "", "left"]
+    assert rec.column["paper_group"] == 10 and rec.column["frame"] == 1
+    np.testing.assert_allclose(rec.speed, 1.0)  # 3.6 km/h
+    assert (rec.summary.first_frame, rec.summary.last_frame) == (0, 2)
+    back = write_csv(tmp_path, rows[:3] + ["1,7,pedestrian,0.2,0.0,3.6,,,,left"], "back.csv")
+    with pytest.raises(DataFormatError, match="agent 7: frame 1 comes after its frame 2") as info:
+        load_speedway(back, frame_order="track")
+    assert (info.value.line, info.value.column) == (4, 1)
+    again = write_csv(tmp_path, rows[:3] + ["2,7,pedestrian,0.2,0.0,3.6,,,,left"], "again.csv")
+    with pytest.raises(DataFormatError, match="duplicate row for frame 2, agent 7") as info:
+        load_speedway(again, frame_order="track")
+    assert (info.value.line, info.value.column) == (4, 2)
+    with pytest.raises(DataFormatError, match="missing column 'paper_group'"):
+        load_speedway(write_csv(tmp_path, [HEADER.replace(",paper_group", "")] + rows[1:2], "no_group.csv"),
+                      extra_columns=("paper_group",))

@@ -150,6 +150,10 @@ class Recording:
         dt: duration of one sample step [s].
         source: path of the file (or a label).
         summary: what was read and what was filtered.
+        line: (M,) int64 1-based line of each row in the file, or None (to name a row in a caller's error).
+        extra: {column name: (M,) str values (stripped)} of the extra columns a reader was asked for.
+        column: {column name: its 1-based column in the file} of every column the reader used (empty when the
+            format has no header).
     """
 
     frame: np.ndarray
@@ -160,6 +164,9 @@ class Recording:
     dt: float
     source: str
     summary: ReadSummary
+    line: np.ndarray | None = None
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+    column: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         m = self.frame.shape[0]
@@ -167,6 +174,11 @@ class Recording:
             raise ValueError(
                 f"Recording fields disagree: frame {self.frame.shape}, agent {self.agent.shape}, xy {self.xy.shape}"
             )
+        if self.line is not None and self.line.shape != (m,):
+            raise ValueError(f"Recording.line must have shape ({m},), got {self.line.shape}")
+        for name, values in self.extra.items():
+            if values.shape != (m,):
+                raise ValueError(f"Recording.extra[{name!r}] must have shape ({m},), got {values.shape}")
         if self.speed is not None and self.speed.shape != (m,):
             raise ValueError(f"Recording.speed must have shape ({m},), got {self.speed.shape}")
         if self.frame_step < 1 or not self.dt > 0:
@@ -210,20 +222,39 @@ def parse_int(path: Path, line: int, col: int, name: str, token: str) -> int:
 
 
 class _RowChecker:
-    """Checks, row by row, that frames never decrease and that (frame, agent) pairs are unique."""
+    """Checks, row by row, that frames never decrease and that (frame, agent) pairs are unique.
 
-    def __init__(self, path: Path, frame_col: tuple[int, str], agent_col: tuple[int, str]) -> None:
+    ``per_track``: frames need only increase along each agent's rows (the file may list one track after another).
+    """
+
+    def __init__(self, path: Path, frame_col: tuple[int, str], agent_col: tuple[int, str],
+                 per_track: bool = False) -> None:
         self.path = path
         self.frame_col = frame_col
         self.agent_col = agent_col
+        self.per_track = per_track
         self.prev_frame: int | None = None
         self.prev_line = 0
         self.current: dict[int, int] = {}  # agent -> line, for the current frame
+        self.last: dict[int, tuple[int, int]] = {}  # per_track: agent -> (its last frame, line)
 
     def check(self, line: int, frame: int, agent: int) -> None:
         for value, (col, name) in ((frame, self.frame_col), (agent, self.agent_col)):
             if abs(value) > ID_LIMIT:
                 raise DataFormatError(self.path, line, col, name, f"id {value} is out of range (|id| <= 2**53)")
+        if self.per_track:
+            prev = self.last.get(agent)
+            if prev is not None and frame == prev[0]:
+                col, name = self.agent_col
+                raise DataFormatError(self.path, line, col, name,
+                                      f"duplicate row for frame {frame}, agent {agent} (first at line {prev[1]})")
+            if prev is not None and frame < prev[0]:
+                col, name = self.frame_col
+                raise DataFormatError(self.path, line, col, name,
+                                      f"agent {agent}: frame {frame} comes after its frame {prev[0]} (line "
+                                      f"{prev[1]}); a track's frames must increase")
+            self.last[agent] = (frame, line)
+            return
         if self.prev_frame is not None and frame < self.prev_frame:
             col, name = self.frame_col
             raise DataFormatError(
@@ -374,6 +405,8 @@ def load_speedway(
     classes: Sequence[str] | None = ("pedestrian",),
     min_track_length: int = 1,
     dt: float = 0.1,
+    extra_columns: Sequence[str] = (),
+    frame_order: str = "file",
 ) -> Recording:
     """Read a Speedway (BlueCity LiDAR) CSV: 10 Hz frames, speed converted from km/h to m/s.
 
@@ -383,6 +416,11 @@ def load_speedway(
             summary.
         min_track_length: tracks (of kept classes) with fewer rows are filtered out and counted.
         dt: duration of one frame [s] (10 Hz).
+        extra_columns: further columns the header must hold, returned as strings in ``Recording.extra`` (e.g.
+            ``paper_group`` of paper_tracks.csv); every recording carries each row's line (``Recording.line``).
+        frame_order: "file" (a recording: frames never decrease down the file) or "track" (frames increase along
+            each agent's rows, tracks may follow one another, as in paper_tracks.csv); the rows are returned sorted
+            by frame (stably) either way.
 
     Raises:
         ValueError: dt not a positive finite number.
@@ -392,11 +430,15 @@ def load_speedway(
     """
     path = Path(path)
     _check_clock(1, dt)
+    if frame_order not in ("file", "track"):
+        raise ValueError(f"frame_order must be 'file' or 'track', got {frame_order!r}")
     keep_classes = None if classes is None else set(classes)
     frames: list[int] = []
     agents: list[int] = []
     xy: list[tuple[float, float]] = []
     speeds: list[float] = []
+    lines: list[int] = []
+    extras: dict[str, list[str]] = {name: [] for name in extra_columns}
     all_agents: set[int] = set()
     rows_by_class: Counter[str] = Counter()
     agents_by_class: dict[str, set[int]] = {}
@@ -409,19 +451,20 @@ def load_speedway(
         if header is None:
             raise DataFormatError(path, 1, 1, SPEEDWAY_COLUMNS[0], "empty file (no header)")
         header = [h.strip() for h in header]
-        for name in SPEEDWAY_COLUMNS:
+        needed = (*SPEEDWAY_COLUMNS, *(c for c in extra_columns if c not in SPEEDWAY_COLUMNS))
+        for name in needed:
             if name not in header:
                 raise DataFormatError(path, 1, len(header) + 1, name, f"missing column {name!r} in the header")
-        idx = {name: header.index(name) for name in SPEEDWAY_COLUMNS}
+        idx = {name: header.index(name) for name in needed}
         checker = _RowChecker(
-            path, (idx["frame"] + 1, "frame"), (idx["agent_id"] + 1, "agent_id")
+            path, (idx["frame"] + 1, "frame"), (idx["agent_id"] + 1, "agent_id"), per_track=frame_order == "track"
         )
         for row in reader:
             lineno = reader.line_num
             if not row or all(not c.strip() for c in row):
                 continue
             n_rows += 1
-            for name in SPEEDWAY_COLUMNS:
+            for name in needed:
                 if idx[name] >= len(row):
                     raise DataFormatError(
                         path, lineno, idx[name] + 1, name, f"missing (the row has {len(row)} of {len(header)} columns)"
@@ -435,8 +478,8 @@ def load_speedway(
             y = parse_float(path, lineno, idx["y_m"] + 1, "y_m", row[idx["y_m"]])
             v = parse_float(path, lineno, idx["speed_kmh"] + 1, "speed_kmh", row[idx["speed_kmh"]])
             checker.check(lineno, frame, agent)
-            first_frame = frame if first_frame is None else first_frame
-            last_frame = frame
+            first_frame = frame if first_frame is None else min(first_frame, frame)
+            last_frame = frame if last_frame is None else max(last_frame, frame)
             all_agents.add(agent)
             if keep_classes is not None and cls not in keep_classes:
                 rows_by_class[cls] += 1
@@ -446,15 +489,21 @@ def load_speedway(
             agents.append(agent)
             xy.append((x, y))
             speeds.append(v * KMH_TO_MS)
+            lines.append(lineno)
+            for name, values in extras.items():
+                values.append(row[idx[name]].strip())
     if n_rows == 0:
         raise DataError(path, "no data rows (the file holds only the header)")
     frame_a = np.asarray(frames, dtype=np.int64)
     agent_a = np.asarray(agents, dtype=np.int64)
     keep, n_short, rows_short = _drop_short_tracks(frame_a, agent_a, min_track_length)
+    if frame_order == "track":  # rows sorted by frame, stably (each track's rows keep their order)
+        order = np.argsort(frame_a, kind="stable")
+        keep = order[keep[order]]  # (K,) indices of the kept rows, in frame order
     summary = ReadSummary(
         source=str(path),
         n_rows=n_rows,
-        n_rows_kept=int(keep.sum()),
+        n_rows_kept=int(keep.sum()) if keep.dtype == bool else int(keep.size),
         n_agents=len(all_agents),
         n_agents_kept=int(np.unique(agent_a[keep]).size),
         rows_dropped_by_class=dict(sorted(rows_by_class.items())),
@@ -473,4 +522,7 @@ def load_speedway(
         dt=dt,
         source=str(path),
         summary=summary,
+        line=np.asarray(lines, dtype=np.int64)[keep],
+        extra={name: np.asarray(values, dtype=str)[keep] for name, values in extras.items()},
+        column={name: i + 1 for name, i in idx.items()},
     )
