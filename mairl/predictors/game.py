@@ -60,7 +60,7 @@ class GamePredictorConfig:
     terminal_goal_scale: float = 100.0
     """Weight of the goal feature at the end of the horizon, in stage steps. Large (100 rather than 5 or 20)
     because the stage goal term pulls agents ahead of the goal's constant-velocity schedule; chosen on the
-    development split of ``bench/dev_predict.py`` (files no protocol tests on)."""
+    development split of ``experiments/dev_predict.py`` (files no protocol tests on)."""
     companion_distance: float = 1.5
     """Agents closer than this [m] whose velocities differ by less than ``companion_speed`` walk together: they
     do not avoid each other (pair weight 0). 0 disables."""
@@ -89,7 +89,7 @@ class GamePredictorConfig:
     agents along and across their track (as for ``cv``)."""
     track_gain: str = "lsq"
     """How the track filter's speed gain is fitted: "lsq" (least squares) or "ade" (mean displacement error);
-    chosen on the development split of ``bench/dev_predict.py``."""
+    chosen on the development split of ``experiments/dev_predict.py``."""
     fit_track: bool = True
     """Fit the state estimate's smoothing and speed gain (:class:`mairl.estimate.TrackFilter`) on the training
     windows; False keeps the raw last-step estimate with gain 1."""
@@ -102,7 +102,7 @@ class GamePredictorConfig:
     maximum a posteriori estimate (prior: the fitted population) from the actions of its observed steps, played
     as a one-agent game from the second observed step with its goal inferred as in prediction and its neighbours
     on their observed paths (:func:`mairl.irl.adapt_weights`); off: every agent plays with the population
-    median. On the development split of ``bench/dev_predict.py`` it lowers the NLL and minADE/minFDE@20 on all
+    median. On the development split of ``experiments/dev_predict.py`` it lowers the NLL and minADE/minFDE@20 on all
     three sets and moves ADE / FDE by at most 0.002 m."""
     adapt_iterations: int = 10
     """L-BFGS-B iterations of the online adaptation."""
