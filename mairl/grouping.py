@@ -7,7 +7,8 @@ components of that neighbour graph and hold at most ``max_size`` agents. They di
 for one game is split (see :class:`GroupSplit`). The predictor keeps its nearest-first cut so that its forecasts
 (and every socnav episode that used them) stay bit-identical: on the development split (mairl.data.development_splits)
 the two cuts partition 36 of 157 ETH/UCY scored windows differently, and LINKAGE would move the fitted mairl
-predictor's ADE / FDE there by -0.0004 / -0.0008 m (dense Speedway: +0.00003 / +0.00006 m; small: 0).
+predictor's ADE / FDE there by -0.0004 / -0.0008 m (dense Speedway: +0.00003 / +0.00006 m; small: 0), and on the
+ETH/UCY leave-one-out benchmark by at most 0.0005 / 0.0013 m per scene (zara2; mean -0.00005 / -0.00014 m).
 
 numpy only; imports nothing else of mairl.
 """
