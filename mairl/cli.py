@@ -12,60 +12,13 @@ from pathlib import Path
 import numpy as np
 
 from mairl import __version__
+from mairl.arguments import check_out_dir, check_out_file, int_at_least, positive_float
 
 # ---- argument types: a bad value is a usage error (exit 2) naming the argument --------------------------------
 
 
-def _int_at_least(low: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
-        return value
-
-    parse.__name__ = f"integer >= {low}"
-    return parse
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (np.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
-    return value
-
-
-_positive_int = _int_at_least(1)
-_seed = _int_at_least(0)
-
-
-def _check_out_dir(parser: argparse.ArgumentParser, path: Path, flag: str = "--out") -> None:
-    """An output directory: it, and every existing ancestor, must be a directory (or not exist yet)."""
-    path = Path(path)
-    if path.exists() and not path.is_dir():
-        parser.error(f"argument {flag}: {path} exists and is not a directory")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                parser.error(f"argument {flag}: {parent} is a file, so {path} cannot be created")
-            break
-
-
-def _check_out_file(parser: argparse.ArgumentParser, path: Path, flag: str = "--out") -> None:
-    """An output file: not an existing directory, and its directory can be created."""
-    path = Path(path)
-    if path.is_dir():
-        parser.error(f"argument {flag}: {path} is a directory, expected a file to write")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                parser.error(f"argument {flag}: {parent} is a file, so {path} cannot be created")
-            break
+_positive_int = int_at_least(1)
+_seed = int_at_least(0)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -86,7 +39,7 @@ def _add_solve(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("solve", help="solve a built-in max-ent game and print a summary")
     p.add_argument("--scene", choices=["crossing", "head_on"], default="crossing")
     p.add_argument("--horizon", type=_positive_int, default=40, help="number of steps T")
-    p.add_argument("--dt", type=_positive_float, default=0.2, help="time step [s]")
+    p.add_argument("--dt", type=positive_float, default=0.2, help="time step [s]")
     p.set_defaults(func=_cmd_solve)
 
 
@@ -135,7 +88,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
                    help="sgan: test files or directories (standard format)")
     p.add_argument("--name", default=None, help="sgan: scene name (default: from the first --test path)")
     p.add_argument("--frame-step", type=_positive_int, default=10, help="sgan: frame ids per step (default 10)")
-    p.add_argument("--dt", type=_positive_float, default=0.4, help="sgan: seconds per step (default 0.4)")
+    p.add_argument("--dt", type=positive_float, default=0.4, help="sgan: seconds per step (default 0.4)")
     p.add_argument("--scenes", default=None, help="ethucy: comma-separated subset of eth,hotel,univ,zara1,zara2")
     p.add_argument("--predictors", type=_predictor_list, default=["cv"],
                    help="comma-separated registered predictor names (default: cv)")
@@ -195,7 +148,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             args.data_dir = Path(root) / args.dataset
     if args.scenes and args.dataset != "ethucy":
         parser.error("--scenes is for --dataset ethucy")
-    _check_out_dir(parser, args.out)
+    check_out_dir(parser, args.out)
     splits = _load_splits(args, parser)
     for sp in splits:
         for part in ("train", "test"):
@@ -269,7 +222,7 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
                    help="sgan: test files (only to build the split; never used for fitting)")
     p.add_argument("--name", default=None)
     p.add_argument("--frame-step", type=_positive_int, default=10)
-    p.add_argument("--dt", type=_positive_float, default=0.4)
+    p.add_argument("--dt", type=positive_float, default=0.4)
     p.add_argument("--scenes", default=None, help="comma-separated scenes whose training windows are used "
                    "(ethucy: eth,hotel,univ,zara1,zara2; speedway: dense,small); default all")
     p.add_argument("--predictor", choices=["mairl", "maxent"], default="mairl")
@@ -314,7 +267,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         if not root:
             parser.error(f"--dataset {args.dataset} needs --data-dir (or $SOCNAV_DATA)")
         args.data_dir = Path(root) / args.dataset
-    _check_out_file(parser, args.out)
+    check_out_file(parser, args.out)
     splits = _load_splits(args, parser)
     train = [w for sp in splits for w in sp.train.windows]
     if not train:

@@ -6,6 +6,7 @@ import argparse
 import math
 import sys
 
+from mairl.arguments import check_out_dir
 from socnav.version import __version__
 
 
@@ -38,21 +39,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     if args.seed < 0:
         args.parser.error(f"argument --seed: expected >= 0, got {args.seed}")
-    _check_out_dir(args.parser, args.out)
+    check_out_dir(args.parser, args.out)
     return run_demo(args.out, seed=args.seed)
-
-
-def _check_out_dir(parser: argparse.ArgumentParser, out: str, option: str = "--out") -> None:
-    """parser.error unless `out` is a directory or can be made one (no part of it is an existing file)."""
-    from pathlib import Path
-
-    path = Path(out)
-    for part in (path, *path.parents):
-        if part.exists():
-            if not part.is_dir():
-                what = "is a file" if part == path else f"cannot be made: {part} is a file"
-                parser.error(f"argument {option}: '{out}' {what}, not a directory (give a directory)")
-            return
 
 
 def _seeds(text: str) -> range | list[int]:
@@ -234,7 +222,7 @@ def _run(args: argparse.Namespace) -> int:
         parser.error(f"argument --max-jobs: expected >= 1, got {args.max_jobs}")
     if args.episode_timeout is not None and not 0 < args.episode_timeout < math.inf:
         parser.error(f"argument --episode-timeout: expected a number of seconds > 0, got {args.episode_timeout}")
-    _check_out_dir(parser, args.out)
+    check_out_dir(parser, args.out)
     if args.scheduler and args.executor not in (None, "dask"):
         parser.error(f"argument --scheduler: needs --executor dask, got --executor {args.executor}")
     executor = args.executor or ("dask" if args.scheduler else "serial" if args.jobs == 1 else "process")
@@ -335,7 +323,7 @@ def _cmd_realism(args: argparse.Namespace) -> int:
     parser = args.parser
     if not Path(args.data_dir).is_dir():
         parser.error(f"argument --data-dir: not a directory: {args.data_dir}")
-    _check_out_dir(parser, args.out)  # the seeds are checked by their parser (>= 0, each once, capped)
+    check_out_dir(parser, args.out)  # the seeds are checked by their parser (>= 0, each once, capped)
     max_frames = MAX_REPLAY_FRAMES if args.max_frames is None else args.max_frames
     if max_frames < 1:
         parser.error(f"argument --max-frames: expected >= 1, got {max_frames}")
