@@ -31,22 +31,9 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from socnav.crowds import make_crowd  # noqa: E402
-from socnav.gym import SocnavEnv, resolve_scenario  # noqa: E402
+from socnav.gym import SocnavEnv, goal_seek_policy, resolve_scenario  # noqa: E402
 from socnav.planners import make_planner  # noqa: E402
 from socnav.rollout import Parked, run_episode  # noqa: E402
-
-
-def goal_seek_rule(obs: dict, dt: float, speed: float, max_accel: float) -> np.ndarray:
-    """GoalSeek.plan on the Dict observation (the same arithmetic, so both sides give the same episode)."""
-    pos, vel, goal = obs["robot"]["position"], obs["robot"]["velocity"], obs["robot"]["goal"]
-    offset = goal - pos
-    dist = float(np.linalg.norm(offset))
-    want = offset / max(dist, 1e-9) * min(speed, dist / dt)
-    dv = want - vel
-    norm = float(np.linalg.norm(dv))
-    if norm > max_accel * dt:
-        dv *= max_accel * dt / norm
-    return vel + dv
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,17 +49,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None, help="also write the table to this Markdown file")
     args = parser.parse_args(argv)
     scenario = dataclasses.replace(resolve_scenario(args.scenario), duration=args.duration)
-    r = scenario.robot
     env = SocnavEnv(scenario, crowd=args.crowd, terminate_on_collision=False)
 
     def direct() -> object:
         planner = make_planner("goal_seek") if args.policy == "goal_seek" else Parked()
         return run_episode(scenario, planner, make_crowd(args.crowd), args.seed)
 
+    seek = goal_seek_policy(scenario.robot, scenario.dt)
+
     def act(obs: dict) -> np.ndarray:
-        if args.policy == "still":
-            return np.zeros(2)
-        return goal_seek_rule(obs, scenario.dt, r.preferred_speed, r.max_accel)
+        return np.zeros(2) if args.policy == "still" else seek(obs)
 
     def through_env() -> object:
         obs, _ = env.reset(seed=args.seed)

@@ -56,6 +56,7 @@ from pathlib import Path
 import numpy as np
 
 from mairl import __version__
+from mairl.arguments import int_at_least
 from mairl.data import DataFormatError, load_speedway
 from mairl.evaluate import displacement_error
 from mairl.features import DEFAULT_FEATURES
@@ -1205,23 +1206,9 @@ def config_from_args(args) -> PaperConfig:
     return PaperConfig(**kw)
 
 
-def _int_at_least(low: int) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
-        return value
-
-    parse.__name__ = f"integer >= {low}"
-    return parse
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The experiment's options; the defaults (None) are :class:`PaperConfig`'s."""
-    positive = _int_at_least(1)
+    positive = int_at_least(1)
     p = argparse.ArgumentParser(
         prog="experiments/paper.py",
         description="The paper's Speedway experiment: build the four categories (triplets of the left/right/up/down "
@@ -1232,9 +1219,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data-dir", type=Path, default=None,
                    help="the speedway folder holding paper_tracks.csv (default: $SOCNAV_DATA/speedway)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--horizon", type=_int_at_least(2), default=None, help="predicted steps (default 18 = 7.2 s)")
+    p.add_argument("--horizon", type=int_at_least(2), default=None, help="predicted steps (default 18 = 7.2 s)")
     p.add_argument("--stride", type=positive, default=None, help="frames per game step at 10 Hz (default 4 = 0.4 s)")
-    p.add_argument("--seed", type=_int_at_least(0), default=None,
+    p.add_argument("--seed", type=int_at_least(0), default=None,
                    help="seed of the split and the IRL rollouts (default 0)")
     p.add_argument("--iterations", type=positive, default=None, help="IRL sweeps of MaxEnt (default 3)")
     p.add_argument("--mairl-init", choices=["maxent", "unit"], default=None,

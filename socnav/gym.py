@@ -55,7 +55,7 @@ from socnav.episode import Episode, FailureKind, Observation, PlanOutput
 from socnav.metrics import DEFAULT_THRESHOLDS, classify_outcome, compute_metrics
 from socnav.predictors import ForecastSetup, make_forecaster
 from socnav.rollout import run_episode
-from socnav.scenario import Scenario, find_shipped_scenario, load_scenario, shipped_scenario_names
+from socnav.scenario import RobotSpec, Scenario, find_shipped_scenario, load_scenario, shipped_scenario_names
 
 ENV_IDS = {
     "socnav/Intersection-v0": "intersection_wes",
@@ -370,6 +370,25 @@ class PolicyPlanner:
         return PlanOutput(velocity=v * np.array([math.cos(self.heading), math.sin(self.heading)]))
 
 
+def goal_seek_policy(robot: RobotSpec, dt: float) -> Callable[[dict], np.ndarray]:
+    """socnav's goal_seek planner (socnav.planners.GoalSeek) as a policy on the Dict observation: toward the goal at
+    the robot's preferred speed (never more than the remaining distance per tick), the change of velocity limited
+    to max_accel x dt. The same arithmetic, so it reproduces goal_seek's episodes bit for bit."""
+
+    def act(obs: dict) -> np.ndarray:
+        pos, vel, goal = obs["robot"]["position"], obs["robot"]["velocity"], obs["robot"]["goal"]
+        offset = goal - pos
+        dist = float(np.linalg.norm(offset))
+        want = offset / max(dist, 1e-9) * min(robot.preferred_speed, dist / dt)
+        dv = want - vel
+        norm = float(np.linalg.norm(dv))
+        if norm > robot.max_accel * dt:
+            dv *= robot.max_accel * dt / norm
+        return vel + dv
+
+    return act
+
+
 def register_envs() -> None:
     """Register ENV_IDS with Gymnasium (done on import; repeated calls are harmless)."""
     for env_id, scenario in ENV_IDS.items():
@@ -379,5 +398,5 @@ def register_envs() -> None:
 
 register_envs()
 
-__all__ = ["ENV_IDS", "PolicyPlanner", "SocnavEnv", "encode_observation", "observation_space", "register_envs",
-           "resolve_scenario"]
+__all__ = ["ENV_IDS", "PolicyPlanner", "SocnavEnv", "encode_observation", "goal_seek_policy", "observation_space",
+           "register_envs", "resolve_scenario"]

@@ -17,27 +17,13 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 import socnav.gym  # noqa: E402,F401  (registers the environments)
 from socnav.batch import JobSpec, execute_job, file_sha256  # noqa: E402
 from socnav.crowds import make_crowd  # noqa: E402
-from socnav.gym import PolicyPlanner, SocnavEnv  # noqa: E402
+from socnav.gym import PolicyPlanner, SocnavEnv, goal_seek_policy  # noqa: E402
 from socnav.planners import make_planner  # noqa: E402
 from socnav.rollout import run_episode  # noqa: E402
 from socnav.scenario import PedestrianSpec, RobotSpec, Scenario, load_scenario  # noqa: E402
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 FIELDS = ("time", "robot_states", "robot_commands", "ped_states", "ped_active", "ped_commands")
-
-
-def goal_seek_policy(obs: dict) -> np.ndarray:
-    """goal_seek (socnav.planners.GoalSeek) written on the Dict observation, for crossing_low's robot limits."""
-    dt, speed, max_accel = 0.1, 1.2, 1.0
-    pos, vel, goal = obs["robot"]["position"], obs["robot"]["velocity"], obs["robot"]["goal"]
-    offset = goal - pos
-    dist = float(np.linalg.norm(offset))
-    want = offset / max(dist, 1e-9) * min(speed, dist / dt)
-    dv = want - vel
-    norm = float(np.linalg.norm(dv))
-    if norm > max_accel * dt:
-        dv *= max_accel * dt / norm
-    return vel + dv
 
 
 def short(name: str = "crossing_low", duration: float = 6.0) -> Scenario:
@@ -55,10 +41,11 @@ def test_the_gymnasium_env_checker_passes() -> None:
 def test_a_seed_reproduces_the_socnav_run_episode_bit_for_bit() -> None:
     scenario = short(duration=20.0)
     env = SocnavEnv(scenario, crowd="social_force")
+    seek = goal_seek_policy(scenario.robot, scenario.dt)
     obs, info = env.reset(seed=3)
     done = False
     while not done:
-        obs, reward, terminated, truncated, info = env.step(goal_seek_policy(obs))
+        obs, reward, terminated, truncated, info = env.step(seek(obs))
         done = terminated or truncated
     ep = info["episode"]
     assert terminated and not truncated and info["metrics"]["outcome"] == "success"
@@ -75,7 +62,8 @@ def test_a_seed_reproduces_the_socnav_run_episode_bit_for_bit() -> None:
 
 def test_the_policy_planner_runs_a_policy_as_the_planner_of_an_episode() -> None:
     scenario = short(duration=8.0)
-    ep = run_episode(scenario, PolicyPlanner(goal_seek_policy), make_crowd("social_force"), 1)
+    ep = run_episode(scenario, PolicyPlanner(goal_seek_policy(scenario.robot, scenario.dt)), make_crowd("social_force"),
+                     1)
     ref = run_episode(scenario, make_planner("goal_seek"), make_crowd("social_force"), 1)
     assert np.array_equal(ep.robot_states, ref.robot_states)
 
