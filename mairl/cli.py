@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_solve(sub)
     _add_evaluate(sub)
     _add_fit(sub)
+    _add_data(sub)
     return parser
 
 
@@ -312,6 +313,37 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     print(f"fitted {args.predictor} on {len(train)} training windows of {', '.join(provenance['scenes'])} "
           f"in {seconds:.1f} s; median weights {np.round(pop.median, 4).tolist()} ({', '.join(pop.features)})")
     print(f"wrote {args.out}")
+    return 0
+
+
+def _add_data(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("data", help="bring your own data: convert published recordings into the CSV the readers take")
+    data_sub = p.add_subparsers(dest="data_command", metavar="DATA_COMMAND")
+    data_sub.required = True
+    q = data_sub.add_parser(
+        "import-speedway", help="convert a Speedway recording as published (a pickle of plain dicts, in the BlueCity "
+        "example repository of the paper's authors) into a Speedway CSV; the pickle is read without running anything "
+        "it holds (every class or function reference is refused)")
+    q.add_argument("src", metavar="IN.pkl", type=Path, help="the published pickle")
+    q.add_argument("dst", metavar="OUT.csv", type=Path, help="the CSV to write")
+    q.set_defaults(func=_cmd_import_speedway, _parser=q)
+
+
+def _cmd_import_speedway(args: argparse.Namespace) -> int:
+    from mairl.data.pickles import import_speedway_pickle
+    from mairl.data.readers import DataError, load_speedway
+
+    parser = args._parser
+    if not args.src.is_file():
+        parser.error(f"argument IN.pkl: no such file: {args.src}")
+    check_out_file(parser, args.dst, "OUT.csv")
+    try:
+        n = import_speedway_pickle(args.src, args.dst)
+        rec = load_speedway(args.dst, classes=None)  # the written file reads back with the one Speedway reader
+    except DataError as e:
+        parser.error(f"argument IN.pkl: {e}")
+    print(f"wrote {args.dst}: {n} rows, {rec.summary.n_agents} objects, frames {rec.summary.first_frame}.."
+          f"{rec.summary.last_frame}")
     return 0
 
 
