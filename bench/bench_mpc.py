@@ -29,7 +29,8 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from socnav.episode import Forecast, Observation, RobotState, WorldState  # noqa: E402
+from mairl.types import GaussianForecast  # noqa: E402
+from socnav.episode import Observation, RobotState, WorldState  # noqa: E402
 from socnav.planners.mpc import MPCConfig, MPCPlanner  # noqa: E402
 from socnav.scenario import RobotSpec, Scenario  # noqa: E402
 
@@ -37,7 +38,7 @@ BOX = (-8.0, 8.0, -4.0, 4.0)
 CONTROL_DT = 0.1
 
 
-def crowd_forecast(position: np.ndarray, velocity: np.ndarray, dt: float, horizon: int) -> Forecast:
+def crowd_forecast(position: np.ndarray, velocity: np.ndarray, dt: float, horizon: int) -> GaussianForecast:
     """Constant-velocity forecast with an anisotropic covariance growing linearly in standard deviation."""
     t = dt * np.arange(1, horizon + 1)  # (H,)
     mean = position[:, None] + t[None, :, None] * velocity[:, None]  # (N, H, 2)
@@ -47,7 +48,7 @@ def crowd_forecast(position: np.ndarray, velocity: np.ndarray, dt: float, horizo
     s_along, s_across = 0.1 + 0.25 * t, 0.1 + 0.15 * t  # (H,)
     cov = (s_along[None, :, None, None] ** 2 * along[:, None, :, None] * along[:, None, None, :]
            + s_across[None, :, None, None] ** 2 * across[:, None, :, None] * across[:, None, None, :])
-    return Forecast(mean=mean, cov=cov, dt=dt)
+    return GaussianForecast(mean=mean, cov=cov, dt=dt)
 
 
 def run(ticks: int, n: int, seed: int, config: MPCConfig) -> dict[str, np.ndarray]:

@@ -18,7 +18,7 @@ from socnav.crowds import (  # noqa: E402
 )
 from socnav.episode import (  # noqa: E402
     Episode,
-    Forecast,
+    GaussianForecast,
     Observation,
     Outcome,
     PlanOutput,

@@ -108,11 +108,6 @@ class RobotState:
         return np.concatenate([self.position, self.velocity])
 
 
-Forecast = GaussianForecast
-"""A forecaster's output: mairl's one forecast type (mairl.types.GaussianForecast, the same class under its socnav
-name): mean (N, H, 2) [m], cov (N, H, 2, 2) [m^2], step dt [s]; step h is the prediction for t + (h + 1) dt."""
-
-
 @dataclass(frozen=True, eq=False)
 class Observation:
     """What a planner sees at a tick.

@@ -32,11 +32,11 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from mairl.types import GaussianForecast
 from socnav.crowds import CrowdModel
 from socnav.episode import (
     Episode,
     FailureKind,
-    Forecast,
     ForecastLog,
     Observation,
     Outcome,
@@ -58,7 +58,7 @@ class Forecaster(Protocol):
 
     def reset(self, scenario: Scenario, seed: int) -> None: ...
 
-    def forecast(self, observation: Observation) -> Forecast:
+    def forecast(self, observation: Observation) -> GaussianForecast:
         """Gaussian futures of all N pedestrians (inactive rows are ignored by planners)."""
         ...
 
@@ -118,7 +118,7 @@ def run_episode(scenario: Scenario, planner: Planner, crowd: CrowdModel, seed: i
     times = np.zeros(t_max + 1)
     plan_time, crowd_time, physics_time = np.zeros(t_max), np.zeros(t_max), np.zeros(t_max)
     plans: list[PlanOutput] = []
-    forecasts: list[Forecast] = []
+    forecasts: list[GaussianForecast] = []
     pending = np.ones(n, dtype=bool)
     spawn_tick = np.full(n, -1, dtype=np.int64)
     delayed = np.zeros(n, dtype=bool)
@@ -207,7 +207,7 @@ def _plan_log(plans: list[PlanOutput], time_s: np.ndarray) -> PlanLog:
                    status=np.array([p.status for p in plans], dtype=str), path=path, time_s=time_s, stats=stats)
 
 
-def _forecast_log(forecasts: list[Forecast], n: int) -> ForecastLog | None:
+def _forecast_log(forecasts: list[GaussianForecast], n: int) -> ForecastLog | None:
     if not forecasts:
         return None
     return ForecastLog(mean=np.stack([f.mean for f in forecasts]), cov=np.stack([f.cov for f in forecasts]),

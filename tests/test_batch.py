@@ -200,7 +200,8 @@ def test_failing_planners_become_rows_with_their_reason_and_the_batch_goes_on(
 FAILING_PLUGINS = """
 import sys
 import numpy as np
-from socnav.episode import Forecast, PlanOutput
+from mairl.types import GaussianForecast
+from socnav.episode import PlanOutput
 from socnav.planners import GoalSeek
 from socnav.predictors import ConstantVelocityForecaster
 from socnav.crowds import ConstantVelocityCrowd
@@ -226,7 +227,7 @@ class Exits(GoalSeek):
 class BadForecast(ConstantVelocityForecaster):
     def forecast(self, observation):
         f = super().forecast(observation)
-        return Forecast(mean=f.mean[:, :, :1], cov=f.cov, dt=f.dt) if observation.tick == 1 else f
+        return GaussianForecast(mean=f.mean[:, :, :1], cov=f.cov, dt=f.dt) if observation.tick == 1 else f
 
 
 class CrowdRaises(ConstantVelocityCrowd):

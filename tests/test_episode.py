@@ -15,7 +15,6 @@ from socnav.episode import (
     EPISODE_FAILURES,
     Episode,
     FailureKind,
-    Forecast,
     ForecastLog,
     Observation,
     Outcome,
@@ -136,9 +135,9 @@ class FailsAt:
 
 
 class NanAt2(Forecasts):
-    def forecast(self, observation: Observation) -> Forecast:
+    def forecast(self, observation: Observation) -> GaussianForecast:
         f = super().forecast(observation)
-        return Forecast(mean=f.mean * np.nan, cov=f.cov, dt=f.dt) if observation.tick == 2 else f
+        return GaussianForecast(mean=f.mean * np.nan, cov=f.cov, dt=f.dt) if observation.tick == 2 else f
 
 
 @pytest.mark.parametrize("kind", EPISODE_FAILURES)
@@ -177,7 +176,7 @@ def test_an_episode_rejects_a_failure_only_a_batch_row_can_have() -> None:
 
 
 OLD_EPISODE = REPO / "tests" / "golden" / "episode_format" / "crossing_low_cv_v1"
-"""Written by socnav before socnav.episode.Forecast became mairl.types.GaussianForecast: crossing_low for 1 s,
+"""Written by socnav before socnav.episode.GaussianForecast became mairl.types.GaussianForecast: crossing_low for 1 s,
 seed 3, goal_seek, the social_force crowd, the cv forecaster with a 4-step horizon."""
 
 
@@ -189,7 +188,12 @@ def rerun_old_episode() -> Episode:
 
 
 def test_the_forecast_type_is_mairls_one_type() -> None:
-    assert Forecast is GaussianForecast  # the socnav name is the same class, not a copy
+    import socnav.episode
+
+    assert not hasattr(socnav.episode, "Forecast")  # no second forecast type in socnav
+    ep = rerun_old_episode()
+    fc = ep.forecasts.at(2)
+    assert type(fc) is GaussianForecast and fc.mean.shape == ep.forecasts.mean.shape[1:]
 
 
 def test_an_episode_written_before_the_one_forecast_type_loads_and_matches_a_rerun() -> None:

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from socnav.episode import Forecast, Observation, RobotState, WorldState
+from mairl.types import GaussianForecast
+from socnav.episode import Observation, RobotState, WorldState
 from socnav.geometry import segment_distances
 from socnav.planners import make_planner
 from socnav.planners.mpc import (
@@ -59,12 +60,12 @@ def observe(position=(0.0, 0.0), velocity=(0.0, 0.0), goal=(8.0, 0.0), peds=(), 
                        walls=np.asarray(walls, dtype=float).reshape(-1, 2, 2), forecast=forecast)
 
 
-def static_forecast(positions, sigma: float, steps: int = 20, dt: float = 0.2) -> Forecast:
+def static_forecast(positions, sigma: float, steps: int = 20, dt: float = 0.2) -> GaussianForecast:
     """Pedestrians predicted to stand still, isotropic standard deviation sigma [m] at every step."""
     pos = np.asarray(positions, dtype=float).reshape(-1, 2)
     mean = np.repeat(pos[:, None], steps, axis=1)
     cov = np.broadcast_to(sigma**2 * np.eye(2), (pos.shape[0], steps, 2, 2)).copy()
-    return Forecast(mean=mean, cov=cov, dt=dt)
+    return GaussianForecast(mean=mean, cov=cov, dt=dt)
 
 
 def drive(p: MPCPlanner, ticks: int, make_obs, dt: float = 0.1):
@@ -250,7 +251,7 @@ def scripted_observations():
         t = 0.1 * k
         now = peds + t * vel
         steps = 0.2 * np.arange(1, 13)
-        fc = Forecast(mean=now[:, None] + steps[None, :, None] * vel[:, None],
+        fc = GaussianForecast(mean=now[:, None] + steps[None, :, None] * vel[:, None],
                       cov=np.broadcast_to((0.01 + 0.05 * steps)[None, :, None, None] * np.eye(2), (3, 12, 2, 2)),
                       dt=0.2)
         yield observe(position=(0.12 * k, 0.0), velocity=(1.0, 0.0), peds=now, ped_velocities=vel, forecast=fc,

@@ -10,8 +10,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from mairl.types import GaussianForecast
 from socnav.crowds import make_crowd
-from socnav.episode import Forecast, Observation, Outcome, PlanOutput, RobotState, WorldState
+from socnav.episode import Observation, Outcome, PlanOutput, RobotState, WorldState
 from socnav.metrics import compute_metrics
 from socnav.planners import Planner, make_planner, planner_names
 from socnav.rollout import run_episode
@@ -37,7 +38,7 @@ def observation(robot_p=(0.0, 0.0), robot_v=(0.0, 0.0), peds=(), ped_v=None, goa
         tau = 0.4 * np.arange(1, forecast_steps + 1)
         mean = pos[:, None, :] + tau[None, :, None] * vel[:, None, :]
         cov = np.broadcast_to(np.eye(2) * (0.01 + 0.05 * tau)[:, None, None], (*mean.shape, 2)).copy()
-        fc = Forecast(mean=mean, cov=cov, dt=0.4)
+        fc = GaussianForecast(mean=mean, cov=cov, dt=0.4)
     segs, _ = SCENARIO.world.wall_segments()
     return Observation(time=tick * DT, tick=tick, dt=DT, robot=RobotState(np.array(robot_p, float),
                        np.array(robot_v, float), ROBOT.radius), goal=np.array(goal, float), pedestrians=ws,

@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mairl.types import GaussianForecast
 from socnav.crowds import make_crowd
-from socnav.episode import Episode, FailureKind, Forecast, Observation, Outcome, PlanOutput, load_episode
+from socnav.episode import Episode, FailureKind, Observation, Outcome, PlanOutput, load_episode
 from socnav.planners import GoalSeek, Planner, make_planner, planner_names
 from socnav.rollout import Forecaster, Parked, run_episode
 from socnav.scenario import CrowdSpec, PedestrianSpec, RobotSpec, Scenario, Wall, WorldSpec, load_scenario
@@ -117,12 +118,12 @@ class ConstantVelocityForecaster:
     def reset(self, scenario: Scenario, seed: int) -> None:
         self.calls = 0
 
-    def forecast(self, observation: Observation) -> Forecast:
+    def forecast(self, observation: Observation) -> GaussianForecast:
         self.calls += 1
         ws, h = observation.pedestrians, np.arange(1, 9)
         mean = ws.position[:, None, :] + ws.velocity[:, None, :] * (h[None, :, None] * 0.4)
         cov = np.broadcast_to(np.eye(2) * (0.1 * h)[:, None, None], (ws.position.shape[0], 8, 2, 2)).copy()
-        return Forecast(mean=mean, cov=cov, dt=0.4)
+        return GaussianForecast(mean=mean, cov=cov, dt=0.4)
 
 
 def test_forecasts_reach_the_planner_and_are_recorded_each_tick() -> None:
@@ -217,7 +218,7 @@ def test_a_planner_message_that_looks_like_another_kind_keeps_the_kind_it_had() 
 
 
 class NanForecaster(ConstantVelocityForecaster):
-    def forecast(self, observation: Observation) -> Forecast:
+    def forecast(self, observation: Observation) -> GaussianForecast:
         f = super().forecast(observation)
         if observation.tick == 2:
             f.mean[0, 3, 1] = np.nan
@@ -242,7 +243,7 @@ def test_a_nan_forecast_is_rejected_before_the_planner_sees_it() -> None:
 def test_nan_in_an_observation_is_a_value_error_naming_the_field_and_absent_rows_are_not_checked() -> None:
     from socnav.episode import RobotState, WorldState, validate_observation
 
-    def obs(ped_pos: np.ndarray, robot_v: tuple[float, float] = (0.0, 0.0), forecast: Forecast | None = None):
+    def obs(ped_pos: np.ndarray, robot_v: tuple[float, float] = (0.0, 0.0), forecast: GaussianForecast | None = None):
         ws = WorldState(time=0.0, tick=0, position=ped_pos, velocity=np.zeros((2, 2)),
                         active=np.array([True, False]), radius=np.full(2, 0.25))
         rs = RobotState(np.zeros(2), np.array(robot_v), 0.3)
@@ -254,11 +255,12 @@ def test_nan_in_an_observation_is_a_value_error_naming_the_field_and_absent_rows
         validate_observation(obs(np.array([[np.nan, 1.0], [0.0, 0.0]])))
     with pytest.raises(ValueError, match=r"observation.robot.velocity: NaN or inf"):
         validate_observation(obs(np.zeros((2, 2)), robot_v=(np.inf, 0.0)))
-    bad = Forecast(mean=np.zeros((2, 4, 2)), cov=np.full((2, 4, 2, 2), np.nan), dt=0.4)
+    bad = GaussianForecast(mean=np.zeros((2, 4, 2)), cov=np.full((2, 4, 2, 2), np.nan), dt=0.4)
     with pytest.raises(ValueError, match=r"forecast.cov: NaN or inf for pedestrian 0"):
         validate_observation(obs(np.zeros((2, 2)), forecast=bad))
     with pytest.raises(ValueError, match=r"forecast.mean: expected shape \(2, H, 2\)"):
-        validate_observation(obs(np.zeros((2, 2)), forecast=Forecast(np.zeros((3, 4, 2)), np.zeros((3, 4, 2, 2)), 0.4)))
+        wrong = GaussianForecast(np.zeros((3, 4, 2)), np.zeros((3, 4, 2, 2)), 0.4)
+        validate_observation(obs(np.zeros((2, 2)), forecast=wrong))
 
 
 def test_the_counterfactual_reproduces_a_non_reactive_crowd_exactly_when_the_robot_keeps_away() -> None:
