@@ -9,7 +9,8 @@ so the same command run again skips what is done, and an edited scenario or weig
 runs again. `expand_grid` orders the jobs by scenario file, planner, predictor, crowd, seed, in the order given.
 
 One job (`execute_job`): (1) the counterfactual episode without the robot (socnav.rollout.run_counterfactual)
-when the pedestrian metrics or the oracle need it; (2) the episode, the predictor built for it; (3) one row:
+when the pedestrian metrics or the robot_free forecaster need it; (2) the episode, the predictor built for it;
+(3) one row:
 identification columns, then every registered metric. The job's weights are loaded once, at its setup
 (`job_resources`: the mairl crowd's population, the mairl forecaster's fitted predictor), and passed to the
 models; the counterfactual run and the episode share them. Isolation: a planner that raises or returns a
@@ -120,7 +121,7 @@ class TooManyJobs(ValueError):
 @dataclass(frozen=True, eq=False)
 class Job:
     """One episode to run. crowd "" means the scenario's crowd.model; counterfactual False skips the rerun
-    without the robot (the pedestrian metrics are then NaN; the oracle still runs its own)."""
+    without the robot (the pedestrian metrics are then NaN; robot_free still runs its own)."""
 
     scenario: Scenario
     seed: int
@@ -193,7 +194,7 @@ def run_job(job: Job, thresholds: MetricThresholds = DEFAULT_THRESHOLDS, planner
     crowd = job.crowd_name
     res = resources if resources is not None else job_resources(job)
     cf = None
-    if job.counterfactual or job.predictor == "oracle":
+    if job.counterfactual or job.predictor == "robot_free":
         cf = run_counterfactual(job.scenario, job_crowd(crowd, res), job.seed, data_dir=job.data_dir,
                                 crowd_name=crowd)
     setup = ForecastSetup(crowd=crowd, data_dir=job.data_dir, counterfactual=cf, predictor=res.predictor)
@@ -235,8 +236,8 @@ def shipped_weights_sha256() -> str:
     return file_sha256(path) if path.is_file() else ""
 
 
-NO_WEIGHTS_PREDICTORS = frozenset({"none", "cv", "oracle"})
-"""Built-in forecasters that read no MAIRL weights (the oracle's counterfactual uses the crowd's)."""
+NO_WEIGHTS_PREDICTORS = frozenset({"none", "cv", "robot_free"})
+"""Built-in forecasters that read no MAIRL weights (robot_free's counterfactual uses the crowd's)."""
 
 
 def job_weights_sha256(scenario: Scenario, crowd: str, predictor: str) -> str:

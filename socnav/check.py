@@ -179,7 +179,7 @@ def _planner_error(name: str) -> str:
 def _predictor_error(name: str) -> str:
     from socnav.predictors import make_forecaster
 
-    if name == "oracle":
+    if name == "robot_free":
         return ""
     try:
         make_forecaster(name)

@@ -91,7 +91,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="robot planner: a registered name or a plug-in package.module:Class (default: goal_seek)")
     p.add_argument("--planners", default=None, help="comma list of planners (registered names or package.module:Class)")
     p.add_argument("--predictor", default=None,
-                   help="predictor the planner uses: none, cv, oracle, mairl, maxent or mairl:NAME (default: none)")
+                   help="predictor the planner uses: none, cv, robot_free, mairl, maxent or mairl:NAME (default: none)")
     p.add_argument("--predictors", default=None, help="comma list of predictors (crossed with the planners)")
     p.add_argument("--no-counterfactual", dest="counterfactual", action="store_false",
                    help="skip the rerun without the robot (the ped_* metrics are then NaN)")
@@ -206,7 +206,7 @@ def _run(args: argparse.Namespace) -> int:
                          "or a plug-in as package.module:Class)")
     predictors = _option_list([("--predictor", args.predictor), ("--predictors", args.predictors)], "none")
     for option, name in predictors:
-        if name != "oracle":  # build it once to fail early (the oracle needs a scenario and is built per job)
+        if name != "robot_free":  # build it once to fail early (robot_free needs a scenario: built per job)
             try:
                 make_forecaster(name)
             except ValueError as e:

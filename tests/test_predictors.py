@@ -1,6 +1,6 @@
-"""Predictor plug-ins: cv extrapolates the observed motion exactly, the oracle reproduces a non-reactive crowd
-exactly, the mairl adapter feeds a mairl predictor resampled histories, unusable mairl names fail clearly, and
-every registered forecaster gives well-formed Gaussians."""
+"""Predictor plug-ins: cv extrapolates the observed motion exactly, robot_free (the robot-free future) reproduces a
+non-reactive crowd exactly and no reactive one, the mairl adapter feeds a mairl predictor resampled histories,
+unusable mairl names fail clearly, and every registered forecaster gives well-formed Gaussians."""
 
 from __future__ import annotations
 
@@ -15,11 +15,12 @@ from mairl.types import GaussianForecast
 from socnav.crowds import make_crowd
 from socnav.episode import Observation, RobotState, WorldState
 from socnav.metrics import compute_metrics
+from socnav.planners import make_planner
 from socnav.predictors import (
     ConstantVelocityForecaster,
     ForecastSetup,
     MairlForecaster,
-    OracleForecaster,
+    RobotFreeForecaster,
     forecaster_names,
     make_forecaster,
 )
@@ -82,10 +83,10 @@ def test_cv_ignores_the_simulators_velocity_and_starts_at_zero_for_a_pedestrian_
     assert out.mean[2] == pytest.approx(np.repeat(obs[-1].pedestrians.position[2][None], 12, axis=0))
 
 
-def test_the_oracle_predicts_a_non_reactive_crowd_exactly_in_closed_loop() -> None:
+def test_the_robot_free_future_predicts_a_non_reactive_crowd_exactly_in_closed_loop() -> None:
     s = dataclasses.replace(load_scenario(REPO / "scenarios" / "crossing_medium.toml"), duration=10.0)
-    oracle = make_forecaster("oracle", ForecastSetup(crowd="cv"))
-    assert isinstance(oracle, OracleForecaster) and isinstance(oracle, Forecaster)
+    oracle = make_forecaster("robot_free", ForecastSetup(crowd="cv"))
+    assert isinstance(oracle, RobotFreeForecaster) and isinstance(oracle, Forecaster)
     ep = run_episode(s, Parked(), make_crowd("cv"), seed=2, predictor=oracle)
     m = compute_metrics(ep)
     # exact at the forecast's steps (0.4 s): 2 s, 4 s, 4.8 s; between steps only the linear interpolation errs
@@ -94,7 +95,7 @@ def test_the_oracle_predicts_a_non_reactive_crowd_exactly_in_closed_loop() -> No
     assert m["pred_ade_m"] < 0.01
     # a counterfactual given in the setup is used instead of a rerun, and must be of the same scenario and seed
     cf = run_counterfactual(s, make_crowd("cv"), seed=2)
-    given = OracleForecaster(ForecastSetup(counterfactual=cf))
+    given = RobotFreeForecaster(ForecastSetup(counterfactual=cf))
     given.reset(s, 2)
     assert given.future is cf
     with pytest.raises(ValueError, match="counterfactual is of"):
@@ -144,7 +145,7 @@ def test_unusable_mairl_predictors_fail_with_a_message_that_says_what_to_do() ->
     with pytest.raises(ValueError, match=r"not fitted and has no default weights"):
         make_forecaster("mairl:cv")  # mairl's cv must be fitted on windows first
     assert isinstance(make_forecaster("mairl:cv", ForecastSetup(predictor=fitted_mairl_cv())), MairlForecaster)
-    with pytest.raises(ValueError, match=r"unknown predictor 'psychic' \(registered: .*cv.*oracle"):
+    with pytest.raises(ValueError, match=r"unknown predictor 'psychic' \(registered: .*cv.*robot_free"):
         make_forecaster("psychic")
     assert make_forecaster("none") is None
 
@@ -218,3 +219,17 @@ def test_the_mairl_adapter_picks_the_covariance_calibration_of_the_crowd():
                                       np.asarray(prov["sim_cov_scale"], dtype=float))
     np.testing.assert_array_equal(MairlForecaster("mairl", ForecastSetup(crowd="replay")).predictor.cov_scale,
                                   np.asarray(prov["cov_scale"], dtype=float))
+
+
+def test_the_old_name_oracle_is_an_error_that_says_what_the_forecaster_is() -> None:
+    with pytest.raises(ValueError, match="now called 'robot_free'.*not an upper bound"):
+        make_forecaster("oracle")
+
+
+def test_the_robot_free_future_is_no_upper_bound_among_a_crowd_that_reacts_to_the_robot() -> None:
+    s = dataclasses.replace(load_scenario(REPO / "scenarios" / "crossing_medium.toml"), duration=15.0)
+    ep = run_episode(s, make_planner("goal_seek"), make_crowd("social_force"), 2,
+                     predictor=make_forecaster("robot_free", ForecastSetup(crowd="social_force")))
+    m = compute_metrics(ep)
+    # pedestrians who dodge the robot leave their robot-free paths: its zero-covariance forecast is then wrong
+    assert m["pred_fde_m"] > 0.05 and m["pred_coverage_90"] < 0.9

@@ -174,7 +174,7 @@ def test_editing_a_scenario_own_weights_file_changes_its_jobs_and_the_shipped_fi
 def test_jobs_on_the_shipped_weights_keep_the_identity_they_had(tmp_path: Path) -> None:
     """No own weights file: weights_sha256 is the shipped file's hash, the JobSpec default, as before."""
     path = mairl_crossing(tmp_path)
-    for spec in expand_grid([path], ["goal_seek"], ["none", "mairl", "oracle"], ["mairl", "social_force"], [0]):
+    for spec in expand_grid([path], ["goal_seek"], ["none", "mairl", "robot_free"], ["mairl", "social_force"], [0]):
         assert spec.weights_sha256 == socnav.batch.file_sha256(shipped_weights_path())
         default = socnav.batch.JobSpec(spec.scenario, spec.scenario_path, spec.scenario_sha256, spec.planner,
                                        spec.predictor, spec.crowd, spec.seed, spec.counterfactual)

@@ -31,7 +31,7 @@ class MetricThresholds:
     """... and counts it when the robot came less than this much closer to its goal in that window [m]."""
     nll_cov_floor: float = 1e-4
     """Added to every forecast covariance (times I) before the Gaussian NLL and coverage [m^2]; keeps a
-    zero-covariance forecast (the oracle's) finite."""
+    zero-covariance forecast (robot_free's) finite."""
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

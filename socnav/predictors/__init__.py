@@ -1,17 +1,18 @@
-"""Predictor plug-ins for planners: Forecasters by name (`none`, `cv`, `oracle`, `mairl`, `maxent`, `mairl:NAME`).
+"""Predictor plug-ins for planners: Forecasters by name (`none`, `cv`, `robot_free`, `mairl`, `maxent`, `mairl:NAME`).
 
 A Forecaster (socnav.rollout.Forecaster) is reset once per episode and asked every tick for Gaussian futures of all
 N pedestrians (mairl.types.GaussianForecast: mean (N, H, 2), cov (N, H, 2, 2), step dt). Rows of absent pedestrians hold
 their current position with zero covariance (planners and metrics ignore them). Forecasters see only what the
 observation holds, tick by tick, and keep their own history; none of them looks into the simulator, except the
-labelled upper bound `oracle`.
+privileged diagnostic `robot_free`.
 
 - `none`: no forecast (make_forecaster returns None; planners treat pedestrians as they please, e.g. static).
 - `cv`: constant velocity estimated from the forecaster's own position history (ConstantVelocityForecaster).
-- `oracle`: the pedestrians' own future in the counterfactual run of the same scenario and seed without the robot
-  (OracleForecaster). An UPPER BOUND for any predictor that does not model the robot's influence: exact for
-  non-reactive crowds (cv, replay) until a physical contact with the robot, and for a reactive crowd exact until
-  the robot starts to influence a pedestrian.
+- `robot_free` (formerly `oracle`): the pedestrians' own future in the counterfactual run of the same scenario and
+  seed without the robot (RobotFreeForecaster), with zero covariance. A privileged diagnostic, NOT an upper bound:
+  exact for a non-reactive, deterministic crowd (cv, replay) until a contact with the robot, but a reactive or
+  noisy crowd (mairl, social_force) departs from it as soon as it sees the robot, and a planner trusting its zero
+  covariance then does worse than with cv forecasts. The name `oracle` is an error that says so.
 - `mairl`, `maxent`, `mairl:NAME`: an adapter around a mairl predictor (MairlForecaster), fed the per-pedestrian
   position histories resampled at the predictor's step.
 """
@@ -27,7 +28,7 @@ from socnav.predictors.base import (
 )
 from socnav.predictors.cv import ConstantVelocityConfig, ConstantVelocityForecaster
 from socnav.predictors.mairl import MairlForecaster, resolve_mairl_predictor
-from socnav.predictors.oracle import OracleForecaster
+from socnav.predictors.robot_free import RobotFreeForecaster
 from socnav.registry import is_plugin
 from socnav.rollout import Forecaster
 
@@ -39,6 +40,10 @@ def make_forecaster(name: str, setup: ForecastSetup | None = None) -> Forecaster
     setup = setup or ForecastSetup()
     if name.startswith(MAIRL_PREFIX) and len(name) > len(MAIRL_PREFIX):
         return MairlForecaster(name[len(MAIRL_PREFIX):], setup)
+    if name == "oracle":
+        raise ValueError("predictor 'oracle' is now called 'robot_free': it is the pedestrians' future without the "
+                         "robot, a privileged diagnostic, not an upper bound (a reactive or noisy crowd departs "
+                         "from it)")
     if not is_plugin(name) and name not in FORECASTERS:
         raise ValueError(f"unknown predictor '{name}' (registered: {', '.join(forecaster_names())}, "
                          f"or {MAIRL_PREFIX}NAME for a mairl predictor, or a plug-in as package.module:Class)")
@@ -47,10 +52,10 @@ def make_forecaster(name: str, setup: ForecastSetup | None = None) -> Forecaster
 
 register_forecaster("none", lambda setup: None)
 register_forecaster("cv", ConstantVelocityForecaster)
-register_forecaster("oracle", OracleForecaster)
+register_forecaster("robot_free", RobotFreeForecaster)
 register_forecaster("mairl", lambda setup: MairlForecaster("mairl", setup))
 register_forecaster("maxent", lambda setup: MairlForecaster("maxent", setup))
 
 __all__ = ["FORECASTERS", "MAIRL_PREFIX", "ConstantVelocityConfig", "ConstantVelocityForecaster", "ForecastSetup",
-           "MairlForecaster", "OracleForecaster", "forecaster_names", "make_forecaster", "register_forecaster",
+           "MairlForecaster", "RobotFreeForecaster", "forecaster_names", "make_forecaster", "register_forecaster",
            "resolve_mairl_predictor"]

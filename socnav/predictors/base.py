@@ -1,6 +1,6 @@
 """What every forecaster shares: ForecastSetup (what a factory is given), the forecaster registry (one
 socnav.registry.Registry, like planners and crowds) and the row helpers. The forecasters live one per module:
-socnav.predictors.cv, .oracle, .mairl; socnav.predictors.make_forecaster builds one by name."""
+socnav.predictors.cv, .robot_free, .mairl; socnav.predictors.make_forecaster builds one by name."""
 
 from __future__ import annotations
 
@@ -30,11 +30,11 @@ class ForecastSetup:
     observed_steps: int = 8
     """History length T_obs handed to mairl predictors (8 x 0.4 s = 3.2 s)."""
     crowd: str = ""
-    """Crowd model of the episodes (the oracle's counterfactual run; "" = the scenario's crowd.model)."""
+    """Crowd model of the episodes (robot_free's counterfactual run; "" = the scenario's crowd.model)."""
     data_dir: str | os.PathLike[str] | None = None
-    """Real-data directory for replay scenarios (the oracle's counterfactual run)."""
+    """Real-data directory for replay scenarios (robot_free's counterfactual run)."""
     counterfactual: Episode | None = None
-    """A counterfactual episode already run (socnav.rollout.run_counterfactual) for the oracle to use instead of
+    """A counterfactual episode already run (socnav.rollout.run_counterfactual) for robot_free to use instead of
     running its own; it must be of the same scenario and seed."""
     predictor: Any = None
     """mairl adapters: an already fitted mairl predictor to use instead of resolving one by name."""

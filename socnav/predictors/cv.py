@@ -89,10 +89,3 @@ class ConstantVelocityForecaster:
         cov = (s_a**2)[None, :, None, None] * ee + (s_c**2)[..., None, None] * nn  # (N, H, 2, 2)
         absent_rows(mean, cov, pos, np.asarray(ws.active, dtype=bool))
         return GaussianForecast(mean=mean, cov=cov, dt=dt)
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# oracle
-# ----------------------------------------------------------------------------------------------------------------
-
-

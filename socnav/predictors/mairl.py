@@ -16,7 +16,7 @@ from socnav.scenario import Scenario
 
 def mairl_predictor_name(predictor: str) -> str | None:
     """The mairl.predictors name a socnav predictor name adapts (`mairl`, `maxent`, `mairl:NAME` -> NAME), or None
-    for the other forecasters (none, cv, oracle, plug-ins)."""
+    for the other forecasters (none, cv, robot_free, plug-ins)."""
     if predictor in ("mairl", "maxent"):
         return predictor
     if predictor.startswith(MAIRL_PREFIX) and len(predictor) > len(MAIRL_PREFIX):
@@ -50,7 +50,7 @@ def resolve_mairl_predictor(name: str, crowd: str = "") -> Any:
             known = "?"
         raise ValueError(f"predictor '{name}': mairl.predictors.get_predictor({name!r}) failed "
                          f"({type(exc).__name__}: {exc}); registered mairl predictors: {known}. Use --predictor cv "
-                         f"or oracle, or give MairlForecaster an already fitted predictor") from exc
+                         f"or robot_free, or give MairlForecaster an already fitted predictor") from exc
     if getattr(predictor, "fitted", True) is False:
         default = getattr(predictor, "with_default_weights", None)
         if not callable(default):

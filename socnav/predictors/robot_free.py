@@ -1,4 +1,5 @@
-"""`oracle`: the pedestrians' own future in the counterfactual run without the robot."""
+"""`robot_free`: the pedestrians' own future in the counterfactual run without the robot (a privileged diagnostic,
+not an upper bound; formerly called `oracle`)."""
 
 from __future__ import annotations
 
@@ -12,8 +13,8 @@ from socnav.rollout import run_counterfactual
 from socnav.scenario import Scenario
 
 
-class OracleForecaster:
-    """`oracle` (an upper bound, not a predictor): the pedestrians' future in the counterfactual run of the same
+class RobotFreeForecaster:
+    """`robot_free` (a privileged diagnostic): the pedestrians' future in the counterfactual run of the same
     scenario and seed without the robot (socnav.rollout.run_counterfactual, same crowd model), run once in reset
     (or taken from ForecastSetup.counterfactual).
 
@@ -24,6 +25,11 @@ class OracleForecaster:
     point where the pedestrian left), so it equals x^cf exactly while the pedestrian is undisturbed and stays
     anchored once the robot has pushed it aside; a pedestrian absent from the counterfactual at t is predicted to
     stand still. Covariance zero (metrics floor it, see MetricThresholds.nll_cov_floor).
+
+    Not an upper bound: it is exact only while nobody reacts to the robot and the crowd is deterministic. Among a
+    reactive or noisy crowd (mairl samples its actions, everyone avoids the robot) the real future departs from it,
+    and with zero covariance a planner trusts it fully: measured in issue 16, mpc with this forecaster had the most
+    collision episodes of the MPC variants (22 of 40 at the intersections, against 6 with cv).
     """
 
     def __init__(self, setup: ForecastSetup | None = None) -> None:
@@ -34,7 +40,7 @@ class OracleForecaster:
         cf = self.setup.counterfactual
         if cf is not None:
             if (cf.scenario, cf.seed) != (scenario.name, int(seed)):
-                raise ValueError(f"oracle: the counterfactual is of {cf.scenario!r} seed {cf.seed}, "
+                raise ValueError(f"robot_free: the counterfactual is of {cf.scenario!r} seed {cf.seed}, "
                                  f"not {scenario.name!r} seed {seed}")
             self.future = cf
             return
@@ -44,7 +50,7 @@ class OracleForecaster:
 
     def forecast(self, observation: Observation) -> GaussianForecast:
         if self.future is None:
-            raise RuntimeError("oracle: call reset(scenario, seed) first")
+            raise RuntimeError("robot_free: call reset(scenario, seed) first")
         fut, h, dt = self.future, self.setup.horizon, self.setup.dt
         ws = observation.pedestrians
         pos = np.asarray(ws.position, dtype=float)
