@@ -78,7 +78,14 @@ from mairl.population import MissingWeightsError, WeightPopulation, shipped_weig
 from socnav.crowds import CrowdModel, make_crowd
 from socnav.crowds.mairl import MairlCrowd, load_weight_population, weights_path
 from socnav.episode import Episode, FailureKind, Observation, PlanOutput, save_episode
-from socnav.metrics import DEFAULT_THRESHOLDS, MetricThresholds, compute_metrics, metric_names, units
+from socnav.metrics import (
+    DEFAULT_THRESHOLDS,
+    MetricThresholds,
+    compute_metrics,
+    load_metric_plugin,
+    metric_names,
+    units,
+)
 from socnav.planners import Planner, is_plugin, make_planner
 from socnav.predictors import ForecastSetup, make_forecaster
 from socnav.predictors.mairl import mairl_predictor_name, resolve_mairl_predictor
@@ -477,11 +484,13 @@ def planner_for(name: str) -> Planner:
     return _PLANNERS[name]
 
 
-def warm_worker(planners: Sequence[str] = ("mpc",)) -> None:
+def warm_worker(planners: Sequence[str] = ("mpc",), metric_plugins: Sequence[str] = ()) -> None:
     """Import the heavy modules and build (and so compile) the registered planners of `planners` once, so the
-    episodes of this process reuse them."""
+    episodes of this process reuse them; register the plug-in metrics (socnav.metrics.load_metric_plugin)."""
     importlib.import_module("mairl")
     importlib.import_module("cvxpy")
+    for spec in metric_plugins:
+        load_metric_plugin(spec)
     for name in planners:
         if not is_plugin(name):
             planner_for(name)
@@ -572,6 +581,8 @@ class WorkerConfig:
     thresholds: MetricThresholds
     timeout: float | None
     warm: tuple[str, ...]
+    metric_plugins: tuple[str, ...] = ()
+    """package.module:NAME plug-in metrics every worker registers (socnav.metrics.load_metric_plugin)."""
 
 
 _WORKER: WorkerConfig | None = None
@@ -589,7 +600,7 @@ def _init_pool_worker(config: WorkerConfig) -> None:
     _WORKER = config
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates the pool
-    warm_worker(config.warm)
+    warm_worker(config.warm, config.metric_plugins)
 
 
 def _pool_task(spec: JobSpec) -> dict[str, object]:
@@ -669,7 +680,7 @@ class WorkerPool:
         self.cfg, self.size = cfg, size
         self.store = RunStore(cfg.root)
         if self.ctx.get_start_method() == "fork":
-            warm_worker(cfg.warm)  # in the parent: the forked workers inherit it
+            warm_worker(cfg.warm, cfg.metric_plugins)  # in the parent: the forked workers inherit it
         self.workers: list[_Worker] = []
         self.stopped: list[Any] = []
         """Processes told to stop (close() reaps them)."""
@@ -813,7 +824,7 @@ def _dask(todo: Sequence[JobSpec], store: RunStore, cfg: WorkerConfig, jobs: int
         cluster = stack.enter_context(LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
                                                    dashboard_address=None))
         client = stack.enter_context(Client(cluster))
-    client.run(warm_worker, list(cfg.warm))
+    client.run(warm_worker, list(cfg.warm), list(cfg.metric_plugins))
     texts = {s.scenario_path: Path(s.scenario_path).read_text() for s in todo}
     remote = dataclasses.replace(cfg, root="")
     futures = {client.submit(_dask_task, s, texts[s.scenario_path], remote, key=f"socnav-job-{s.hash}",
@@ -898,21 +909,26 @@ def run_batch(specs: Sequence[JobSpec], out: str | os.PathLike[str], *, executor
               data_dir: str | os.PathLike[str] | None = None, thresholds: MetricThresholds = DEFAULT_THRESHOLDS,
               progress: bool = True, command: str = "",
               on_row: Callable[[dict[str, object]], None] | None = None,
-              warn: Callable[[str], None] = _warn) -> BatchSummary:
+              warn: Callable[[str], None] = _warn, metric_plugins: Sequence[str] = ()) -> BatchSummary:
     """Run the jobs of `specs` not yet finished in `out` (see socnav.store for the layout and the kill safety),
     with a tqdm bar (episodes done, failures, ETA) on stderr when `progress`. Damaged row files and run.json are
     moved aside (RunStore.check_files) with a message to `warn`. RunBusyError when another run holds the
-    directory; BatchInterrupted (with its summary) after Ctrl-C, once the table is rebuilt."""
+    directory; BatchInterrupted (with its summary) after Ctrl-C, once the table is rebuilt. `metric_plugins`
+    (package.module:NAME) are registered here and in every worker before any job, so their columns join the
+    rows (ValueError for one that does not load)."""
+    for spec in metric_plugins:
+        load_metric_plugin(spec)
     with user_interrupts():
         return _run_batch(specs, out, executor=executor, jobs=jobs, scheduler=scheduler, timeout=timeout,
                           data_dir=data_dir, thresholds=thresholds, progress=progress, command=command,
-                          on_row=on_row, warn=warn)
+                          on_row=on_row, warn=warn, metric_plugins=tuple(metric_plugins))
 
 
 def _run_batch(specs: Sequence[JobSpec], out: str | os.PathLike[str], *, executor: str, jobs: int,
                scheduler: str | None, timeout: float | None, data_dir: str | os.PathLike[str] | None,
                thresholds: MetricThresholds, progress: bool, command: str,
-               on_row: Callable[[dict[str, object]], None] | None, warn: Callable[[str], None]) -> BatchSummary:
+               on_row: Callable[[dict[str, object]], None] | None, warn: Callable[[str], None],
+               metric_plugins: tuple[str, ...] = ()) -> BatchSummary:
     from tqdm import tqdm
 
     if executor not in EXECUTORS:
@@ -922,8 +938,10 @@ def _run_batch(specs: Sequence[JobSpec], out: str | os.PathLike[str], *, executo
     store = RunStore(out)
     cfg = WorkerConfig(root=str(store.root), data_dir=None if data_dir is None else str(data_dir),
                        thresholds=thresholds, timeout=timeout,
-                       warm=tuple(dict.fromkeys(s.planner for s in specs if not is_plugin(s.planner))))
-    meta = {"command": command, "executor": executor, "workers": jobs, "scheduler": scheduler or "",
+                       warm=tuple(dict.fromkeys(s.planner for s in specs if not is_plugin(s.planner))),
+                       metric_plugins=metric_plugins)
+    meta = {"command": command, "metric_plugins": list(metric_plugins), "executor": executor, "workers": jobs,
+            "scheduler": scheduler or "",
             "episode_timeout_s": timeout, "thresholds": thresholds.to_dict(), "versions": environment_versions(),
             "updated": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
     with store.lock():

@@ -99,6 +99,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="crowd model, or a comma list of them (default: the scenario's crowd.model)")
     p.add_argument("--seeds", type=_seeds, default=None,
                    help="A:B, N or a,b,c, each >= 0 and once (default: the scenario's seeds)")
+    p.add_argument("--metrics", default="", metavar="PLUGINS",
+                   help="comma list of plug-in metrics package.module:NAME (NAME: a socnav.metrics.MetricSpec or a "
+                   "list of them), computed for every episode as extra columns")
     p.add_argument("--max-jobs", type=int, default=None, metavar="N",
                    help="refuse a grid of more than N jobs (default: socnav.batch.MAX_JOBS = 100000)")
     p.add_argument("--out", required=True, help="output directory")
@@ -187,7 +190,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from socnav.batch import MAX_JOBS, BatchInterrupted, SchedulerUnreachable, TooManyJobs, expand_grid, run_batch
     from socnav.crowds import crowd_error
-    from socnav.metrics import DEFAULT_THRESHOLDS
+    from socnav.metrics import DEFAULT_THRESHOLDS, load_metric_plugin
     from socnav.planners import is_plugin, make_planner, planner_names
     from socnav.predictors import make_forecaster
     from socnav.scenario import ScenarioError
@@ -249,11 +252,17 @@ def _run(args: argparse.Namespace) -> int:
         why = crowd_error(crowd)
         if why:
             parser.error(f"{path}: crowd.model: {why}")
+    metric_plugins = [m.strip() for m in args.metrics.split(",") if m.strip()]
+    for spec in metric_plugins:
+        try:
+            load_metric_plugin(spec)
+        except ValueError as e:
+            parser.error(f"argument --metrics: {e}")
     command = "socnav " + " ".join(shlex.quote(a) for a in getattr(args, "argv", sys.argv[1:]))
     try:
         summary = run_batch(specs, args.out, executor=executor, jobs=args.jobs, scheduler=args.scheduler,
                             timeout=args.episode_timeout, data_dir=args.data_dir, thresholds=DEFAULT_THRESHOLDS,
-                            progress=args.progress, command=command)
+                            progress=args.progress, command=command, metric_plugins=metric_plugins)
     except RunBusyError as e:
         parser.error(f"argument --out: {e}")
     except SchedulerUnreachable as e:

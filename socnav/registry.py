@@ -24,7 +24,7 @@ def is_plugin(name: str) -> bool:
     return ":" in name
 
 
-def load_plugin(kind: str, spec: str) -> Callable[..., Any]:
+def load_plugin(kind: str, spec: str, *, callable_only: bool = True) -> Any:
     """The class (or any callable) named by ``package.module:Name``. ValueError naming the module or the attribute
     when the import or the lookup fails. The working directory is put on sys.path (as `python -m` does) so a module
     next to the user's files is found by the `socnav` console script too."""
@@ -43,7 +43,7 @@ def load_plugin(kind: str, spec: str) -> Callable[..., Any]:
         if not hasattr(obj, part):
             raise ValueError(f"plug-in {kind} '{spec}': module '{module_name}' has no attribute '{attr}'")
         obj = getattr(obj, part)
-    if not callable(obj):
+    if callable_only and not callable(obj):
         raise ValueError(f"plug-in {kind} '{spec}': '{attr}' is not a class or callable")
     return obj
 

@@ -68,3 +68,45 @@ def test_a_bad_plugin_crowd_on_the_command_line_is_an_error_naming_the_argument(
         main(["run", str(d / "crossing_short.toml"), "--crowd", "crowd_plugins:Nope", "--out", str(tmp_path / "o")])
     assert info.value.code == 2
     assert "argument --crowd: plug-in crowd model 'crowd_plugins:Nope'" in capsys.readouterr().err
+
+
+@pytest.fixture
+def metric_registry():
+    """The metric registry as it was before the test (plug-in metrics registered by a test do not leak)."""
+    from socnav.metrics import registry
+
+    saved = dict(registry._REGISTRY)
+    yield
+    registry._REGISTRY.clear()
+    registry._REGISTRY.update(saved)
+
+
+def test_a_plugin_metric_becomes_a_column_of_every_row_serial_and_in_the_pool(tmp_path: Path,
+                                                                              metric_registry: None) -> None:
+    scen = Path(__file__).resolve().parents[1] / "scenarios" / "regression" / "probe_empty.toml"
+    rows = {}
+    for jobs in ("1", "2"):
+        out = tmp_path / f"out{jobs}"
+        assert main(["run", str(scen), "--planner", "goal_seek", "--seeds", "0,1", "--no-counterfactual",
+                     "--no-progress", "--jobs", jobs, "--metrics", "metric_plugins:both", "--out", str(out)]) == 0
+        header, *body = (out / "episodes.csv").read_text().splitlines()
+        cols = header.split(",")
+        rows[jobs] = [dict(zip(cols, line.split(","), strict=True)) for line in body]
+    for r in rows["1"] + rows["2"]:
+        assert float(r["lateral_offset_max_m"]) == 0.0  # goal_seek drives the straight line in an empty plaza
+        assert int(r["ticks_plugin"]) == round(float(r["duration_s"]) / 0.1)
+    assert [r["ticks_plugin"] for r in rows["1"]] == [r["ticks_plugin"] for r in rows["2"]]
+    units = (tmp_path / "out1" / "episodes.units.json").read_text()
+    assert "largest distance from the start-goal line" in units
+
+
+def test_a_bad_plugin_metric_is_an_error_naming_the_argument(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                             metric_registry: None) -> None:
+    scen = Path(__file__).resolve().parents[1] / "scenarios" / "regression" / "probe_empty.toml"
+    for spec, words in (("metric_plugins:not_a_metric", "expected a socnav.metrics.MetricSpec"),
+                        ("metric_plugins:nope", "has no attribute 'nope'")):
+        with pytest.raises(SystemExit) as info:
+            main(["run", str(scen), "--metrics", spec, "--out", str(tmp_path / "o")])
+        assert info.value.code == 2
+        err = capsys.readouterr().err
+        assert f"argument --metrics: plug-in metric '{spec}'" in err and words in err

@@ -24,6 +24,7 @@ from socnav.metrics import proxemics as prox
 from socnav.metrics import safety as saf
 from socnav.metrics import smoothness as smooth
 from socnav.metrics.thresholds import DEFAULT_THRESHOLDS, MetricThresholds
+from socnav.registry import load_plugin
 
 Value = float | int | str
 
@@ -68,6 +69,24 @@ def register_metric(spec: MetricSpec) -> None:
     if spec.name in _REGISTRY:
         raise ValueError(f"metric '{spec.name}' is already registered")
     _REGISTRY[spec.name] = spec
+
+
+def load_metric_plugin(spec: str) -> list[str]:
+    """Register the metric(s) of a plug-in ``package.module:NAME`` (socnav.registry): NAME is a MetricSpec or a
+    list/tuple of them. Returns their names. Loading the same plug-in again is harmless (the same spec objects);
+    a name that clashes with another metric is a ValueError naming the plug-in."""
+    obj = load_plugin("metric", spec, callable_only=False)
+    specs = list(obj) if isinstance(obj, list | tuple) else [obj]
+    if not specs or not all(isinstance(s, MetricSpec) for s in specs):
+        raise ValueError(f"plug-in metric '{spec}': expected a socnav.metrics.MetricSpec (or a list of them), got "
+                         f"{type(obj).__name__}")
+    for s in specs:
+        if _REGISTRY.get(s.name) is s:
+            continue
+        if s.name in _REGISTRY:
+            raise ValueError(f"plug-in metric '{spec}': metric '{s.name}' is already registered")
+        register_metric(s)
+    return [s.name for s in specs]
 
 
 def metric_names() -> list[str]:
