@@ -51,10 +51,10 @@ except ImportError as exc:  # pragma: no cover - the core never imports this mod
     raise ImportError("socnav.gym needs Gymnasium: pip install 'socnav[gym]'") from exc
 
 from socnav.crowds import make_crowd
-from socnav.episode import Episode, FailureKind, Observation, PlanOutput
-from socnav.metrics import DEFAULT_THRESHOLDS, classify_outcome, compute_metrics
+from socnav.episode import Episode, Observation, PlanOutput
+from socnav.metrics import DEFAULT_THRESHOLDS, compute_metrics
 from socnav.predictors import ForecastSetup, make_forecaster
-from socnav.rollout import run_episode
+from socnav.rollout import EpisodeStop, run_episode
 from socnav.scenario import RobotSpec, Scenario, find_shipped_scenario, load_scenario, shipped_scenario_names
 
 ENV_IDS = {
@@ -87,11 +87,6 @@ class _Abort(BaseException):
     `except Exception`)."""
 
 
-class _Terminated(Exception):  # noqa: N818 - a signal, not an error
-    """Ends the episode at a collision when terminate_on_collision: run_episode records it as a planner error,
-    which the environment then clears (the episode is cut at that tick and scored as a collision)."""
-
-
 TERMINATE = "terminate"
 """What the environment sends the episode thread to end it at a collision."""
 
@@ -111,7 +106,7 @@ class _AgentPlanner:
         if velocity is None:
             raise _Abort()
         if isinstance(velocity, str):
-            raise _Terminated("terminated at a collision")
+            raise EpisodeStop("terminated at a collision")
         return PlanOutput(velocity=velocity)
 
 
@@ -304,8 +299,7 @@ class SocnavEnv(gymnasium.Env):
                 self._from_env.put(TERMINATE)
                 kind, ep = self._next()
                 self._thread = None
-                ep = dataclasses.replace(ep, error="", failure=FailureKind.NONE)
-                self.episode = dataclasses.replace(ep, outcome=classify_outcome(ep))
+                self.episode = ep  # cut at this tick (EpisodeStop), its outcome classified by run_episode
                 info = {"collision": True, "episode": self.episode, "metrics": compute_metrics(self.episode)}
                 return self._encode(), float(reward), True, False, info
             return self._encode(), float(reward), False, False, {"position": pos}

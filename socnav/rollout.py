@@ -95,6 +95,11 @@ def _spawn_due(world: World, peds: Pedestrians, pending: np.ndarray, clearance: 
     return waited
 
 
+class EpisodeStop(Exception):  # noqa: N818 - a signal, not an error
+    """Raised by a planner's plan() to end the episode at this tick as a normal end: no error, no failure kind,
+    the outcome classified from what was recorded (socnav.gym ends an episode at a collision with it)."""
+
+
 def run_episode(scenario: Scenario, planner: Planner, crowd: CrowdModel, seed: int,
                 predictor: Forecaster | None = None, *, data_dir: str | os.PathLike[str] | None = None,
                 planner_name: str = "", crowd_name: str = "", predictor_name: str = "") -> Episode:
@@ -154,6 +159,8 @@ def run_episode(scenario: Scenario, planner: Planner, crowd: CrowdModel, seed: i
         t0 = _time.perf_counter()
         try:
             out = planner.plan(obs)
+        except EpisodeStop:  # the caller ends the episode here, as a normal end (e.g. a Gymnasium env's collision)
+            break
         except Exception as exc:
             error = f"tick {k}: planner: {type(exc).__name__}: {exc}"
             failure = FailureKind.PLANNER_RAISED

@@ -17,7 +17,7 @@ from mairl.types import GaussianForecast
 from socnav.crowds import make_crowd
 from socnav.episode import Episode, FailureKind, Observation, Outcome, PlanOutput, load_episode
 from socnav.planners import GoalSeek, Planner, make_planner, planner_names
-from socnav.rollout import Forecaster, Parked, run_episode
+from socnav.rollout import EpisodeStop, Forecaster, Parked, run_episode
 from socnav.scenario import CrowdSpec, PedestrianSpec, RobotSpec, Scenario, Wall, WorldSpec, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
@@ -273,3 +273,16 @@ def test_the_counterfactual_reproduces_a_non_reactive_crowd_exactly_when_the_rob
     assert np.array_equal(cf.ped_active, ep.ped_active)
     assert np.array_equal(cf.ped_states, ep.ped_states)
     assert np.linalg.norm(cf.robot_states[:, :2] - ep.robot_states[:, :2], axis=1).min() > 900.0
+
+
+def test_a_planner_raising_episode_stop_ends_the_episode_normally_at_that_tick() -> None:
+    class StopsAt3(GoalSeek):
+        def plan(self, observation: Observation) -> PlanOutput:
+            if observation.tick == 3:
+                raise EpisodeStop("the caller is done")
+            return super().plan(observation)
+
+    s = Scenario(robot=RobotSpec(start=(0.0, 0.0), goal=(10.0, 0.0)), duration=5.0)
+    ep = run_episode(s, StopsAt3(), make_crowd("cv"), 0)
+    assert ep.num_ticks == 3 and ep.time[-1] == pytest.approx(0.3)
+    assert ep.error == "" and ep.failure is FailureKind.NONE and ep.outcome is Outcome.TIMEOUT
