@@ -211,30 +211,21 @@ SPEEDWAY_EXPECTED = {"empty": DataFormatError, "header_only": DataError, "binary
 PAPER_EXPECTED = SPEEDWAY_EXPECTED  # the paper experiment reads paper_tracks.csv with the Speedway reader
 
 
+READERS = {  # reader, header of a good file, suffix, the error class per bad kind
+    "standard": (load_standard_file, "", ".txt", STANDARD_EXPECTED),
+    "speedway": (load_speedway, SPEEDWAY_HEADER, ".csv", SPEEDWAY_EXPECTED),
+    "paper": (load_paper_tracks, PAPER_HEADER, ".csv", PAPER_EXPECTED),
+}
+
+
+@pytest.mark.parametrize("reader", READERS)
 @pytest.mark.parametrize("kind", BAD_FILE_KINDS)
-def test_standard_reader_rejects_bad_files_naming_them(tmp_path, kind):
-    path = bad_file(tmp_path, kind, "")
+def test_every_reader_rejects_bad_files_naming_them(tmp_path, kind, reader):
+    load, header, suffix, expected = READERS[reader]
+    path = bad_file(tmp_path, kind, header, suffix)
     with pytest.raises(DataError) as info:
-        load_standard_file(path)
-    assert type(info.value) is STANDARD_EXPECTED[kind]
-    assert str(info.value).startswith(f"{path}: ")
-
-
-@pytest.mark.parametrize("kind", BAD_FILE_KINDS)
-def test_speedway_reader_rejects_bad_files_naming_them(tmp_path, kind):
-    path = bad_file(tmp_path, kind, SPEEDWAY_HEADER, ".csv")
-    with pytest.raises(DataError) as info:
-        load_speedway(path)
-    assert type(info.value) is SPEEDWAY_EXPECTED[kind]
-    assert str(info.value).startswith(f"{path}: ")
-
-
-@pytest.mark.parametrize("kind", BAD_FILE_KINDS)
-def test_paper_reader_rejects_bad_files_naming_them(tmp_path, kind):
-    path = bad_file(tmp_path, kind, PAPER_HEADER, ".csv")
-    with pytest.raises(DataError) as info:
-        load_paper_tracks(path)
-    assert type(info.value) is PAPER_EXPECTED[kind]
+        load(path)
+    assert type(info.value) is expected[kind]
     assert str(info.value).startswith(f"{path}: ")
 
 
