@@ -177,15 +177,9 @@ def _planner_error(name: str) -> str:
 
 
 def _predictor_error(name: str) -> str:
-    from socnav.predictors import make_forecaster
+    from socnav.predictors import forecaster_error
 
-    if name == "robot_free":
-        return ""
-    try:
-        make_forecaster(name)
-    except ValueError as e:
-        return str(e)
-    return ""
+    return forecaster_error(name)
 
 
 def _crowd_error(name: str) -> str:

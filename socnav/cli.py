@@ -192,7 +192,7 @@ def _run(args: argparse.Namespace) -> int:
     from socnav.crowds import crowd_error
     from socnav.metrics import DEFAULT_THRESHOLDS, load_metric_plugin
     from socnav.planners import is_plugin, make_planner, planner_names
-    from socnav.predictors import make_forecaster
+    from socnav.predictors import forecaster_error
     from socnav.scenario import ScenarioError
     from socnav.store import RunBusyError
 
@@ -209,11 +209,9 @@ def _run(args: argparse.Namespace) -> int:
                          "or a plug-in as package.module:Class)")
     predictors = _option_list([("--predictor", args.predictor), ("--predictors", args.predictors)], "none")
     for option, name in predictors:
-        if name != "robot_free":  # build it once to fail early (robot_free needs a scenario: built per job)
-            try:
-                make_forecaster(name)
-            except ValueError as e:
-                parser.error(f"argument {option}: {e}")
+        why = forecaster_error(name)  # build it once: a bad name fails before any episode
+        if why:
+            parser.error(f"argument {option}: {why}")
     crowds = [c for _, c in _option_list([("--crowd", args.crowd)], "")]
     for c in crowds:
         why = crowd_error(c) if c else ""

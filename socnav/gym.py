@@ -183,8 +183,7 @@ class SocnavEnv(gymnasium.Env):
         self.predictor_name = predictor
         make_crowd(self.crowd_name)  # fail now for an unknown crowd or predictor, not at reset
         self.setup = ForecastSetup(crowd=self.crowd_name, data_dir=data_dir)
-        if predictor != "robot_free":
-            make_forecaster(predictor, self.setup)
+        make_forecaster(predictor, self.setup)
         self.action_mode, self.k, self.data_dir = action, int(max_pedestrians), data_dir
         self.max_turn_rate = float(max_turn_rate)
         self.weights = {"progress": progress_weight, "collision": collision_penalty, "personal": personal_penalty,

@@ -50,6 +50,15 @@ def make_forecaster(name: str, setup: ForecastSetup | None = None) -> Forecaster
     return FORECASTERS.make(name, setup)
 
 
+def forecaster_error(name: str) -> str:
+    """'' when `name` is a usable predictor (it builds), else why not (the ValueError's message)."""
+    try:
+        make_forecaster(name)
+    except ValueError as e:
+        return str(e)
+    return ""
+
+
 register_forecaster("none", lambda setup: None)
 register_forecaster("cv", ConstantVelocityForecaster)
 register_forecaster("robot_free", RobotFreeForecaster)
@@ -57,5 +66,5 @@ register_forecaster("mairl", lambda setup: MairlForecaster("mairl", setup))
 register_forecaster("maxent", lambda setup: MairlForecaster("maxent", setup))
 
 __all__ = ["FORECASTERS", "MAIRL_PREFIX", "ConstantVelocityConfig", "ConstantVelocityForecaster", "ForecastSetup",
-           "MairlForecaster", "RobotFreeForecaster", "forecaster_names", "make_forecaster", "register_forecaster",
-           "resolve_mairl_predictor"]
+           "MairlForecaster", "RobotFreeForecaster", "forecaster_error", "forecaster_names", "make_forecaster",
+           "register_forecaster", "resolve_mairl_predictor"]
