@@ -537,7 +537,7 @@ def test_two_agents_with_one_start_and_goal_are_separated_by_the_game():
 
 
 def test_solver_reports_agents_it_could_not_separate(monkeypatch):
-    import mairl.features as features
+    import mairl.features.standard as features
     from mairl.solver import solve_game
 
     monkeypatch.setattr(features, "_break_coincidence", lambda e, dp, v: e)  # the former zero direction
@@ -560,6 +560,7 @@ def test_proximity_direction_is_antisymmetric_at_zero_distance():
 
 def test_proximity_feature_is_bit_identical_for_agents_apart(monkeypatch):
     import mairl.features as features
+    import mairl.features.standard as standard
 
     rng = np.random.default_rng(3)
     x = rng.normal(size=(5, 4, 4))  # (batch, N, 4), all pairs apart
@@ -568,7 +569,7 @@ def test_proximity_feature_is_bit_identical_for_agents_apart(monkeypatch):
     for exact in (False, True):
         new = features.proximity_feature(x, None, params, exact)
         with monkeypatch.context() as m:
-            m.setattr(features, "_break_coincidence", lambda e, dp, v: e)
+            m.setattr(standard, "_break_coincidence", lambda e, dp, v: e)
             old = features.proximity_feature(x, None, params, exact)
         for name in ("value", "grad_x", "hess_pair"):
             assert np.array_equal(getattr(new, name), getattr(old, name))
