@@ -22,4 +22,4 @@ from mairl.solver import (
     quadratize,
     solve_game,
 )
-from mairl.types import GaussianForecast, Observation, ObservationError
+from mairl.types import GaussianForecast, GaussianMixtureForecast, Observation, ObservationError, as_mixture

@@ -153,6 +153,102 @@ class GaussianForecast:
 
 
 @dataclass(frozen=True, eq=False)
+class GaussianMixtureForecast:
+    """A mixture of K Gaussian trajectory hypotheses per agent (e.g. one per goal), over H future steps.
+
+    Fields:
+        weights: (N, K) mode probabilities, non-negative, each row summing to 1.
+        mean: (N, K, H, 2) mean positions of each mode [m]; step h is ``(h + 1) * dt`` after the present.
+        cov: (N, K, H, 2, 2) covariance of each mode's positions [m^2], symmetric positive semi-definite.
+        dt: time step [s].
+
+    A single Gaussian is the K = 1 case (:meth:`from_gaussian`). Every agent has the same K; an agent with fewer
+    hypotheses carries zero-weight modes. :meth:`sample` draws a mode per (sample, agent) from ``weights`` and then
+    a whole trajectory of that mode, as :meth:`GaussianForecast.sample` does.
+    """
+
+    weights: np.ndarray
+    mean: np.ndarray
+    cov: np.ndarray
+    dt: float
+
+    def __post_init__(self) -> None:
+        weights = np.asarray(self.weights, dtype=float)
+        mean = np.asarray(self.mean, dtype=float)
+        cov = np.asarray(self.cov, dtype=float)
+        if mean.ndim != 4 or mean.shape[3] != 2:
+            raise ValueError(f"GaussianMixtureForecast.mean must have shape (N, K, H, 2), got {mean.shape}")
+        if weights.shape != mean.shape[:2]:
+            raise ValueError(f"GaussianMixtureForecast.weights must have shape {mean.shape[:2]}, got {weights.shape}")
+        if cov.shape != (*mean.shape, 2):
+            raise ValueError(f"GaussianMixtureForecast.cov must have shape {(*mean.shape, 2)}, got {cov.shape}")
+        if not np.all(np.isfinite(weights)) or np.any(weights < 0.0):
+            raise ValueError("GaussianMixtureForecast.weights must be finite and non-negative")
+        if weights.size and not np.allclose(weights.sum(axis=1), 1.0, atol=1e-9):
+            raise ValueError("GaussianMixtureForecast.weights must sum to 1 over the modes of each agent")
+        object.__setattr__(self, "weights", weights)
+        object.__setattr__(self, "mean", mean)
+        object.__setattr__(self, "cov", cov)
+
+    @staticmethod
+    def from_gaussian(forecast: GaussianForecast) -> GaussianMixtureForecast:
+        """The K = 1 mixture of one Gaussian forecast."""
+        return GaussianMixtureForecast(np.ones((forecast.n_agents, 1)), forecast.mean[:, None],
+                                       forecast.cov[:, None], forecast.dt)
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.mean.shape[0])
+
+    @property
+    def n_modes(self) -> int:
+        return int(self.mean.shape[1])
+
+    @property
+    def horizon(self) -> int:
+        return int(self.mean.shape[2])
+
+    def mixture_mean(self) -> np.ndarray:
+        """(N, H, 2) the mixture's mean, sum_k w_k mu_k [m]: the expected position (minimises expected squared
+        error; between two far-apart modes it lies where neither goes)."""
+        return np.einsum("nk,nkhi->nhi", self.weights, self.mean)
+
+    def top_mode(self) -> GaussianForecast:
+        """The most probable mode of each agent as a Gaussian forecast (ties: the lowest mode index)."""
+        k = np.argmax(self.weights, axis=1)  # (N,)
+        idx = np.arange(self.n_agents)
+        return GaussianForecast(self.mean[idx, k], self.cov[idx, k], self.dt)
+
+    def moment_matched(self) -> GaussianForecast:
+        """The single Gaussian with the mixture's mean and covariance per agent and step (law of total variance)."""
+        mu = self.mixture_mean()  # (N, H, 2)
+        d = self.mean - mu[:, None]  # (N, K, H, 2)
+        cov = np.einsum("nk,nkhij->nhij", self.weights, self.cov + d[..., :, None] * d[..., None, :])
+        return GaussianForecast(mu, cov, self.dt)
+
+    def sample(self, k: int, rng: np.random.Generator) -> np.ndarray:
+        """Draw ``k`` trajectory samples, shape (K, N, H, 2) [m]: a mode per (sample, agent) with probability
+        ``weights``, then one standard normal pair shared by all steps, scaled by each step's Cholesky factor."""
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        u = rng.random((k, self.n_agents))  # (K, N) inverse-CDF draw of each mode
+        cdf = np.cumsum(self.weights, axis=1)  # (N, M)
+        mode = np.minimum((u[..., None] > cdf[None]).sum(axis=-1), self.n_modes - 1)  # (K, N)
+        z = rng.standard_normal((k, self.n_agents, 2))
+        idx = np.arange(self.n_agents)[None]
+        mean = self.mean[idx, mode]  # (K, N, H, 2)
+        chol = np.linalg.cholesky(self.cov[idx, mode] + 1e-12 * np.eye(2))  # (K, N, H, 2, 2)
+        return mean + np.einsum("knhij,knj->knhi", chol, z)
+
+
+def as_mixture(forecast: GaussianForecast | GaussianMixtureForecast) -> GaussianMixtureForecast:
+    """Either forecast type as a mixture (a Gaussian becomes K = 1)."""
+    if isinstance(forecast, GaussianMixtureForecast):
+        return forecast
+    return GaussianMixtureForecast.from_gaussian(forecast)
+
+
+@dataclass(frozen=True, eq=False)
 class Window:
     """One window: N agents present at all T = n_obs + n_pred consecutive steps of one recording.
 
