@@ -302,7 +302,7 @@ def _add_realism(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("realism", help="simulate real Speedway tracks with crowd models; compare ADE/FDE and W1 of "
                        "speed and nearest-neighbour distance; write metrics.json, table.md and a figure")
     p.add_argument("--data-dir", required=True, help="directory of the Speedway CSVs (e.g. ../shared/data/speedway)")
-    p.add_argument("--crowd", default="mairl,social_force,cv", help="comma list of crowd models")
+    p.add_argument("--crowd", default="mairl,social_force,straight_line", help="comma list of crowd models")
     p.add_argument("--out", default="results/realism", help="output directory (default: results/realism)")
     p.add_argument("--weights", default="", help="weights JSON of the mairl crowd (default: the default population)")
     p.add_argument("--seeds", type=_seed_list, default=[0, 1, 2], help="A:B, N or a,b,c (default: 0,1,2)")

@@ -60,6 +60,11 @@ class Registry(Generic[T]):
         self.protocol = protocol
         self.protocol_text = protocol_text
         self._factories: dict[str, Callable[..., T]] = {}
+        self._retired: dict[str, str] = {}
+
+    def retire(self, old: str, message: str) -> None:
+        """Make the former name `old` an error that says what to use instead (`message`, one sentence)."""
+        self._retired[old] = message
 
     def register(self, name: str, factory: Callable[..., T]) -> None:
         """Add `factory` under `name`; ValueError for a duplicate name or a name with ':' (plug-in syntax)."""
@@ -78,6 +83,8 @@ class Registry(Generic[T]):
         return name in self._factories
 
     def unknown(self, name: str) -> ValueError:
+        if name in self._retired:
+            return ValueError(f"{self.kind} '{name}' no longer exists: {self._retired[name]}")
         return ValueError(f"unknown {self.kind} '{name}' (registered: {', '.join(self.names())}; or a plug-in as "
                           "package.module:Class)")
 

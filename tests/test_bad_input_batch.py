@@ -125,8 +125,8 @@ def without_timing(rows: list[dict[str, str]]) -> list[dict[str, str]]:
 
 
 def grid(scen: Path, planners: str, seeds: str = "0:2") -> list[str]:
-    return ["run", str(scen), "--planners", planners, "--crowd", "cv", "--seeds", seeds, "--no-counterfactual",
-            "--no-progress"]
+    return ["run", str(scen), "--planners", planners, "--crowd", "straight_line", "--seeds", seeds,
+            "--no-counterfactual", "--no-progress"]
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -379,7 +379,7 @@ def test_bad_run_arguments_are_one_line_errors_naming_the_argument(
     argv = [a.format(file=file) for a in argv]
     out = [] if "--out" in argv else ["--out", str(tmp_path / "o")]
     with pytest.raises(SystemExit) as info:
-        main(["run", str(scen), "--crowd", "cv", "--no-progress", *out, *argv])
+        main(["run", str(scen), "--crowd", "straight_line", "--no-progress", *out, *argv])
     assert info.value.code == 2
     err = capsys.readouterr().err
     assert words.format(file=file) in err and "Traceback" not in err

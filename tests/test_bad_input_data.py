@@ -365,7 +365,7 @@ def test_mairl_cli_out_that_is_a_file_or_a_directory_exits_2(tmp_path, capsys, c
 
 
 def realism_argv(data_dir: Path, out: Path, *extra: str) -> list[str]:
-    return ["realism", "--data-dir", str(data_dir), "--crowd", "cv", "--out", str(out), *extra]
+    return ["realism", "--data-dir", str(data_dir), "--crowd", "straight_line", "--out", str(out), *extra]
 
 
 @pytest.mark.parametrize(("seeds", "expect"), [("-1", "seeds must be >= 0"), ("-3:1", "seeds must be >= 0"),

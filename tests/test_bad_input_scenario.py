@@ -278,9 +278,9 @@ def test_the_robot_tunnels_through_a_fence_at_a_long_substep_and_such_a_scenario
     assert sink_depth(1.5, 0.5, s.physics) <= TUNNEL_MARGIN * (0.3 + 0.05)
     # the rejected scenario, made in code (no load-time check): the robot really passes the fence and "succeeds"
     unsafe = dataclasses.replace(s, physics=dataclasses.replace(s.physics, substeps=1))
-    ep = run_episode(unsafe, make_planner("goal_seek"), make_crowd("cv"), seed=0)
+    ep = run_episode(unsafe, make_planner("goal_seek"), make_crowd("straight_line"), seed=0)
     assert ep.outcome is Outcome.SUCCESS and ep.robot_states[-1, 1] > 2.5  # on the far side of the fence
-    ep = run_episode(s, make_planner("goal_seek"), make_crowd("cv"), seed=0)
+    ep = run_episode(s, make_planner("goal_seek"), make_crowd("straight_line"), seed=0)
     assert ep.outcome is Outcome.TIMEOUT
     face = -(s.robot.radius + s.physics.wall_radius)
     assert ep.robot_states[:, 1].max() < face + TUNNEL_MARGIN * (s.robot.radius + s.physics.wall_radius)
@@ -299,7 +299,7 @@ def test_at_an_accepted_dt_a_robot_driven_into_a_wall_at_its_speed_limit_never_p
     v = speed_factor * TUNNEL_MARGIN * reach / sink_depth(1.0, 0.5, probe.physics)
     d = put(put(d, ("robot", "max_speed"), v), ("robot", "preferred_speed"), v)
     s = load_scenario(write(tmp_path, d))
-    ep = run_episode(s, make_planner("goal_seek"), make_crowd("cv"), seed=0)
+    ep = run_episode(s, make_planner("goal_seek"), make_crowd("straight_line"), seed=0)
     assert ep.outcome is Outcome.TIMEOUT and ep.num_ticks == s.num_ticks
     y = ep.robot_states[:, 1]
     assert y.max() < -reach + TUNNEL_MARGIN * reach + 1e-3  # never deeper than the margin allows
@@ -351,12 +351,12 @@ def test_the_time_to_goal_and_the_episode_end_never_pass_the_duration(tmp_path: 
     d = {"dt": 0.3, "duration": 2.1, "robot": {"start": [0.0, 0.0], "goal": [0.0, 3.0], "max_speed": 1.2,
                                                 "max_accel": 100.0}}
     s = load_scenario(write(tmp_path, d))
-    ep = run_episode(s, make_planner("goal_seek"), make_crowd("cv"), seed=0)
+    ep = run_episode(s, make_planner("goal_seek"), make_crowd("straight_line"), seed=0)
     assert ep.outcome is Outcome.TIMEOUT and ep.num_ticks == 7
     assert ep.time[-1] == pytest.approx(s.duration, abs=1e-12)
     # with 2.4 s it arrives in the last tick: the time to goal is the duration, not more
     s = load_scenario(write(tmp_path, put(d, ("duration",), 2.4)))
-    ep = run_episode(s, make_planner("goal_seek"), make_crowd("cv"), seed=0)
+    ep = run_episode(s, make_planner("goal_seek"), make_crowd("straight_line"), seed=0)
     assert ep.outcome is Outcome.SUCCESS
     assert compute_time_to_goal(ep) <= s.duration + 1e-12
     # every accepted (dt, duration) ends its last tick at the duration
@@ -462,7 +462,7 @@ def test_the_command_line_rejects_outside_paths_unless_allowed(tmp_path: Path,
     outside = tmp_path / "elsewhere" / "w.json"
     outside.parent.mkdir()
     WeightPopulation.default().save(outside)
-    scen = write(tmp_path / "scen", tiny_run(crowd={"model": "cv", "mairl": {"weights": str(outside)}}))
+    scen = write(tmp_path / "scen", tiny_run(crowd={"model": "straight_line", "mairl": {"weights": str(outside)}}))
     suite = tmp_path / "scen" / "suite.toml"
     suite.write_text(f'golden_dir = "golden"\n\n[[case]]\nname = "c"\nscenario = "{scen.name}"\nseeds = [0]\n'
                      'counterfactual = false\n')

@@ -66,7 +66,7 @@ def test_the_job_list_is_a_deterministic_grid_and_the_hash_covers_every_identity
         ("corridor", "mpc", "cv", 0)]
     assert {s.crowd for s in a} == {"social_force"}  # "" resolves to the scenario's crowd.model
     s = a[0]
-    for change in ({"seed": 9}, {"planner": "goal_seek"}, {"predictor": "cv"}, {"crowd": "cv"},
+    for change in ({"seed": 9}, {"planner": "goal_seek"}, {"predictor": "cv"}, {"crowd": "straight_line"},
                    {"counterfactual": False}, {"version": "9.9.9"}, {"scenario_sha256": "0" * 64},
                    {"weights_sha256": "0" * 64}):
         assert dataclasses.replace(s, **change).hash != s.hash, change
@@ -98,7 +98,7 @@ def test_two_files_with_the_same_scenario_name_are_an_error_naming_both(scenario
 def test_a_run_writes_table_episodes_and_job_list_and_the_same_command_skips_what_is_done(
         scenarios: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "out"
-    argv = ["run", str(scenarios), "--planners", "goal_seek,social_force", "--crowd", "cv", "--seeds", "0:2",
+    argv = ["run", str(scenarios), "--planners", "goal_seek,social_force", "--crowd", "straight_line", "--seeds", "0:2",
             "--no-counterfactual", "--no-progress", "--out", str(out)]
     assert main(argv) == 0
     rows = csv_rows(out)
@@ -137,8 +137,8 @@ def test_a_run_writes_table_episodes_and_job_list_and_the_same_command_skips_wha
 def test_a_run_killed_with_sigkill_resumes_with_no_episode_lost_repeated_or_truncated(scenarios: Path,
                                                                                      tmp_path: Path) -> None:
     out, ref = tmp_path / "killed", tmp_path / "reference"
-    args = ["run", str(scenarios / "corridor_short.toml"), "--planner", "planner_plugins:Slow", "--crowd", "cv",
-            "--seeds", "0:6", "--no-counterfactual", "--no-progress"]
+    args = ["run", str(scenarios / "corridor_short.toml"), "--planner", "planner_plugins:Slow",
+            "--crowd", "straight_line", "--seeds", "0:6", "--no-counterfactual", "--no-progress"]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]))
     proc = subprocess.Popen([sys.executable, "-m", "socnav.cli", *args, "--out", str(out)], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
@@ -181,7 +181,7 @@ def test_failing_planners_become_rows_with_their_reason_and_the_batch_goes_on(
     out = tmp_path / "out"
     planners = "planner_plugins:Raises,planner_plugins:ReturnsNaN,planner_plugins:Sleeps,goal_seek"
     t0 = time.monotonic()
-    assert main(["run", str(scenarios / "corridor_short.toml"), "--planners", planners, "--crowd", "cv",
+    assert main(["run", str(scenarios / "corridor_short.toml"), "--planners", planners, "--crowd", "straight_line",
                  "--seeds", "0", "--episode-timeout", "1.5", "--no-progress", "--out", str(out)]) == 1  # some failed
     assert time.monotonic() - t0 < 20.0  # the 60 s sleep was cut at the limit
     assert ("4 jobs: 0 already done, 4 run, 3 failed (planner_raised: 1, planner_nan: 1, wall_clock: 1); table: "
@@ -204,7 +204,7 @@ from mairl.types import GaussianForecast
 from socnav.episode import PlanOutput
 from socnav.planners import GoalSeek
 from socnav.predictors import ConstantVelocityForecaster
-from socnav.crowds import ConstantVelocityCrowd
+from socnav.crowds import StraightLineCrowd
 
 
 class SaysNaN(GoalSeek):
@@ -230,18 +230,18 @@ class BadForecast(ConstantVelocityForecaster):
         return GaussianForecast(mean=f.mean[:, :, :1], cov=f.cov, dt=f.dt) if observation.tick == 1 else f
 
 
-class CrowdRaises(ConstantVelocityCrowd):
+class CrowdRaises(StraightLineCrowd):
     def act(self, world, robot, rng):
         raise RuntimeError("the crowd model broke")
 """
 
 
 @pytest.mark.parametrize(("planner", "predictor", "crowd", "kind"), [
-    ("failing_kinds:SaysNaN", "none", "cv", FailureKind.PLANNER_RAISED),
-    ("failing_kinds:NaNVelocity", "none", "cv", FailureKind.PLANNER_NAN),
-    ("goal_seek", "failing_kinds:BadForecast", "cv", FailureKind.PREDICTOR_ERROR),
+    ("failing_kinds:SaysNaN", "none", "straight_line", FailureKind.PLANNER_RAISED),
+    ("failing_kinds:NaNVelocity", "none", "straight_line", FailureKind.PLANNER_NAN),
+    ("goal_seek", "failing_kinds:BadForecast", "straight_line", FailureKind.PREDICTOR_ERROR),
     ("goal_seek", "none", "failing_kinds:CrowdRaises", FailureKind.CRASH),
-    ("failing_kinds:Exits", "none", "cv", FailureKind.WORKER_DIED),
+    ("failing_kinds:Exits", "none", "straight_line", FailureKind.WORKER_DIED),
 ])
 def test_each_failure_kind_is_the_row_failure_as_the_episode_or_the_batch_set_it(
         planner: str, predictor: str, crowd: str, kind: FailureKind, tmp_path: Path,
@@ -264,7 +264,7 @@ def test_the_failure_column_holds_the_strings_of_the_failure_kinds() -> None:
     assert set(FAILURES) == {k.value for k in FailureKind} - {""} and FailureKind.NONE.value == ""
     for kind in FAILURES:
         assert kind in ID_UNITS["failure"]["description"]
-    spec = JobSpec("s", "s.toml", "0" * 64, "goal_seek", "none", "cv", 0)
+    spec = JobSpec("s", "s.toml", "0" * 64, "goal_seek", "none", "straight_line", 0)
     assert failure_row(spec, FailureKind.CRASH, "boom", 1.0)["failure"] == "crash"
     with pytest.raises(ValueError, match="failure_row: failure must be a FailureKind other than NONE, got 'crash'"):
         failure_row(spec, "crash", "boom", 1.0)  # type: ignore[arg-type]
@@ -272,7 +272,7 @@ def test_the_failure_column_holds_the_strings_of_the_failure_kinds() -> None:
 
 def test_the_wall_clock_limit_holds_between_plan_calls_where_no_timer_signal_can_be_used(tmp_path: Path) -> None:
     scen = write_short_scenarios(tmp_path, duration=10.0)  # 100 plan() calls of 10 ms: 1 s to the end
-    (spec,) = expand_grid([scen / "corridor_short.toml"], ["planner_plugins:Slow"], ["none"], ["cv"], [0],
+    (spec,) = expand_grid([scen / "corridor_short.toml"], ["planner_plugins:Slow"], ["none"], ["straight_line"], [0],
                           counterfactual=False)
     result: list = []
     worker = threading.Thread(target=lambda: result.append(execute_job(spec, timeout=0.3)))
@@ -320,8 +320,8 @@ class Straight:
 ''')
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
-    assert main(["run", str(scenarios / "crossing_short.toml"), "--planner", "my_planners:Straight", "--crowd", "cv",
-                 "--seeds", "0", "--no-progress", "--out", "out"]) == 0
+    assert main(["run", str(scenarios / "crossing_short.toml"), "--planner", "my_planners:Straight",
+                 "--crowd", "straight_line", "--seeds", "0", "--no-progress", "--out", "out"]) == 0
     (row,) = csv_rows(tmp_path / "out")
     assert row["planner"] == "my_planners:Straight" and row["failure"] == ""
     assert "__my_planners-Straight__" in row["episode"]
@@ -333,7 +333,8 @@ class Straight:
 # Executors
 # ----------------------------------------------------------------------------------------------------------------
 
-GRID = ["--planners", "goal_seek,mpc", "--predictor", "cv", "--crowd", "cv", "--seeds", "0:2", "--no-progress"]
+GRID = ["--planners", "goal_seek,mpc", "--predictor", "cv", "--crowd", "straight_line", "--seeds", "0:2",
+        "--no-progress"]
 
 
 @pytest.fixture(scope="module")
@@ -348,10 +349,10 @@ def test_a_reused_mpc_gives_the_same_episode_as_a_fresh_one(scenarios: Path) -> 
     s = load_scenario(scenarios / "crossing_short.toml")
 
     def episode(planner):
-        return run_episode(s, planner, make_crowd("cv"), 1, predictor=make_forecaster("cv"))
+        return run_episode(s, planner, make_crowd("straight_line"), 1, predictor=make_forecaster("cv"))
 
     reused = planner_for("mpc")
-    run_episode(load_scenario(scenarios / "corridor_short.toml"), reused, make_crowd("cv"), 0)
+    run_episode(load_scenario(scenarios / "corridor_short.toml"), reused, make_crowd("straight_line"), 0)
     a, b = episode(make_planner("mpc")), episode(reused)
     assert np.array_equal(a.robot_states, b.robot_states) and np.array_equal(a.ped_states, b.ped_states)
 

@@ -36,14 +36,14 @@ golden_dir = "golden"
 [[case]]
 name = "corridor"
 scenario = "scenarios/corridor_short.toml"
-crowd = "cv"
+crowd = "straight_line"
 golden = true
 counterfactual = false
 
 [[case]]
 name = "crossing"
 scenario = "scenarios/crossing_short.toml"
-crowd = "cv"
+crowd = "straight_line"
 seeds = [0, 1]
 duration = 20.0
 counterfactual = false
@@ -133,16 +133,18 @@ def test_a_metric_outside_its_band_fails_with_how_far_it_moved(tmp_path: Path,
 
 @pytest.mark.parametrize(("change", "words"), [
     (("golden = true", "golden = 1"), "suite.toml: case[0].golden: expected true or false, got 1"),
-    (("crowd = \"cv\"\ngolden", "colour = 3\ngolden"), "suite.toml: case[0].colour: unknown key (allowed: name,"),
+    (("crowd = \"straight_line\"\ngolden", "colour = 3\ngolden"),
+     "suite.toml: case[0].colour: unknown key (allowed: name,"),
     (("[0, 0]", "[1, 0]"), "suite.toml: case[1].expected.collisions: band must be [lo, hi] with lo <= hi"),
     (("collisions =", "colisions ="), "suite.toml: case[1].expected.colisions: unknown column"),
     (("corridor_short.toml", "nowhere.toml"), "suite.toml: case[0].scenario: no such file"),
     (("name = \"crossing\"", "name = \"corridor\""), "suite.toml: case[1].name: duplicate case name 'corridor'"),
     (("name = \"corridor\"", "name = \"../../x\""), "suite.toml: case[0].name: must be a plain name"),
     (("name = \"corridor\"", "name = \"/tmp/x\""), "suite.toml: case[0].name: must be a plain name"),
-    (("crowd = \"cv\"\ngolden", "crowd = \"cv\"\nplanner = \"teleport\"\ngolden"),
+    (("crowd = \"straight_line\"\ngolden", "crowd = \"straight_line\"\nplanner = \"teleport\"\ngolden"),
      "suite.toml: case[0].planner: unknown planner 'teleport'"),
-    (("crowd = \"cv\"\ngolden", "crowd = \"crowdz\"\ngolden"), "suite.toml: case[0].crowd: unknown crowd model"),
+    (("crowd = \"straight_line\"\ngolden", "crowd = \"crowdz\"\ngolden"),
+     "suite.toml: case[0].crowd: unknown crowd model"),
     (("seeds = [0, 1]", "seeds = [1, 1]"), "suite.toml: case[1].seeds: seeds must be distinct and >= 0"),
     (("duration = 20.0", "duration = inf"), "suite.toml: case[1].duration: expected a finite number, got inf"),
     (("duration = 20.0", "duration = 20.05"), "suite.toml: case[1].duration:"),
@@ -191,7 +193,7 @@ def test_a_binary_broken_or_empty_suite_file_is_one_line_naming_it(content: byte
 def test_no_golden_file_is_ever_written_outside_golden_dir(tmp_path: Path) -> None:
     suite = load_suite(write_suite(tmp_path / "s"))
     with pytest.raises(ValueError, match="must be a plain name"):  # a case cannot even be made with such a name
-        SuiteCase(name="../../escaped", scenario=suite.cases[0].scenario, crowd="cv", golden=True)
+        SuiteCase(name="../../escaped", scenario=suite.cases[0].scenario, crowd="straight_line", golden=True)
     evil = dataclasses.replace(suite.cases[0], name="ok")
     object.__setattr__(evil, "name", "../../escaped")  # forced past the check: golden_path still refuses
     with pytest.raises(ValueError, match="not a plain name"):
@@ -232,5 +234,5 @@ def test_socnav_run_on_a_directory_skips_suite_files(tmp_path: Path) -> None:
     (d / "crossing_short.toml").unlink()
     (d / "regression.toml").write_text((REPO / "scenarios" / "regression.toml").read_text())
     out = tmp_path / "out"
-    assert main(["run", str(d), "--seeds", "0", "--crowd", "cv", "--no-progress", "--out", str(out)]) == 0
+    assert main(["run", str(d), "--seeds", "0", "--crowd", "straight_line", "--no-progress", "--out", str(out)]) == 0
     assert len((out / "episodes.csv").read_text().splitlines()) == 2  # header + the corridor episode

@@ -27,12 +27,12 @@ def short_corridor(tmp_path: Path) -> Path:
 def test_run_writes_episodes_and_a_csv_row_per_episode_then_show_draws_one(short_corridor: Path,
                                                                           tmp_path: Path) -> None:
     out = tmp_path / "out"
-    assert main(["run", str(short_corridor), "--seeds", "0:2", "--crowd", "cv", "--out", str(out)]) == 0
+    assert main(["run", str(short_corridor), "--seeds", "0:2", "--crowd", "straight_line", "--out", str(out)]) == 0
     rows = list(csv.DictReader((out / "episodes.csv").open()))
     assert [r["seed"] for r in rows] == ["0", "1"]
     for col in ("scenario", "seed", "planner", "crowd", "outcome", "duration_s", "min_clearance_m", "collisions"):
         assert col in rows[0]
-    assert {r["planner"] for r in rows} == {"goal_seek"} and {r["crowd"] for r in rows} == {"cv"}
+    assert {r["planner"] for r in rows} == {"goal_seek"} and {r["crowd"] for r in rows} == {"straight_line"}
     ep = load_episode(out / rows[0]["episode"])
     assert ep.scenario == "corridor" and ep.outcome.value == rows[0]["outcome"] == "timeout"
     assert float(rows[0]["duration_s"]) == pytest.approx(4.0)
@@ -79,10 +79,10 @@ def test_a_bad_scenario_file_is_reported_with_file_and_key(tmp_path: Path,
 
 def test_run_with_a_predictor_records_its_forecasts_and_scores_them(short_corridor: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    assert main(["run", str(short_corridor), "--seeds", "3", "--crowd", "cv", "--planner", "social_force",
+    assert main(["run", str(short_corridor), "--seeds", "3", "--crowd", "straight_line", "--planner", "social_force",
                  "--predictor", "cv", "--no-counterfactual", "--out", str(out)]) == 0
     (row,) = list(csv.DictReader((out / "episodes.csv").open()))
-    assert row["planner"] == "social_force" and row["predictor"] == "cv" and "__cv__cv__" in row["episode"]
+    assert row["planner"] == "social_force" and row["predictor"] == "cv" and "__cv__straight_line__" in row["episode"]
     ep = load_episode(out / row["episode"])
     assert ep.predictor == "cv" and ep.forecasts is not None and ep.forecasts.mean.shape[0] == ep.num_ticks
     assert float(row["pred_ade_1s_m"]) >= 0.0 and math.isnan(float(row["ped_delay_mean_s"]))

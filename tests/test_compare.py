@@ -71,7 +71,7 @@ def test_methods_include_the_predictor_when_there_are_several_and_the_baseline_m
 def test_compare_writes_a_report_with_families_paired_differences_and_figures(tmp_path: Path) -> None:
     scen = write_short_scenarios(tmp_path / "scenarios", duration=3.0)
     out = tmp_path / "out"
-    assert main(["run", str(scen), "--planners", "goal_seek,social_force", "--crowd", "cv", "--seeds", "0:3",
+    assert main(["run", str(scen), "--planners", "goal_seek,social_force", "--crowd", "straight_line", "--seeds", "0:3",
                  "--no-progress", "--out", str(out)]) == 0
     assert main(["compare", str(out), "--baseline", "social_force", "--resamples", "200"]) == 0
     report = (out / "report.md").read_text()

@@ -1,5 +1,6 @@
-"""Crowd models: social force walks at v_pref and avoids others, the robot (per its visibility) and walls; cv is
-straight and non-reactive; replay follows the recorded tracks; the registry rejects unknown and duplicate names."""
+"""Crowd models: social force walks at v_pref and avoids others, the robot (per its visibility) and walls;
+straight_line is straight and non-reactive; replay follows the recorded tracks;
+the registry rejects unknown and duplicate names."""
 
 from __future__ import annotations
 
@@ -10,11 +11,11 @@ import numpy as np
 import pytest
 
 from socnav.crowds import (
-    ConstantVelocityCrowd,
     CrowdModel,
     ReplayCrowd,
     RouteFollower,
     SocialForceCrowd,
+    StraightLineCrowd,
     crowd_names,
     make_crowd,
     register_crowd,
@@ -136,7 +137,7 @@ def test_social_force_interaction_kernel_is_symmetric_for_isotropic_pedestrians(
 def test_cv_walks_a_straight_line_at_v_pref_and_does_not_react() -> None:
     walker = PedestrianSpec(start=(-6.0, 0.0), goal=(6.0, 3.0), preferred_speed=1.25)
     other = PedestrianSpec(start=(0.0, 2.0), goal=(0.0, -6.0))  # crosses its path, but not at the same time
-    ep = run(plaza(walker, other, robot_at=(0.0, 2.2)), "cv")
+    ep = run(plaza(walker, other, robot_at=(0.0, 2.2)), "straight_line")
     on = ep.ped_active[:, 0]
     p = ep.ped_states[on, 0, :2]
     direction = np.array([12.0, 3.0]) / np.hypot(12.0, 3.0)
@@ -160,7 +161,7 @@ def test_pedestrians_with_waypoints_turn_the_corner_without_touching_the_buildin
     s = load_scenario(SCENARIOS / "intersection_wes.toml")
     turner = PedestrianSpec(start=(-19.0, 6.5), via=((-8.5, 6.5),), goal=(-8.5, 14.5))
     s = dataclasses.replace(s, flows=(), pedestrians=(turner,), duration=25.0)
-    for crowd in ("social_force", "cv"):
+    for crowd in ("social_force", "straight_line"):
         ep = run_episode(s, Parked(), make_crowd(crowd), seed=0)
         assert not ep.ped_active[-1, 0], crowd  # reached the north arm
         assert not np.any(ep.contacts.b == -2), crowd
@@ -184,15 +185,15 @@ def test_replay_follows_the_recorded_tracks() -> None:
 
 
 def test_registry_lists_baselines_and_rejects_unknown_and_duplicate_names() -> None:
-    assert {"social_force", "cv", "replay"} <= set(crowd_names())
-    for name in ("social_force", "cv", "replay"):
+    assert {"social_force", "straight_line", "replay"} <= set(crowd_names())
+    for name in ("social_force", "straight_line", "replay"):
         assert isinstance(make_crowd(name), CrowdModel)
     assert isinstance(make_crowd("social_force"), SocialForceCrowd)
-    assert isinstance(make_crowd("cv"), ConstantVelocityCrowd)
-    with pytest.raises(ValueError, match="unknown crowd model 'nope' .*registered: .*cv"):
+    assert isinstance(make_crowd("straight_line"), StraightLineCrowd)
+    with pytest.raises(ValueError, match="unknown crowd model 'nope' .*registered: .*straight_line"):
         make_crowd("nope")
     with pytest.raises(ValueError, match="already registered"):
-        register_crowd("cv", ConstantVelocityCrowd)
+        register_crowd("straight_line", StraightLineCrowd)
 
 
 def test_replay_crowd_refuses_a_scenario_without_a_replay_window() -> None:

@@ -96,7 +96,7 @@ def test_save_load_round_trip_keeps_every_field(tmp_path: Path) -> None:
 
 def test_round_trip_without_forecasts_or_paths(tmp_path: Path) -> None:
     s = dataclasses.replace(load_scenario(REPO / "scenarios" / "crossing_low.toml"), duration=2.0)
-    ep = run_episode(s, make_planner("goal_seek"), make_crowd("cv"), seed=0)
+    ep = run_episode(s, make_planner("goal_seek"), make_crowd("straight_line"), seed=0)
     save_episode(ep, tmp_path / "ep.json")  # any of the two suffixes names the pair
     assert all(p.is_file() for p in episode_paths(tmp_path / "ep"))
     back = load_episode(tmp_path / "ep")

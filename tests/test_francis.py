@@ -37,14 +37,14 @@ def test_every_francis_scenario_loads_and_states_its_kind_and_expected_behaviour
 def test_a_pedestrian_whose_goal_is_its_start_stands_there_until_stay_until_and_then_leaves() -> None:
     ped = PedestrianSpec(start=(0.0, 3.0), goal=(0.0, 3.0), stay_until=2.0)
     s = Scenario(robot=RobotSpec(start=(-5.0, -5.0), goal=(-5.0, -3.0)), duration=4.0, pedestrians=(ped,),
-                 crowd=CrowdSpec(model="cv"))
-    ep = run_episode(s, make_planner("goal_seek"), make_crowd("cv"), 0)
+                 crowd=CrowdSpec(model="straight_line"))
+    ep = run_episode(s, make_planner("goal_seek"), make_crowd("straight_line"), 0)
     t = ep.time  # (T,)
     present = ep.ped_active[:, 0]
     assert present[t < 2.0 - 1e-9].all() and not present[t > 2.0 + 0.1 + 1e-9].any()
     assert np.allclose(ep.ped_states[present, 0, :2], [0.0, 3.0], atol=1e-9)
     gone = run_episode(dataclasses.replace(s, pedestrians=(dataclasses.replace(ped, stay_until=0.0),)),
-                       make_planner("goal_seek"), make_crowd("cv"), 0)
+                       make_planner("goal_seek"), make_crowd("straight_line"), 0)
     assert gone.ped_active[:, 0].sum() <= 1  # leaves at its first tick
 
 

@@ -82,7 +82,7 @@ def test_a_random_policy_rollout_stays_in_the_spaces_and_ends_with_metrics() -> 
 
 
 def test_a_vector_env_steps_two_seeds_in_lockstep() -> None:
-    vec = gymnasium.vector.SyncVectorEnv([lambda: SocnavEnv(short(), crowd="cv", max_pedestrians=3)] * 2)
+    vec = gymnasium.vector.SyncVectorEnv([lambda: SocnavEnv(short(), crowd="straight_line", max_pedestrians=3)] * 2)
     obs, _ = vec.reset(seed=[0, 1])
     assert obs["pedestrians"]["position"].shape == (2, 3, 2)
     for _ in range(5):
@@ -92,7 +92,7 @@ def test_a_vector_env_steps_two_seeds_in_lockstep() -> None:
 
 
 def test_unicycle_actions_turn_the_heading_by_omega_dt() -> None:
-    env = SocnavEnv(short(), crowd="cv", action="unicycle")
+    env = SocnavEnv(short(), crowd="straight_line", action="unicycle")
     obs, _ = env.reset(seed=0)
     h0 = float(obs["robot"]["heading"][0])
     assert h0 == pytest.approx(math.pi / 2)  # facing the goal, due north
@@ -106,7 +106,7 @@ def test_unicycle_actions_turn_the_heading_by_omega_dt() -> None:
 def test_a_pedestrian_walking_into_a_standing_robot_terminates_the_episode_as_a_collision() -> None:
     ped = PedestrianSpec(start=(0.0, 4.0), goal=(0.0, -4.0), preferred_speed=1.0)
     scenario = Scenario(robot=RobotSpec(start=(0.0, 0.0), goal=(6.0, 6.0)), duration=10.0, pedestrians=(ped,))
-    env = SocnavEnv(scenario, crowd="cv", collision_penalty=10.0, personal_penalty=0.0, progress_weight=0.0)
+    env = SocnavEnv(scenario, crowd="straight_line", collision_penalty=10.0, personal_penalty=0.0, progress_weight=0.0)
     env.reset(seed=0)
     rewards, done = [], False
     while not done:

@@ -94,7 +94,7 @@ def test_social_force_steers_around_a_slow_oncoming_pedestrian_that_goal_seek_dr
                             world=WorldSpec(bounds=(-5.0, 15.0, -5.0, 5.0)))
     results = {}
     for name in ("goal_seek", "social_force"):
-        ep = run_episode(s, make_planner(name), make_crowd("cv"), seed=0, planner_name=name)
+        ep = run_episode(s, make_planner(name), make_crowd("straight_line"), seed=0, planner_name=name)
         results[name] = (ep.outcome, compute_metrics(ep))
     assert results["goal_seek"][0] is Outcome.COLLISION
     outcome, m = results["social_force"]

@@ -85,16 +85,16 @@ def test_cv_ignores_the_simulators_velocity_and_starts_at_zero_for_a_pedestrian_
 
 def test_the_robot_free_future_predicts_a_non_reactive_crowd_exactly_in_closed_loop() -> None:
     s = dataclasses.replace(load_scenario(REPO / "scenarios" / "crossing_medium.toml"), duration=10.0)
-    oracle = make_forecaster("robot_free", ForecastSetup(crowd="cv"))
+    oracle = make_forecaster("robot_free", ForecastSetup(crowd="straight_line"))
     assert isinstance(oracle, RobotFreeForecaster) and isinstance(oracle, Forecaster)
-    ep = run_episode(s, Parked(), make_crowd("cv"), seed=2, predictor=oracle)
+    ep = run_episode(s, Parked(), make_crowd("straight_line"), seed=2, predictor=oracle)
     m = compute_metrics(ep)
     # exact at the forecast's steps (0.4 s): 2 s, 4 s, 4.8 s; between steps only the linear interpolation errs
     for name in ("pred_fde_2s_m", "pred_fde_4s_m", "pred_fde_m"):
         assert m[name] == pytest.approx(0.0, abs=1e-9), name
     assert m["pred_ade_m"] < 0.01
     # a counterfactual given in the setup is used instead of a rerun, and must be of the same scenario and seed
-    cf = run_counterfactual(s, make_crowd("cv"), seed=2)
+    cf = run_counterfactual(s, make_crowd("straight_line"), seed=2)
     given = RobotFreeForecaster(ForecastSetup(counterfactual=cf))
     given.reset(s, 2)
     assert given.future is cf
@@ -154,13 +154,13 @@ def test_unusable_mairl_predictors_fail_with_a_message_that_says_what_to_do() ->
 def test_every_registered_predictor_gives_finite_gaussians_for_the_present_pedestrians(name: str) -> None:
     s = dataclasses.replace(load_scenario(REPO / "scenarios" / "crossing_low.toml"), duration=3.0)
     try:
-        fc = make_forecaster(name, ForecastSetup(crowd="cv"))
+        fc = make_forecaster(name, ForecastSetup(crowd="straight_line"))
     except ValueError as e:  # a mairl predictor that the package does not provide (yet)
         pytest.skip(str(e))
     if fc is None:
         assert name == "none"
         return
-    ep = run_episode(s, Parked(), make_crowd("cv"), seed=1, predictor=fc, predictor_name=name)
+    ep = run_episode(s, Parked(), make_crowd("straight_line"), seed=1, predictor=fc, predictor_name=name)
     assert ep.error == "" and ep.forecasts is not None and ep.predictor == name
     assert ep.forecasts.mean.shape[:3] == (ep.num_ticks, ep.num_pedestrians, 12)
     for k in (0, ep.num_ticks - 1):
@@ -168,7 +168,7 @@ def test_every_registered_predictor_gives_finite_gaussians_for_the_present_pedes
         assert np.all(np.isfinite(ep.forecasts.mean[k][act])) and np.all(np.isfinite(ep.forecasts.cov[k][act]))
         assert np.all(np.linalg.eigvalsh(ep.forecasts.cov[k][act]) >= -1e-9)
     # deterministic for a seed, and every forecast is mairl's one forecast type
-    fresh = make_forecaster(name, ForecastSetup(crowd="cv"))
+    fresh = make_forecaster(name, ForecastSetup(crowd="straight_line"))
     kinds: set[type] = set()
 
     class Spy:
@@ -180,7 +180,7 @@ def test_every_registered_predictor_gives_finite_gaussians_for_the_present_pedes
             kinds.add(type(out))
             return out
 
-    again = run_episode(s, Parked(), make_crowd("cv"), seed=1, predictor=Spy())
+    again = run_episode(s, Parked(), make_crowd("straight_line"), seed=1, predictor=Spy())
     assert np.array_equal(again.forecasts.mean, ep.forecasts.mean)
     assert kinds == {GaussianForecast}
 

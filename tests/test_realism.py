@@ -1,5 +1,6 @@
-"""Realism measures on hand-built tracks with known answers, and the whole protocol on a small synthetic recording:
-the cv crowd on straight-line tracks reproduces them exactly (ADE 0, W1 0); `socnav realism` writes its report."""
+"""Realism measures on hand-built tracks with known answers, and the whole protocol on a small synthetic
+recording: the straight_line crowd on straight-line tracks reproduces them exactly (ADE 0, W1 0);
+`socnav realism` writes its report."""
 
 from __future__ import annotations
 
@@ -91,7 +92,7 @@ def synthetic_recording(tmp_path: Path) -> Path:
 def test_cv_crowd_on_straight_line_tracks_reproduces_them_exactly(tmp_path: Path) -> None:
     data = synthetic_recording(tmp_path)
     scenario = replay_tracks_scenario(data, "toy.csv", max_accel=1e3)  # reach v_pref within the first tick
-    run = simulate_recording(scenario, "cv", 0, data)
+    run = simulate_recording(scenario, "straight_line", 0, data)
     assert run.real.present.shape == (3, 35) and run.real.present.sum() == 90
     assert run.spawn_delayed == 0
     m = compute_realism([(run.real, run.simulated)])
@@ -104,11 +105,11 @@ def test_cv_crowd_on_straight_line_tracks_reproduces_them_exactly(tmp_path: Path
 def test_realism_command_writes_metrics_table_and_figure(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     data = synthetic_recording(tmp_path / "data")
     out = tmp_path / "out"
-    assert main(["realism", "--data-dir", str(data), "--recordings", "toy.csv", "--crowd", "mairl,social_force,cv",
-                 "--seeds", "0", "--out", str(out)]) == 0
+    assert main(["realism", "--data-dir", str(data), "--recordings", "toy.csv",
+                 "--crowd", "mairl,social_force,straight_line", "--seeds", "0", "--out", str(out)]) == 0
     doc = json.loads((out / "metrics.json").read_text())
     models = doc["recordings"]["toy.csv"]["models"]
-    assert set(models) == {"mairl", "social_force", "cv"}
+    assert set(models) == {"mairl", "social_force", "straight_line"}
     assert set(models["mairl"]["all"]) >= {"ade_m", "fde_m", "w1_speed_mps", "w1_nn_m"}
     assert doc["command"].startswith("socnav realism --data-dir")
     table = (out / "table.md").read_text()

@@ -36,16 +36,16 @@ def test_a_registry_rejects_duplicates_and_plugin_syntax_in_names_and_lists_name
 
 
 def test_plugins_are_loaded_by_module_path_and_every_failure_names_the_plugin() -> None:
-    assert is_plugin("crowd_plugins:Still") and not is_plugin("cv")
+    assert is_plugin("crowd_plugins:Still") and not is_plugin("straight_line")
     assert type(make_crowd("crowd_plugins:Still")).__name__ == "Still"
-    assert crowd_error("crowd_plugins:Still") == "" and crowd_error("cv") == ""
+    assert crowd_error("crowd_plugins:Still") == "" and crowd_error("straight_line") == ""
     assert "module 'crowd_plugins' has no attribute 'Nope'" in crowd_error("crowd_plugins:Nope")
     assert "cannot import module 'no_such_module'" in crowd_error("no_such_module:X")
     assert "does not implement the CrowdModel protocol" in crowd_error("crowd_plugins:NotACrowd")
     assert "calling it with no arguments failed" in crowd_error("crowd_plugins:NeedsArgs")
     assert "unknown crowd model 'crowdz'" in crowd_error("crowdz")
     assert {"goal_seek", "mpc", "social_force"} <= set(PLANNERS.names())
-    assert set(CROWDS.names()) == {"cv", "mairl", "replay", "social_force"}
+    assert set(CROWDS.names()) == {"mairl", "replay", "social_force", "straight_line"}
 
 
 def test_a_plugin_crowd_drives_the_pedestrians_of_an_episode_and_of_a_batch(tmp_path: Path) -> None:
@@ -110,3 +110,12 @@ def test_a_bad_plugin_metric_is_an_error_naming_the_argument(tmp_path: Path, cap
         assert info.value.code == 2
         err = capsys.readouterr().err
         assert f"argument --metrics: plug-in metric '{spec}'" in err and words in err
+
+
+def test_a_retired_crowd_name_says_what_it_became():
+    # `cv` now names only the constant-velocity predictor; the straight-walking crowd is `straight_line`.
+    from socnav.crowds import make_crowd
+
+    with pytest.raises(ValueError, match="crowd model 'cv' no longer exists: .*'straight_line'"):
+        make_crowd("cv")
+    assert "straight_line" in crowd_error("cv")

@@ -101,7 +101,7 @@ def test_a_job_loads_its_weights_once_and_the_counterfactual_and_the_episode_sha
     assert res.predictor is None and load_calls == [(d / "own.json").resolve()]
     np.testing.assert_allclose(res.population.median, 1.5 * hand_set_population().median, rtol=1e-12)
     load_calls.clear()
-    none = job_resources(Job(s, 0, predictor="none", crowd="cv"))
+    none = job_resources(Job(s, 0, predictor="none", crowd="straight_line"))
     assert none.population is None and none.predictor is None and load_calls == []
 
 
@@ -151,7 +151,7 @@ def test_editing_a_scenario_own_weights_file_changes_its_jobs_and_the_shipped_fi
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     spread_population(1.1).save(tmp_path / "own.json")
     path = mairl_crossing(tmp_path, weights="own.json")
-    grid = [path], ["goal_seek"], ["none", "mairl"], ["mairl", "cv"], [0]
+    grid = [path], ["goal_seek"], ["none", "mairl"], ["mairl", "straight_line"], [0]
     before = {(j.predictor, j.crowd): j for j in expand_grid(*grid)}
     own_sha = socnav.batch.file_sha256(tmp_path / "own.json")
     assert before["none", "mairl"].weights_sha256 == own_sha
@@ -162,13 +162,13 @@ def test_editing_a_scenario_own_weights_file_changes_its_jobs_and_the_shipped_fi
     edited = {(j.predictor, j.crowd): j for j in expand_grid(*grid)}
     assert edited["none", "mairl"].hash != before["none", "mairl"].hash
     assert edited["mairl", "mairl"].hash != before["mairl", "mairl"].hash
-    assert edited["none", "cv"].hash == before["none", "cv"].hash
+    assert edited["none", "straight_line"].hash == before["none", "straight_line"].hash
     # new shipped weights: the job on its own file without a mairl forecaster keeps its identity
     monkeypatch.setattr(socnav.batch, "shipped_weights_sha256", lambda: "f" * 64)
     shipped = {(j.predictor, j.crowd): j for j in expand_grid(*grid)}
     assert shipped["none", "mairl"].hash == edited["none", "mairl"].hash
     assert shipped["mairl", "mairl"].hash != edited["mairl", "mairl"].hash  # its forecaster reads the shipped file
-    assert shipped["none", "cv"].hash != edited["none", "cv"].hash  # as before this change (the default identity)
+    assert shipped["none", "straight_line"].hash != edited["none", "straight_line"].hash  # the default identity
 
 
 def test_jobs_on_the_shipped_weights_keep_the_identity_they_had(tmp_path: Path) -> None:
@@ -185,7 +185,7 @@ def test_a_missing_own_weights_file_is_a_scenario_error_naming_the_key(tmp_path:
     path = mairl_crossing(tmp_path, weights="gone.json")
     with pytest.raises(ScenarioError, match=r"crossing_mairl.toml: crowd.mairl.weights: no such file: .*gone.json"):
         expand_grid([path], ["goal_seek"], ["none"], ["mairl"], [0])
-    assert expand_grid([path], ["goal_seek"], ["none"], ["cv"], [0])  # the cv crowd does not read it
+    assert expand_grid([path], ["goal_seek"], ["none"], ["straight_line"], [0])  # that crowd does not read it
     with pytest.raises(ScenarioError, match="crowd.mairl.weights"):
         job_weights_sha256(load_scenario(path), "mairl", "none")
 
@@ -243,7 +243,7 @@ def test_without_shipped_weights_mairl_jobs_are_refused_and_the_others_run(tmp_p
 def test_socnav_run_without_shipped_weights_is_a_one_line_error_naming_the_file(
         tmp_path: Path, no_shipped_weights: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = mairl_crossing(tmp_path / "scen")
-    for extra in (["--crowd", "mairl"], ["--crowd", "cv", "--predictor", "mairl"]):
+    for extra in (["--crowd", "mairl"], ["--crowd", "straight_line", "--predictor", "mairl"]):
         with pytest.raises(SystemExit) as err:
             main(["run", str(path), "--seeds", "0", "--no-progress", "--out", str(tmp_path / "out"), *extra])
         assert err.value.code == 2, extra

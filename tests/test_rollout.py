@@ -102,7 +102,7 @@ def test_a_spawn_onto_an_occupied_start_is_delayed_not_dropped_and_counted() -> 
     second = PedestrianSpec(start=(0.0, 3.0), goal=(0.0, -3.0), preferred_speed=1.0, spawn_time=0.1)
     s = dataclasses.replace(empty_world(), pedestrians=(first, second), duration=12.0,
                             robot=RobotSpec(start=(3.0, 0.0), goal=(15.0, 0.0)), crowd=CrowdSpec())
-    ep = run_episode(s, Parked(), make_crowd("cv"), seed=0)
+    ep = run_episode(s, Parked(), make_crowd("straight_line"), seed=0)
     assert ep.outcome is Outcome.TIMEOUT
     assert ep.spawn_delayed == 1
     assert ep.ped_spawn_tick[0] == 0 and ep.ped_spawn_tick[1] > 1  # waited until the first walked off its start
@@ -185,7 +185,7 @@ class FailingAt:
 
 
 def test_a_robot_driving_into_a_pedestrian_ends_as_collision_but_drives_on_to_its_goal() -> None:
-    ep = run_episode(head_on_with_one_pedestrian(), GoalSeek(), make_crowd("cv"), seed=0)
+    ep = run_episode(head_on_with_one_pedestrian(), GoalSeek(), make_crowd("straight_line"), seed=0)
     assert ep.outcome is Outcome.COLLISION and ep.error == "" and ep.failure is FailureKind.NONE
     assert np.linalg.norm(ep.robot_states[-1, :2] - ep.robot_goal) <= ep.robot_goal_tolerance  # it went on
 
@@ -196,12 +196,12 @@ def test_a_robot_driving_into_a_pedestrian_ends_as_collision_but_drives_on_to_it
 def test_a_planner_that_raises_or_returns_nan_ends_its_episode_as_planner_error_with_the_message_and_kind(
         nan: bool, words: str, kind: FailureKind) -> None:
     planner = FailingAt(5, nan=nan)
-    ep = run_episode(head_on_with_one_pedestrian(), planner, make_crowd("cv"), seed=0)
+    ep = run_episode(head_on_with_one_pedestrian(), planner, make_crowd("straight_line"), seed=0)
     assert ep.outcome is Outcome.PLANNER_ERROR and ep.error.startswith(words) and ep.failure is kind
     assert ep.num_ticks == 5 and ep.robot_states.shape == (6, 4) and planner.calls == 6
     assert np.all(np.isfinite(ep.robot_states)) and ep.plans.time_s.shape == (5,)
     # and the next episode of a batch runs normally
-    fine = run_episode(head_on_with_one_pedestrian(3.0), GoalSeek(), make_crowd("cv"), seed=0)
+    fine = run_episode(head_on_with_one_pedestrian(3.0), GoalSeek(), make_crowd("straight_line"), seed=0)
     assert fine.error == "" and fine.failure is FailureKind.NONE and fine.outcome is Outcome.TIMEOUT
 
 
@@ -213,7 +213,7 @@ def test_a_planner_message_that_looks_like_another_kind_keeps_the_kind_it_had() 
         def plan(self, observation: Observation) -> PlanOutput:
             raise RuntimeError("x: predictor: returned velocity [nan]")
 
-    ep = run_episode(head_on_with_one_pedestrian(3.0), Misleading(), make_crowd("cv"), seed=0)
+    ep = run_episode(head_on_with_one_pedestrian(3.0), Misleading(), make_crowd("straight_line"), seed=0)
     assert ep.failure is FailureKind.PLANNER_RAISED and ep.outcome is Outcome.PLANNER_ERROR and ep.num_ticks == 0
 
 
@@ -233,7 +233,8 @@ def test_a_nan_forecast_is_rejected_before_the_planner_sees_it() -> None:
             seen.append(observation.tick)
             return super().plan(observation)
 
-    ep = run_episode(head_on_with_one_pedestrian(), Recording(), make_crowd("cv"), seed=0, predictor=NanForecaster())
+    ep = run_episode(head_on_with_one_pedestrian(), Recording(), make_crowd("straight_line"), seed=0,
+                     predictor=NanForecaster())
     assert ep.outcome is Outcome.PLANNER_ERROR
     assert ep.error == "tick 2: predictor: ValueError: forecast.mean: NaN or inf for pedestrian 0"
     assert ep.failure is FailureKind.PREDICTOR_ERROR
@@ -267,8 +268,8 @@ def test_the_counterfactual_reproduces_a_non_reactive_crowd_exactly_when_the_rob
     from socnav.rollout import run_counterfactual
 
     s = dataclasses.replace(load_scenario(REPO / "scenarios" / "crossing_medium.toml"), duration=8.0)
-    ep = run_episode(s, Parked(), make_crowd("cv"), seed=3)
-    cf = run_counterfactual(s, make_crowd("cv"), seed=3)
+    ep = run_episode(s, Parked(), make_crowd("straight_line"), seed=3)
+    cf = run_counterfactual(s, make_crowd("straight_line"), seed=3)
     assert cf.num_pedestrians == ep.num_pedestrians > 0 and cf.outcome is Outcome.TIMEOUT
     assert np.array_equal(cf.ped_active, ep.ped_active)
     assert np.array_equal(cf.ped_states, ep.ped_states)
@@ -283,6 +284,6 @@ def test_a_planner_raising_episode_stop_ends_the_episode_normally_at_that_tick()
             return super().plan(observation)
 
     s = Scenario(robot=RobotSpec(start=(0.0, 0.0), goal=(10.0, 0.0)), duration=5.0)
-    ep = run_episode(s, StopsAt3(), make_crowd("cv"), 0)
+    ep = run_episode(s, StopsAt3(), make_crowd("straight_line"), 0)
     assert ep.num_ticks == 3 and ep.time[-1] == pytest.approx(0.3)
     assert ep.error == "" and ep.failure is FailureKind.NONE and ep.outcome is Outcome.TIMEOUT

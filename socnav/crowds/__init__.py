@@ -4,7 +4,8 @@ Baselines:
 - `social_force` (socnav.crowds.social_force): radius-aware Helbing-Molnar (goal attraction with relaxation time;
   exponential repulsion in surface distance from pedestrians, walls and the robot, the robot's scaled by
   robot_visibility).
-- `cv` (socnav.crowds.cv): straight toward the current route target at the preferred speed, non-reactive.
+- `straight_line` (socnav.crowds.straight_line): straight toward the current route target at the preferred speed,
+  non-reactive (formerly `cv`, a name now kept for the constant-velocity predictor only).
 - `replay` (socnav.crowds.replay): follows recorded Speedway tracks (needs a scenario with [replay]), non-reactive.
 
 The game crowd:
@@ -26,7 +27,6 @@ from socnav.crowds.base import (
     register_crowd,
     unit,
 )
-from socnav.crowds.cv import ConstantVelocityCrowd
 from socnav.crowds.mairl import (
     ARRIVAL_DISTANCE,
     ROBOT_EFFORT_FACTOR,
@@ -41,8 +41,11 @@ from socnav.crowds.mairl import (
 )
 from socnav.crowds.replay import ReplayCrowd
 from socnav.crowds.social_force import SocialForceCrowd, social_force_acceleration
+from socnav.crowds.straight_line import StraightLineCrowd
 
 register_crowd("social_force", SocialForceCrowd)
-register_crowd("cv", ConstantVelocityCrowd)
+register_crowd("straight_line", StraightLineCrowd)
+CROWDS.retire("cv", "the crowd that walks straight to its targets at the preferred speed is now 'straight_line' "
+              "('cv' names only the constant-velocity predictor and forecaster)")
 register_crowd("replay", ReplayCrowd)
 register_crowd("mairl", MairlCrowd)

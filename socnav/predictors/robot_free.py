@@ -54,10 +54,11 @@ class RobotFreeForecaster:
         fut, h, dt = self.future, self.setup.horizon, self.setup.dt
         ws = observation.pedestrians
         pos = np.asarray(ws.position, dtype=float)
-        require_finite_present("oracle", observation, pos, np.asarray(ws.active, dtype=bool))
+        require_finite_present("robot_free", observation, pos, np.asarray(ws.active, dtype=bool))
         n = pos.shape[0]
         if fut.num_pedestrians != n:
-            raise ValueError(f"oracle: the counterfactual has {fut.num_pedestrians} pedestrians, the observation {n}")
+            raise ValueError(f"robot_free: the counterfactual has {fut.num_pedestrians} pedestrians, "
+                             f"the observation {n}")
         act = fut.ped_active  # (T+1, N)
         last = act.shape[0] - 1 - np.argmax(act[::-1], axis=0)  # (N,): last present instant in the counterfactual
         now = int(round(float(observation.time) / fut.dt))

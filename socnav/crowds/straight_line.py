@@ -1,4 +1,4 @@
-"""`cv`: straight toward the current route target at the preferred speed, non-reactive."""
+"""`straight_line`: straight toward the current route target at the preferred speed, non-reactive."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from socnav.episode import RobotState, WorldState
 from socnav.scenario import Pedestrians, Scenario
 
 
-class ConstantVelocityCrowd:
+class StraightLineCrowd:
     """Straight toward the current route target at the preferred speed; ignores everyone (non-reactive)."""
 
     def reset(self, scenario: Scenario, pedestrians: Pedestrians, rng: np.random.Generator) -> None:
