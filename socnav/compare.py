@@ -14,6 +14,9 @@ Definitions (written into the report):
   goal was not reached; inf: e.g. min_ttc_s when never on a collision course), with the count n.
 - efficiency metrics (EFFICIENCY_METRICS) are averaged, and differenced, only over the pair keys where every
   compared method succeeded: otherwise a planner that gives up on hard episodes would look efficient.
+- paired intervals come twice: resampling pairs (seeds within these scenarios) and resampling whole scenarios
+  (`socnav.stats.cluster_bootstrap_ci`: would the difference hold on other scenarios like these?). A difference is
+  settled only when both exclude zero.
 """
 
 from __future__ import annotations
@@ -28,7 +31,14 @@ from typing import Any
 import numpy as np
 
 from socnav.metrics import metric_names, units
-from socnav.stats import DEFAULT_RESAMPLES, Estimate, bootstrap_ci, paired_difference, wilson_interval
+from socnav.stats import (
+    DEFAULT_RESAMPLES,
+    Estimate,
+    bootstrap_ci,
+    cluster_bootstrap_ci,
+    paired_difference,
+    wilson_interval,
+)
 from socnav.store import read_episode_table, write_atomic
 
 EFFICIENCY_METRICS = ("time_to_goal_s", "path_length_m", "path_efficiency", "stalled_time_s")
@@ -85,8 +95,9 @@ def resolve_baseline(methods: Sequence[str], rows: Sequence[Mapping[str, Any]], 
 @dataclass(frozen=True, eq=False)
 class GroupStats:
     """Statistics of one group (a family, or overall). rates[method][category], means[metric][method],
-    paired[metric][method] (method - baseline; 'success' and 'collision' are indicator differences),
-    n[method] episodes, efficiency_keys: pair keys where every method succeeded."""
+    paired[metric][method] (method - baseline; 'success' and 'collision' are indicator differences) with the
+    interval from resampling pairs, paired_by_scenario[metric][method] the same difference with the interval from
+    resampling scenarios, n[method] episodes, efficiency_keys: pair keys where every method succeeded."""
 
     name: str
     n: dict[str, int]
@@ -94,6 +105,7 @@ class GroupStats:
     means: dict[str, dict[str, Estimate]]
     paired: dict[str, dict[str, Estimate]]
     efficiency_keys: int
+    paired_by_scenario: dict[str, dict[str, Estimate]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,13 +143,19 @@ def _group_stats(name: str, rows: list[dict[str, Any]], methods: list[str], base
     all_success = {k for k in common if all(by_method[m][k]["outcome"] == "success" for m in present)}
     means: dict[str, dict[str, Estimate]] = {}
     paired: dict[str, dict[str, Estimate]] = {}
+    by_scenario: dict[str, dict[str, Estimate]] = {}
+
+    def add_pair(metric: str, m: str, keys: list, a: np.ndarray, b: np.ndarray) -> None:
+        paired[metric][m] = paired_difference(a, b, level, resamples, seed)
+        by_scenario[metric][m] = cluster_bootstrap_ci(a - b, np.array([k[0] for k in keys]), level, resamples, seed)
+
     for metric in metrics:
         keys_of = (lambda m: sorted(all_success)) if metric in EFFICIENCY_METRICS else (lambda m: sorted(by_method[m]))
         means[metric] = {}
         for m in present:
             vals = [by_method[m][k][metric] for k in keys_of(m)]
             means[metric][m] = bootstrap_ci(np.array([v for v in vals if _finite(v)]), level, resamples, seed)
-        paired[metric] = {}
+        paired[metric], by_scenario[metric] = {}, {}
         if baseline not in present:
             continue
         for m in present:
@@ -145,12 +163,11 @@ def _group_stats(name: str, rows: list[dict[str, Any]], methods: list[str], base
                 continue
             keys = sorted(all_success) if metric in EFFICIENCY_METRICS else sorted(set(by_method[m]) &
                                                                                   set(by_method[baseline]))
-            pairs = [(by_method[m][k][metric], by_method[baseline][k][metric]) for k in keys]
-            pairs = [(a, b) for a, b in pairs if _finite(a) and _finite(b)]
-            paired[metric][m] = paired_difference(np.array([a for a, _ in pairs]), np.array([b for _, b in pairs]),
-                                                  level, resamples, seed)
+            keys = [k for k in keys if _finite(by_method[m][k][metric]) and _finite(by_method[baseline][k][metric])]
+            add_pair(metric, m, keys, np.array([by_method[m][k][metric] for k in keys], dtype=float),
+                     np.array([by_method[baseline][k][metric] for k in keys], dtype=float))
     for category in ("success", "collision"):
-        paired[category] = {}
+        paired[category], by_scenario[category] = {}, {}
         if baseline not in present:
             continue
         for m in present:
@@ -159,8 +176,8 @@ def _group_stats(name: str, rows: list[dict[str, Any]], methods: list[str], base
             keys = sorted(set(by_method[m]) & set(by_method[baseline]))
             a = np.array([rate_category(by_method[m][k]["outcome"]) == category for k in keys], dtype=float)
             b = np.array([rate_category(by_method[baseline][k]["outcome"]) == category for k in keys], dtype=float)
-            paired[category][m] = paired_difference(a, b, level, resamples, seed)
-    return GroupStats(name, n, rates, means, paired, len(all_success))
+            add_pair(category, m, keys, a, b)
+    return GroupStats(name, n, rates, means, paired, len(all_success), by_scenario)
 
 
 def compare_rows(rows: Sequence[Mapping[str, Any]], baseline: str | None = None, metrics: Sequence[str] | None = None,
@@ -226,15 +243,47 @@ def _group_section(c: Comparison, g: GroupStats, metrics: Sequence[str], level_p
     out += _table(["metric", "unit", *methods], body)
     others = [m for m in methods if m != c.baseline]
     if others and c.baseline in g.n:
+        n_scen = len({str(r["scenario"]) for r in c.rows if (group_of(r) == g.name or g.name == OVERALL)})
         out += ["", f"**Paired differences** (method - {c.baseline} on the same scenario, seed and crowd; mean with "
-                f"bootstrap {level_pct} interval; n = pairs)", ""]
+                f"bootstrap {level_pct} intervals from resampling pairs, n = pairs, and from resampling the "
+                f"{n_scen} scenario(s), 'scen.')", ""]
         body = []
         for metric in ["success", "collision", *metrics]:
             unit = "1" if metric in ("success", "collision") else u.get(metric, {}).get("unit", "")
             star = "*" if metric in EFFICIENCY_METRICS else ""
-            body.append([f"{metric}{star}", unit, *(_with_n(g.paired[metric][m], True) for m in others)])
-        out += _table(["metric", "unit", *(f"{m} - {c.baseline}" for m in others)], body)
+            cells = []
+            for m in others:
+                cells.append(_with_n(g.paired[metric][m], True))
+                e = g.paired_by_scenario.get(metric, {}).get(m)
+                cells.append("-" if e is None or e.n == 0 else f"[{e.lo:.3g}, {e.hi:.3g}]")
+            body.append([f"{metric}{star}", unit, *cells])
+        header = [h for m in others for h in (f"{m} - {c.baseline}", "scen.")]
+        out += _table(["metric", "unit", *header], body)
     return out
+
+
+def group_of(row: Mapping[str, Any]) -> str:
+    """The family group of an episode row (see the module docstring)."""
+    return family_of(str(row["scenario"]))
+
+
+def per_scenario_section(c: Comparison) -> list[str]:
+    """One row per scenario: episodes, success and collision rates and timeouts per method."""
+    scenarios = sorted({str(r["scenario"]) for r in c.rows})
+    body = []
+    for scen in scenarios:
+        cells = []
+        for m in c.methods:
+            rows = [r for r in c.rows if r["_method"] == m and str(r["scenario"]) == scen]
+            if not rows:
+                cells.append("-")
+                continue
+            cats = [rate_category(str(r["outcome"])) for r in rows]
+            cells.append(f"{cats.count('success')}/{len(rows)} ok, {cats.count('collision')} coll., "
+                         f"{cats.count('timeout')} t/o, {cats.count('failure')} fail")
+        body.append([scen, *cells])
+    return ["## Per scenario", "", "Episodes that succeeded / ran, collision episodes, timeouts and failures.", "",
+            *_table(["scenario", *c.methods], body), ""]
 
 
 def write_report(c: Comparison, run_dir: str | os.PathLike[str], figures: bool = True,
@@ -277,6 +326,7 @@ def write_report(c: Comparison, run_dir: str | os.PathLike[str], figures: bool =
         if name != OVERALL:
             lines += [f"## Family: {name}", "",
                       *_group_section(c, g, [m for m in KEY_METRICS if m in c.metrics], level_pct), ""]
+    lines += per_scenario_section(c)
     lines += fig_lines
     report = write_atomic(run_dir / "report.md", "\n".join(lines).rstrip() + "\n")
     return [report, *written]

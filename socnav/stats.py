@@ -11,6 +11,11 @@ Pure functions of arrays; randomness only through an explicit seed. Intervals ar
   centre = (p + z^2 / 2n) / (1 + z^2 / n), half-width = z sqrt(p (1 - p) / n + z^2 / 4n^2) / (1 + z^2 / n).
 - `paired_difference`: mean of a_i - b_i over pairs (the same scenario and seed run by two planners) with the
   bootstrap interval of that mean (resampling pairs, which keeps the pairing).
+- `cluster_bootstrap_ci`: the same mean with the interval of a cluster bootstrap: resample whole clusters (e.g.
+  scenarios) with replacement and take the mean over all values of the drawn clusters. It answers "would the
+  difference hold on other scenarios like these?", where resampling pairs answers "on other seeds of these
+  scenarios?"; with few scenarios it is the wider and more honest of the two. One cluster gives a zero-width interval
+  (there is nothing to resample: the report says n_clusters).
 """
 
 from __future__ import annotations
@@ -89,6 +94,35 @@ def paired_difference(a: np.ndarray, b: np.ndarray, level: float = 0.95, resampl
     if a.shape != b.shape:
         raise ValueError(f"paired_difference: a and b must have the same length, got {a.size} and {b.size}")
     return bootstrap_ci(a - b, level, resamples, seed)
+
+
+def cluster_bootstrap_ci(values: np.ndarray, clusters: np.ndarray, level: float = 0.95,
+                         resamples: int = DEFAULT_RESAMPLES, seed: int = 0) -> Estimate:
+    """Mean of `values` (n,) with a cluster-bootstrap interval: B times, draw as many clusters as there are, with
+    replacement, and take the mean of all values in the drawn clusters (a cluster drawn twice counts twice).
+    `clusters` (n,) labels each value's cluster. The returned n is the number of values; values must be finite."""
+    x = np.asarray(values, dtype=float).ravel()
+    labels = np.asarray(clusters).ravel()
+    if labels.shape != x.shape:
+        raise ValueError(f"cluster_bootstrap_ci: values and clusters must have the same length, got {x.size} and "
+                         f"{labels.size}")
+    if x.size == 0:
+        return Estimate(float("nan"), float("nan"), float("nan"), 0)
+    if not np.all(np.isfinite(x)):
+        raise ValueError("cluster_bootstrap_ci: values must be finite (drop NaN and inf first)")
+    _z(level)
+    _, inverse = np.unique(labels, return_inverse=True)
+    k = int(inverse.max()) + 1
+    sums = np.bincount(inverse, weights=x, minlength=k)  # (k,)
+    counts = np.bincount(inverse, minlength=k).astype(float)  # (k,)
+    mean = float(x.mean())
+    if k == 1 or np.all(x == x[0]):
+        return Estimate(mean, mean, mean, x.size)
+    rng = np.random.default_rng(seed)
+    draws = np.stack([np.bincount(row, minlength=k) for row in rng.integers(0, k, size=(resamples, k))])  # (B, k)
+    means = (draws @ sums) / (draws @ counts)  # (B,)
+    lo, hi = np.quantile(means, [0.5 - level / 2.0, 0.5 + level / 2.0])
+    return Estimate(mean, float(lo), float(hi), x.size)
 
 
 def empirical_cdf(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

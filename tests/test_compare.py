@@ -76,7 +76,8 @@ def test_compare_writes_a_report_with_families_paired_differences_and_figures(tm
     assert main(["compare", str(out), "--baseline", "social_force", "--resamples", "200"]) == 0
     report = (out / "report.md").read_text()
     for words in ("## Overall", "## Family: corridor", "## Family: crossing", "baseline social_force",
-                  "| goal_seek - social_force |", "**Outcome rates** (Wilson 95% interval)", "min_clearance_m",
+                  "| goal_seek - social_force | scen. |", "## Per scenario", "| corridor |",
+                  "**Outcome rates** (Wilson 95% interval)", "min_clearance_m",
                   "figures/clearance_cdf.png", "Worst episode of goal_seek"):
         assert words in report, words
     for name in ("metrics.png", "clearance_cdf.png", "worst_goal_seek.png", "worst_social_force.png"):
@@ -88,3 +89,20 @@ def test_compare_without_a_table_is_an_error_naming_the_argument(tmp_path: Path,
     with pytest.raises(SystemExit):
         main(["compare", str(tmp_path)])
     assert "argument DIR:" in capsys.readouterr().err
+
+
+def test_a_gain_on_one_scenario_only_is_settled_over_seeds_but_not_over_scenarios() -> None:
+    # "new" shortens the path by 2 m on scenario a_1 (every seed) and by nothing on a_2: resampling pairs sees a
+    # consistent mean gain of 1 m; resampling the two scenarios draws {a_1, a_1}, {a_1, a_2}, {a_2, a_2} with
+    # probabilities 1/4, 1/2, 1/4, so its 95% interval is [-2, 0]: the gain may be one scenario's.
+    rows = []
+    for seed in range(10):
+        rows += [row("a_1", seed, "old", "success", 10.0 + 0.1 * seed, 1.0),
+                 row("a_1", seed, "new", "success", 8.0 + 0.1 * seed, 1.0),
+                 row("a_2", seed, "old", "success", 10.0 + 0.1 * seed, 1.0),
+                 row("a_2", seed, "new", "success", 10.0 + 0.1 * seed, 1.0)]
+    g = compare_rows(rows, baseline="old", metrics=["path_length_m"], resamples=2000).groups["overall"]
+    seeds, scen = g.paired["path_length_m"]["new"], g.paired_by_scenario["path_length_m"]["new"]
+    assert seeds.value == pytest.approx(-1.0) and scen.value == pytest.approx(-1.0)
+    assert seeds.hi < 0.0  # excludes zero over seeds
+    assert scen.lo == pytest.approx(-2.0) and scen.hi == pytest.approx(0.0)

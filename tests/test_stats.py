@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from socnav.stats import bootstrap_ci, empirical_cdf, paired_difference, wilson_interval
+from socnav.stats import bootstrap_ci, cluster_bootstrap_ci, empirical_cdf, paired_difference, wilson_interval
 
 
 def test_wilson_interval_of_8_in_10_is_the_textbook_value() -> None:
@@ -55,3 +55,18 @@ def test_paired_difference_of_identical_runs_is_exactly_zero_and_of_a_shift_is_t
 def test_empirical_cdf_ignores_non_finite_values() -> None:
     x, f = empirical_cdf(np.array([3.0, np.nan, 1.0, 2.0]))
     assert x.tolist() == [1.0, 2.0, 3.0] and f.tolist() == pytest.approx([1 / 3, 2 / 3, 1.0])
+
+
+def test_cluster_bootstrap_resamples_whole_clusters() -> None:
+    # Two equal clusters with means 0 and 1: the resampled mean is 0, 1/2 or 1 with probabilities 1/4, 1/2, 1/4.
+    values = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
+    clusters = np.array(["a", "a", "a", "b", "b", "b"])
+    e = cluster_bootstrap_ci(values, clusters, resamples=4000, seed=3)
+    assert (e.value, e.lo, e.hi, e.n) == (0.5, 0.0, 1.0, 6)
+    # Clusters with the same mean give a zero-width interval although the values vary; one cluster as well.
+    same = cluster_bootstrap_ci(np.array([0.0, 1.0, 0.0, 1.0]), np.array([1, 1, 2, 2]), resamples=500)
+    assert (same.lo, same.hi) == (0.5, 0.5)
+    one = cluster_bootstrap_ci(np.array([0.0, 1.0]), np.array([7, 7]))
+    assert (one.value, one.lo, one.hi) == (0.5, 0.5, 0.5)
+    with pytest.raises(ValueError, match="values and clusters must have the same length"):
+        cluster_bootstrap_ci(values, clusters[:2])
