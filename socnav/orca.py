@@ -11,7 +11,8 @@ API
 - dt [s]: the control period (an overlapping pair resolves its overlap within dt, section 5.2's collision case).
 - time_horizon [s] (tau for agents), time_horizon_obstacles [s] (for walls), neighbour_distance [m] (centre
   distance within which agents are neighbours), max_neighbours (the nearest that many count).
-- walls (S, 2, 2) [m]: static segments (socnav.geometry convention), or None.
+- walls (S, 2, 2) [m]: static segments (socnav.geometry convention), or None; wall_thickness [m]: their
+  half-thickness (added to the agent radius against walls; the physics' wall_radius).
 - reactive (N,) bool: agent j reacts to others (default all). An agent avoiding a reactive neighbour takes half of
   the avoidance (responsibility 1/2, the reciprocal rule, eq. 5 of the paper); a non-reactive one (a robot that does
   not react, a replayed track) it avoids alone (responsibility 1). A wall is always non-reactive.
@@ -232,7 +233,8 @@ def solve_lp3(lines: list[Line], num_hard: int, begin: int, radius: float,
 def solve_orca(position: np.ndarray, velocity: np.ndarray, radius: np.ndarray, preferred: np.ndarray,
                max_speed: np.ndarray, *, dt: float, time_horizon: float = 5.0, time_horizon_obstacles: float = 5.0,
                neighbour_distance: float = 10.0, max_neighbours: int = 10, walls: np.ndarray | None = None,
-               reactive: np.ndarray | None = None, solve: np.ndarray | None = None) -> OrcaSolution:
+               reactive: np.ndarray | None = None, solve: np.ndarray | None = None,
+               wall_thickness: float = 0.0) -> OrcaSolution:
     """ORCA velocities of N agents (see the module docstring for the arguments and the steps)."""
     position = np.asarray(position, dtype=float).reshape(-1, 2)
     n = position.shape[0]
@@ -267,13 +269,14 @@ def solve_orca(position: np.ndarray, velocity: np.ndarray, radius: np.ndarray, p
     for a, i in enumerate(rows):
         lines: list[Line] = []
         if segs.shape[0]:
-            reach = time_horizon_obstacles * max_speed[i] + radius[i]
+            r_wall = radius[i] + wall_thickness
+            reach = time_horizon_obstacles * max_speed[i] + r_wall
             for s in wall_order[a]:
                 d = float(wd[a, s])
                 if d >= reach:
                     break
                 nrm = (position[i] - closest[a, s]) / max(d, EPSILON)
-                lines.append(wall_half_plane(nrm, d, radius[i], time_horizon_obstacles, dt))
+                lines.append(wall_half_plane(nrm, d, r_wall, time_horizon_obstacles, dt))
         num_hard = len(lines)
         for j in order[a]:
             if not dist[a, j] < neighbour_distance:
@@ -294,11 +297,12 @@ def orca_velocities(position: np.ndarray, velocity: np.ndarray, radius: np.ndarr
                     max_speed: np.ndarray, *, dt: float, time_horizon: float = 5.0,
                     time_horizon_obstacles: float = 5.0, neighbour_distance: float = 10.0, max_neighbours: int = 10,
                     walls: np.ndarray | None = None, reactive: np.ndarray | None = None,
-                    solve: np.ndarray | None = None) -> np.ndarray:
+                    solve: np.ndarray | None = None, wall_thickness: float = 0.0) -> np.ndarray:
     """New velocities (N, 2) [m/s] of `solve_orca` (see the module docstring)."""
     return solve_orca(position, velocity, radius, preferred, max_speed, dt=dt, time_horizon=time_horizon,
                       time_horizon_obstacles=time_horizon_obstacles, neighbour_distance=neighbour_distance,
-                      max_neighbours=max_neighbours, walls=walls, reactive=reactive, solve=solve).velocity
+                      max_neighbours=max_neighbours, walls=walls, reactive=reactive, solve=solve,
+                      wall_thickness=wall_thickness).velocity
 
 
 __all__ = ["EPSILON", "Line", "OrcaSolution", "agent_half_plane", "orca_velocities", "solve_lp2", "solve_lp3",

@@ -45,7 +45,7 @@ def test_plugins_are_loaded_by_module_path_and_every_failure_names_the_plugin() 
     assert "calling it with no arguments failed" in crowd_error("crowd_plugins:NeedsArgs")
     assert "unknown crowd model 'crowdz'" in crowd_error("crowdz")
     assert {"goal_seek", "mpc", "social_force"} <= set(PLANNERS.names())
-    assert set(CROWDS.names()) == {"cv", "mairl", "replay", "social_force"}
+    assert set(CROWDS.names()) == {"cv", "mairl", "orca", "replay", "social_force"}
 
 
 def test_a_plugin_crowd_drives_the_pedestrians_of_an_episode_and_of_a_batch(tmp_path: Path) -> None:

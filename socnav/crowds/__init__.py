@@ -5,6 +5,8 @@ Baselines:
   exponential repulsion in surface distance from pedestrians, walls and the robot, the robot's scaled by
   robot_visibility).
 - `cv` (socnav.crowds.cv): straight toward the current route target at the preferred speed, non-reactive.
+- `orca` (socnav.crowds.orca): optimal reciprocal collision avoidance (socnav.orca, van den Berg et al. 2011), the
+  robot a non-reactive neighbour when visible.
 - `replay` (socnav.crowds.replay): follows recorded Speedway tracks (needs a scenario with [replay]), non-reactive.
 
 The game crowd:
@@ -39,6 +41,7 @@ from socnav.crowds.mairl import (
     load_weight_population,
     route_lookahead,
 )
+from socnav.crowds.orca import OrcaCrowd, OrcaCrowdParams
 from socnav.crowds.replay import ReplayCrowd
 from socnav.crowds.social_force import SocialForceCrowd, social_force_acceleration
 
@@ -46,3 +49,4 @@ register_crowd("social_force", SocialForceCrowd)
 register_crowd("cv", ConstantVelocityCrowd)
 register_crowd("replay", ReplayCrowd)
 register_crowd("mairl", MairlCrowd)
+register_crowd("orca", OrcaCrowd)
