@@ -36,6 +36,8 @@ class Pedestrians:
     track (N, F, 2) [m] and track_valid (N, F) bool: the recorded positions at frame times
     track_t0 + f * track_dt for replayed pedestrians (None otherwise).
     dropped_tracks: replay track pieces left out for being shorter than min_frames.
+    initial_velocity (N, 2) [m/s]: velocity at spawn (PedestrianSpec.velocity; 0 for flows and replays), or None
+    (all at rest).
     """
 
     route: np.ndarray
@@ -50,6 +52,7 @@ class Pedestrians:
     track_t0: float = 0.0
     track_dt: float = SPEEDWAY_FRAME_DT
     dropped_tracks: int = 0
+    initial_velocity: np.ndarray | None = None
 
     @property
     def count(self) -> int:
@@ -76,12 +79,14 @@ def _pack(routes: list[np.ndarray], v: list[float], r: list[float], t: list[floa
     order = np.argsort(np.asarray(t, dtype=float), kind="stable")
     track = extra.pop("track", None)
     valid = extra.pop("track_valid", None)
+    v0 = extra.pop("initial_velocity", None)
     return Pedestrians(
         route=route[order], preferred_speed=np.asarray(v, dtype=float)[order],
         radius=np.asarray(r, dtype=float)[order], spawn_time=np.asarray(t, dtype=float)[order],
         despawn_after=np.asarray(after, dtype=float)[order], source=np.asarray(src, dtype=np.int64)[order],
         track_id=np.asarray(tid, dtype=np.int64)[order],
-        track=None if track is None else track[order], track_valid=None if valid is None else valid[order], **extra)
+        track=None if track is None else track[order], track_valid=None if valid is None else valid[order],
+        initial_velocity=None if v0 is None else v0[order], **extra)
 
 
 def _line_intersection(p: np.ndarray, d: np.ndarray, q: np.ndarray, e: np.ndarray) -> np.ndarray | None:
@@ -205,6 +210,10 @@ def expand_pedestrians(scenario: Scenario, rng: np.random.Generator,
         valid = np.zeros((len(routes), f_len), dtype=bool)
         track[n_syn:], valid[n_syn:] = rep.track, rep.track_valid
         extra = {"track": track, "track_valid": valid, "dropped_tracks": rep.dropped}
+    if any(ped.velocity != (0.0, 0.0) for ped in scenario.pedestrians):  # else None: everyone spawns at rest
+        v0 = np.zeros((len(routes), 2))
+        v0[: len(scenario.pedestrians)] = [ped.velocity for ped in scenario.pedestrians]
+        extra["initial_velocity"] = v0
     return _pack(routes, v, r, t, after, src, tid, **extra)
 
 

@@ -156,12 +156,15 @@ class PedestrianSpec:
     stay_until: float = 0.0
     """The pedestrian does not leave at its goal before this time [s]: a pedestrian whose goal is its start stands
     there (an obstruction, a group member) until then (0: it leaves on arrival)."""
+    velocity: Vec2 = (0.0, 0.0)
+    """Velocity at spawn [m/s] (e.g. a replayed real pedestrian's first velocity); default at rest."""
 
     def __post_init__(self) -> None:
         require(self.preferred_speed > 0.0, "preferred_speed", "must be > 0")
         require(self.radius > 0.0, "radius", "must be > 0")
         require(self.spawn_time >= 0.0, "spawn_time", "must be >= 0")
         require(self.stay_until >= 0.0, "stay_until", "must be >= 0")
+        require(all(math.isfinite(x) for x in self.velocity), "velocity", "must be finite")
 
 
 @dataclass(frozen=True)
