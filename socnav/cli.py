@@ -299,84 +299,120 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
 
 def _add_realism(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("realism", help="simulate real Speedway tracks with crowd models; compare ADE/FDE and W1 of "
-                       "speed and nearest-neighbour distance; write metrics.json, table.md and a figure")
-    p.add_argument("--data-dir", required=True, help="directory of the Speedway CSVs (e.g. ../shared/data/speedway)")
-    p.add_argument("--crowd", default="mairl,social_force,cv", help="comma list of crowd models")
+    p = sub.add_parser("realism", help="simulate real pedestrian tracks (Speedway, ETH/UCY, any sgan-format files) "
+                       "with crowd models, each pedestrian spawned at its real position and velocity; compare ADE/FDE, "
+                       "W1 of speed, NN distance, acceleration and turn rate, contact rate and lone walkers' lateral "
+                       "deviation; write metrics.json, table.md and a figure")
+    p.add_argument("--dataset", choices=("speedway", "ethucy", "sgan"), default="speedway",
+                   help="speedway (both recordings), ethucy (each scene's test files) or sgan (--tracks files) "
+                   "(default: speedway)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--data-dir", default=None,
+                     help="data directory of speedway / ethucy (e.g. ../shared/data/speedway, ../shared/data/ethucy)")
+    src.add_argument("--tracks", nargs="+", default=None, metavar="FILE",
+                     help="files in the standard format 'frame_id ped_id x y' (10 frame ids per 0.4 s) for sgan")
+    p.add_argument("--crowd", default="mairl,social_force,orca,straight_line", help="comma list of crowd models")
     p.add_argument("--out", default="results/realism", help="output directory (default: results/realism)")
-    p.add_argument("--weights", default="", help="weights JSON of the mairl crowd (default: the default population)")
+    p.add_argument("--weights", default="", metavar="DATASET=PATH[,DATASET=PATH]",
+                   help="weights JSON the mairl crowd plays on each data set, e.g. "
+                   "speedway=fit_ethucy.json,ethucy=fit_speedway.json (a single PATH: for any data set; default: "
+                   "the shipped file)")
     p.add_argument("--seeds", type=_seed_list, default=[0, 1, 2], help="A:B, N or a,b,c (default: 0,1,2)")
     p.add_argument("--recordings", default=None,
-                   help="comma list of CSV names in --data-dir (default: the dense and the small recording)")
-    p.add_argument("--min-frames", type=int, default=20, help="shortest track piece kept [frames] (default: 20)")
+                   help="comma list: speedway CSV names in --data-dir (default: both), or ethucy scenes "
+                   "(default: eth,hotel,univ,zara1,zara2)")
+    p.add_argument("--min-frames", type=int, default=None,
+                   help="shortest track piece kept [frames] (default: 2 s worth, at least 3)")
     p.add_argument("--max-frames", type=int, default=None,
-                   help="cap on the frames a replay simulates, 0 .. the last frame id (default: 36000 = 1 h)")
+                   help="cap on the frames of a recording's clock (default: 36000)")
+    p.add_argument("--max-pedestrians", type=int, default=None,
+                   help="cap on the tracks of one recording (default: 2000)")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.set_defaults(func=_cmd_realism, parser=p)
 
 
 def _cmd_realism(args: argparse.Namespace) -> int:
+    import dataclasses
+    import shutil
     from pathlib import Path
 
     from mairl.data import DataError
-    from socnav.crowds import crowd_names, load_weight_population
+    from socnav.crowds import crowd_names
     from socnav.realism import (
+        MAX_PEDESTRIANS,
         MAX_REPLAY_FRAMES,
-        REALISM_RECORDINGS,
+        MAX_SEEDS,
+        choose_weights,
+        dataset_files,
         evaluate_realism,
-        replay_tracks_scenario,
+        load_dataset,
+        parse_weights_spec,
         write_realism_report,
     )
 
-    parser = args.parser
-    if not Path(args.data_dir).is_dir():
-        parser.error(f"argument --data-dir: not a directory: {args.data_dir}")
+    parser, dataset = args.parser, args.dataset
+    if dataset == "sgan":
+        if not args.tracks:
+            parser.error("argument --tracks: --dataset sgan needs --tracks FILE...")
+    else:
+        if args.tracks:
+            parser.error(f"argument --tracks: only for --dataset sgan (--dataset {dataset} reads --data-dir)")
+        if args.data_dir is None:
+            parser.error(f"argument --data-dir: --dataset {dataset} needs --data-dir")
+        if not Path(args.data_dir).is_dir():
+            parser.error(f"argument --data-dir: not a directory: {args.data_dir}")
     check_out_dir(parser, args.out)  # the seeds are checked by their parser (>= 0, each once, capped)
-    max_frames = MAX_REPLAY_FRAMES if args.max_frames is None else args.max_frames
-    if max_frames < 1:
-        parser.error(f"argument --max-frames: expected >= 1, got {max_frames}")
+    if len(args.seeds) > MAX_SEEDS:
+        parser.error(f"argument --seeds: {len(args.seeds)} seeds, above the realism cap of {MAX_SEEDS}")
+    limits = {}
+    for name, value, default in (("--max-frames", args.max_frames, MAX_REPLAY_FRAMES),
+                                 ("--max-pedestrians", args.max_pedestrians, MAX_PEDESTRIANS)):
+        limits[name] = default if value is None else value
+        if limits[name] < 1:
+            parser.error(f"argument {name}: expected >= 1, got {value}")
+    if args.min_frames is not None and args.min_frames < 3:
+        parser.error(f"argument --min-frames: expected >= 3 (acceleration and turn rate need three), got "
+                     f"{args.min_frames}")
     crowds = [c for c in args.crowd.split(",") if c]
     unknown = [c for c in crowds if c not in crowd_names() or c == "replay"]
     if not crowds or unknown:
         parser.error(f"argument --crowd: unknown or unusable crowd model(s) {unknown} "
                      f"(choose from: {', '.join(c for c in crowd_names() if c != 'replay')})")
-    recordings = tuple(args.recordings.split(",")) if args.recordings else REALISM_RECORDINGS
-    for rec in recordings:
-        if not (Path(args.data_dir) / rec).is_file():
-            parser.error(f"argument --recordings: no such file: {Path(args.data_dir) / rec}")
-    if args.weights and not Path(args.weights).is_file():
-        parser.error(f"argument --weights: no such file: '{args.weights}'")
-    if args.min_frames < 2:
-        parser.error(f"argument --min-frames: expected >= 2, got {args.min_frames}")
+    if args.recordings and dataset == "sgan":
+        parser.error("argument --recordings: not for --dataset sgan (list the files with --tracks)")
     try:
-        population = load_weight_population(args.weights)
+        spec = parse_weights_spec(args.weights)
+        for key in spec:  # every named file is checked, whichever data set runs
+            choose_weights(spec, key)
+        weights = choose_weights(spec, dataset) if "mairl" in crowds else None
     except (OSError, ValueError) as exc:
         parser.error(f"argument --weights: {exc}")
+    source = "--tracks" if dataset == "sgan" else "--recordings" if args.recordings else "--data-dir"
     try:  # read and check every recording before simulating any
-        for rec in recordings:
-            replay_tracks_scenario(args.data_dir, rec, min_frames=args.min_frames, max_frames=max_frames)
+        files = dataset_files(dataset, args.data_dir, args.tracks,
+                              args.recordings.split(",") if args.recordings else None)
+        recordings = load_dataset(dataset, files, min_frames=args.min_frames, max_frames=limits["--max-frames"],
+                                  max_pedestrians=limits["--max-pedestrians"])
     except (DataError, OSError, ValueError) as exc:
-        parser.error(f"argument --recordings: {exc}")
-    used = Path(args.out) / "weights_used.json"  # every run reads this copy: the shipped file may change meanwhile
-    used.parent.mkdir(parents=True, exist_ok=True)
-    population.save(used)
-    try:
-        results = evaluate_realism(args.data_dir, crowds, args.seeds, recordings=recordings,
-                                   weights=str(used.resolve()), min_frames=args.min_frames, max_frames=max_frames)
-    except DataError as exc:  # e.g. no track piece long enough
-        parser.error(f"argument --recordings: {exc}")
-    command = (f"socnav realism --data-dir {args.data_dir} --crowd {','.join(crowds)} --out {args.out}"
-               f" --seeds {','.join(str(x) for x in args.seeds)} --min-frames {args.min_frames}"
-               + (f" --recordings {','.join(recordings)}" if args.recordings else "")
+        parser.error(f"argument {source}: {exc}")
+    used, played = Path(args.out) / "weights_used.json", None
+    if weights is not None:  # every run reads this copy: the chosen file may change meanwhile
+        used.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(weights.file, used)
+        played = dataclasses.replace(weights, file=str(used.resolve()))
+    results = evaluate_realism(recordings, crowds, args.seeds, weights=played, progress=args.progress)
+    where = (f"--tracks {' '.join(args.tracks)}" if dataset == "sgan" else f"--data-dir {args.data_dir}")
+    command = (f"socnav realism --dataset {dataset} {where} --crowd {','.join(crowds)} --out {args.out}"
+               f" --seeds {','.join(str(x) for x in args.seeds)}"
+               + (f" --recordings {args.recordings}" if args.recordings else "")
+               + (f" --min-frames {args.min_frames}" if args.min_frames is not None else "")
                + (f" --max-frames {args.max_frames}" if args.max_frames is not None else "")
+               + (f" --max-pedestrians {args.max_pedestrians}" if args.max_pedestrians is not None else "")
                + (f" --weights {args.weights}" if args.weights else ""))
-    meta = {"data_dir": str(args.data_dir), "crowds": crowds, "seeds": args.seeds, "min_frames": args.min_frames,
-            "weights": args.weights, "weights_used": str(used),
-            "weights_source": args.weights or "default population ("
-            + str((population.provenance or {}).get("source") or (population.provenance or {}).get("command")
-                  or "mairl.population.load_default_population()") + ")",
-            "population_median": population.median.tolist(), "population_features": list(population.features),
-            "population_num_agents": population.num_agents}
-    for path in [*write_realism_report(results, args.out, command=command, meta=meta), used]:
+    meta = {"dataset": dataset, "data_dir": args.data_dir, "tracks_files": args.tracks, "crowds": crowds,
+            "seeds": args.seeds, "min_frames": args.min_frames, "weights_argument": args.weights,
+            "weights": weights.as_dict() if weights else None, "weights_used": used.name if weights else None}
+    for path in [*write_realism_report(results, args.out, command=command, meta=meta), *([used] if weights else [])]:
         print(f"wrote {path}")
     return 0
 

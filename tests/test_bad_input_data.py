@@ -194,14 +194,13 @@ def test_ids_beyond_2_53_are_a_format_error_naming_the_column(tmp_path, line):
 
 
 def test_realism_replay_of_a_far_off_frame_id_is_capped_naming_the_file(tmp_path):
-    from socnav.realism import replay_tracks_scenario
+    from socnav.realism import load_speedway_recording
 
     write(tmp_path / "gap.csv", [SPEEDWAY_HEADER, *speedway_rows(range(30)), *speedway_rows([10**12], agent=2)])
     with pytest.raises(DataError) as info:
-        replay_tracks_scenario(tmp_path, "gap.csv")
+        load_speedway_recording(tmp_path / "gap.csv")
     assert type(info.value) is DataError
     assert str(tmp_path / "gap.csv") in str(info.value) and "--max-frames" in str(info.value)
-    assert replay_tracks_scenario(tmp_path, "gap.csv", max_frames=10**13).duration == pytest.approx(1e11 + 0.1)
 
 
 # ---- 2. bad data files and arguments: one line naming the file or argument, exit 2 -----------------------------
