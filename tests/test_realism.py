@@ -87,16 +87,19 @@ def test_measures_of_hand_built_tracks() -> None:
 
 
 def test_walker_on_a_circle_has_its_constant_turn_rate_and_centripetal_acceleration() -> None:
-    """1.3 m/s on a circle of radius 4 m: omega = v / R = 18.62 deg/s; the second difference of points on the
-    circle gives |a| = (2 R / dt^2)(1 - cos(omega dt)) = v^2 / R to O(dt^2)."""
+    """1.3 m/s on a circle of radius 4 m: omega = v / R = 18.62 deg/s; over steps of h = 0.4 s (4 frames) the
+    second difference of points on the circle gives |a| = (2 R / h^2)(1 - cos(omega h)) = v^2 / R to O(h^2)."""
     v, r, dt = 1.3, 4.0, 0.1
-    omega = v / r
+    omega, h = v / r, 0.4
     ang = omega * dt * np.arange(60)
     pos = np.stack([r * np.cos(ang), r * np.sin(ang)], axis=-1)[None]
     tr = Tracks(pos, np.ones((1, 60), dtype=bool), dt)
+    assert compute_turn_rates(tr).size == 60 - 8  # three points 4 frames apart
     assert np.allclose(compute_turn_rates(tr), np.degrees(omega), rtol=1e-9)
-    assert np.allclose(compute_accelerations(tr), 2 * r / dt**2 * (1 - np.cos(omega * dt)), rtol=1e-9)
-    assert compute_accelerations(tr)[0] == pytest.approx(v**2 / r, rel=1e-3)
+    assert np.allclose(compute_accelerations(tr), 2 * r / h**2 * (1 - np.cos(omega * h)), rtol=1e-9)
+    assert compute_accelerations(tr)[0] == pytest.approx(v**2 / r, rel=1e-2)
+    one = compute_accelerations(tr, lag=1)  # one-frame steps: the same centripetal acceleration, closer
+    assert np.allclose(one, 2 * r / dt**2 * (1 - np.cos(omega * dt)), rtol=1e-9)
     slow = Tracks(pos * 0.01, tr.present, dt)  # 0.013 m/s: below the heading speed threshold, no samples
     assert compute_turn_rates(slow).size == 0
 

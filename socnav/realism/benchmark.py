@@ -25,6 +25,7 @@ from socnav.realism.measures import (
     CONTACT_DISTANCE,
     HEADING_MIN_SPEED,
     LONE_RADIUS,
+    MOTION_STEP,
     WALKING_SPEED_MAX,
     DistributionStats,
     RealismMetrics,
@@ -163,7 +164,7 @@ def choose_weights(spec: dict[str, str], dataset: str) -> WeightsChoice:
         shown = path
     else:
         file = shipped_weights_path()
-        shown = f"{file.parent.name}/{file.name} (shipped: mairl/weights)"
+        shown = f"mairl/weights/{file.name} (shipped)"
     if not file.is_file():
         raise ValueError(f"no such weights file for data set '{dataset}': '{file}'")
     population = WeightPopulation.load(file)  # ValueError naming the file
@@ -366,11 +367,13 @@ REALISM_NOTES = (
     "recording (short pieces, cyclists, cars) are absent; the robot is parked far away, invisible. The crowd runs at "
     "dt 0.1 s; both sets are measured on the recording's frame clock. ADE/FDE: per agent over its real frames, then "
     "the mean over agents and seeds. W1: scipy.stats.wasserstein_distance between pooled samples, each computed the "
-    "same way on both sets: speed |p_{f+1} - p_f| / dt, acceleration |p_{f+2} - 2 p_{f+1} + p_f| / dt^2, turn rate "
-    f"|heading change| / dt over pairs of steps both at least {HEADING_MIN_SPEED} m/s, centre-to-centre "
-    f"nearest-neighbour distance. contact rate: share of present pedestrian-frames whose nearest neighbour is closer "
-    f"than {CONTACT_DISTANCE} m. lateral dev: lone walkers (no other agent within {LONE_RADIUS} m at any of their "
-    "real frames): mean distance from the segment start -> goal over present frames, mean over lone walkers. "
+    "same way on both sets: speed |p_{f+1} - p_f| / dt over one frame; acceleration |p_{f+2L} - 2 p_{f+L} + p_f| "
+    f"/ (L dt)^2 and turn rate |heading change| / (L dt) over steps of L dt = {MOTION_STEP} s (at 0.1 s tracker "
+    f"jitter dominates both), the turn rate over pairs of steps both at least {HEADING_MIN_SPEED} m/s; "
+    f"centre-to-centre nearest-neighbour distance. contact rate: share of present pedestrian-frames whose nearest "
+    f"neighbour is closer than {CONTACT_DISTANCE} m. lateral dev: lone walkers (no other agent within "
+    f"{LONE_RADIUS} m at any of their real frames): mean distance from the segment start -> goal over present "
+    "frames, mean over lone walkers. "
     f"'walking' = tracks with a real median speed below {WALKING_SPEED_MAX} m/s (in the dense Speedway recording "
     "most 'pedestrians' move at 2-2.5 m/s: scooters or runners are likely among them, see the data README). Lower "
     "is closer on the six W1/ADE/FDE measures; contact rate and lateral dev are compared with the real row."

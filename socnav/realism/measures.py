@@ -4,10 +4,10 @@
   frames; then the mean over agents (each agent weighs equally).
 - Distributions, compared by the Wasserstein-1 distance (scipy.stats.wasserstein_distance), each sample computed
   the same way on both sets, over frames where the agent is present:
-  speed |p_{f+1} - p_f| / dt [m/s]; acceleration |p_{f+2} - 2 p_{f+1} + p_f| / dt^2 [m/s^2] (three consecutive
-  frames); turn rate |angle between p_{f+1} - p_f and p_{f+2} - p_{f+1}| / dt [deg/s], only where both steps are
-  at least HEADING_MIN_SPEED (a standing agent has no heading); nearest-neighbour (NN) distance centre to centre
-  [m], among the agents of the set present at that frame.
+  speed |p_{f+1} - p_f| / dt [m/s]; acceleration |p_{f+2L} - 2 p_{f+L} + p_f| / (L dt)^2 [m/s^2] and turn rate
+  |angle between p_{f+L} - p_f and p_{f+2L} - p_{f+L}| / (L dt) [deg/s] over steps of L dt = MOTION_STEP, the turn
+  rate only where both steps are at least HEADING_MIN_SPEED (a standing agent has no heading); nearest-neighbour
+  (NN) distance centre to centre [m], among the agents of the set present at that frame.
 - contact_rate: the share of an agent subset's present pedestrian-frames whose nearest neighbour is closer than
   CONTACT_DISTANCE (two 0.25 m radii, centre to centre); frames where the agent is alone count as no contact.
 - lateral_dev_m: for lone walkers (agents with no other agent within LONE_RADIUS at any of their real frames), the
@@ -33,6 +33,10 @@ HEADING_MIN_SPEED = 0.5
 jitter (a walker's normal speed is 1-1.5 m/s)."""
 CONTACT_DISTANCE = 0.5
 """Centres closer than this [m] are a contact (two simulated radii of 0.25 m)."""
+MOTION_STEP = 0.4
+"""Time step [s] of the acceleration and turn-rate samples (every 4th frame at 10 Hz, every frame of ETH/UCY): at
+0.1 s the second difference of a tracked position amplifies tracker jitter 16-fold (the small Speedway
+recording's walkers: median 1.96 m/s^2 and 46 deg/s at 0.1 s), and one time scale makes data sets comparable."""
 LONE_RADIUS = 3.0
 """A lone walker has no other agent within this distance [m] at any of its real frames (beyond the social zone)."""
 
@@ -59,28 +63,42 @@ def compute_speeds(tracks: Tracks, agents: np.ndarray | None = None) -> np.ndarr
     return step[both] / tracks.dt
 
 
-def compute_accelerations(tracks: Tracks, agents: np.ndarray | None = None) -> np.ndarray:
-    """Acceleration magnitudes (K,) [m/s^2] |p_{f+2} - 2 p_{f+1} + p_f| / dt^2 over three consecutive present
-    frames."""
-    p, ok = tracks.position, tracks.present
-    three = ok[:, 2:] & ok[:, 1:-1] & ok[:, :-2] & _mask(tracks, agents)[:, None]  # (N, F-2)
-    second = np.linalg.norm(p[:, 2:] - 2.0 * p[:, 1:-1] + p[:, :-2], axis=-1)  # (N, F-2)
-    return second[three] / tracks.dt ** 2
+def motion_lag(dt: float, lag: int | None = None) -> int:
+    """Frames per step of the acceleration and turn-rate samples: `lag`, else MOTION_STEP / dt (at least 1)."""
+    return max(1, int(round(MOTION_STEP / dt))) if lag is None else int(lag)
 
 
-def compute_turn_rates(tracks: Tracks, agents: np.ndarray | None = None,
-                       min_speed: float = HEADING_MIN_SPEED) -> np.ndarray:
-    """Heading change rates (K,) [deg/s]: |the angle from step p_{f+1} - p_f to step p_{f+2} - p_{f+1}| / dt, over
-    three consecutive present frames where both steps are at least `min_speed` [m/s]."""
-    p, ok = tracks.position, tracks.present
-    d = np.diff(p, axis=1)  # (N, F-1, 2)
-    a, b = d[:, :-1], d[:, 1:]  # (N, F-2, 2)
-    fast = min_speed * tracks.dt
-    keep = (ok[:, 2:] & ok[:, 1:-1] & ok[:, :-2] & _mask(tracks, agents)[:, None]
-            & (np.linalg.norm(a, axis=-1) >= fast) & (np.linalg.norm(b, axis=-1) >= fast))  # (N, F-2)
+def _three_points(tracks: Tracks, agents: np.ndarray | None, lag: int):
+    """Points p_f, p_{f+L}, p_{f+2L} (N, F-2L, 2) and the mask (N, F-2L) where all three are present."""
+    p, ok, n2 = tracks.position, tracks.present, 2 * lag
+    frames = p.shape[1]
+    if frames <= n2:
+        empty = np.zeros((p.shape[0], 0, 2))
+        return empty, empty, empty, np.zeros((p.shape[0], 0), dtype=bool)
+    keep = ok[:, n2:] & ok[:, lag:frames - lag] & ok[:, :frames - n2] & _mask(tracks, agents)[:, None]
+    return p[:, :frames - n2], p[:, lag:frames - lag], p[:, n2:], keep
+
+
+def compute_accelerations(tracks: Tracks, agents: np.ndarray | None = None, lag: int | None = None) -> np.ndarray:
+    """Acceleration magnitudes (K,) [m/s^2] |p_{f+2L} - 2 p_{f+L} + p_f| / (L dt)^2 where the three frames are
+    present, L = motion_lag(dt, lag) (steps of MOTION_STEP)."""
+    lag = motion_lag(tracks.dt, lag)
+    p0, p1, p2, keep = _three_points(tracks, agents, lag)
+    return np.linalg.norm(p2 - 2.0 * p1 + p0, axis=-1)[keep] / (lag * tracks.dt) ** 2
+
+
+def compute_turn_rates(tracks: Tracks, agents: np.ndarray | None = None, min_speed: float = HEADING_MIN_SPEED,
+                       lag: int | None = None) -> np.ndarray:
+    """Heading change rates (K,) [deg/s]: |the angle from step p_{f+L} - p_f to step p_{f+2L} - p_{f+L}| / (L dt),
+    where the three frames are present and both steps are at least `min_speed` [m/s], L = motion_lag(dt, lag)."""
+    lag = motion_lag(tracks.dt, lag)
+    p0, p1, p2, keep = _three_points(tracks, agents, lag)
+    a, b = p1 - p0, p2 - p1  # (N, F-2L, 2)
+    fast = min_speed * lag * tracks.dt
+    keep = keep & (np.linalg.norm(a, axis=-1) >= fast) & (np.linalg.norm(b, axis=-1) >= fast)
     cross = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
     dot = np.sum(a * b, axis=-1)
-    return np.degrees(np.abs(np.arctan2(cross, dot)))[keep] / tracks.dt
+    return np.degrees(np.abs(np.arctan2(cross, dot)))[keep] / (lag * tracks.dt)
 
 
 def nearest_neighbour_table(tracks: Tracks) -> np.ndarray:
