@@ -80,3 +80,10 @@ def test_socnav_run_with_the_orca_crowd_on_shipped_scenarios(tmp_path: Path) -> 
     assert main(["run", str(scen), "--crowd", "orca", "--seeds", "0", "--out", str(out), "--no-progress"]) == 0
     rows = list(csv.DictReader((out / "episodes.csv").open()))
     assert len(rows) == 2 and {r["crowd"] for r in rows} == {"orca"}
+
+
+def test_orca_crowd_draws_no_random_numbers() -> None:
+    sc = plaza(PedestrianSpec(start=(-5.0, 0.3), goal=(5.0, 0.0)), PedestrianSpec(start=(5.0, 0.0), goal=(-5.0, 0.2)),
+               PedestrianSpec(start=(0.0, -5.0), goal=(0.0, 5.0)))
+    a, b = (run_episode(sc, Parked(), make_crowd("orca"), seed=s) for s in (0, 7))
+    assert np.array_equal(a.ped_states, b.ped_states) and a.contacts.a.size == 0
