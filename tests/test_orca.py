@@ -179,3 +179,26 @@ def test_same_inputs_give_bit_identical_outputs() -> None:
     a = orca_velocities(p, v, np.full(12, 0.25), pref, np.full(12, 1.3), dt=DT)
     b = orca_velocities(p, v, np.full(12, 0.25), pref, np.full(12, 1.3), dt=DT)
     assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_every_feasible_agent_of_a_crowd_satisfies_all_its_half_planes(seed: int) -> None:
+    """Rebuild each agent's half-planes from the same inputs: a feasible solution lies inside all of them and the
+    speed disc; an infeasible one still inside the speed disc."""
+    rng = np.random.default_rng(seed)
+    n = 15
+    p = rng.uniform(-4.0, 4.0, (n, 2))
+    v = rng.uniform(-1.0, 1.0, (n, 2))
+    pref = rng.uniform(-1.3, 1.3, (n, 2))
+    r = np.full(n, 0.25)
+    sol = solve_orca(p, v, r, pref, np.full(n, 1.5), dt=DT, time_horizon=3.0, max_neighbours=n)
+    assert sol.feasible.any()
+    for i in range(n):
+        assert np.linalg.norm(sol.velocity[i]) <= 1.5 + 1e-9
+        if not sol.feasible[i]:
+            continue
+        for j in range(n):
+            if j == i or np.linalg.norm(p[j] - p[i]) >= 10.0:
+                continue
+            qx, qy, ex, ey = agent_half_plane(p[j] - p[i], v[i] - v[j], 0.5, v[i], 0.5, 3.0, DT)
+            assert ex * (sol.velocity[i, 1] - qy) - ey * (sol.velocity[i, 0] - qx) >= -1e-9
