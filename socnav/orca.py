@@ -20,6 +20,16 @@ API
   their input velocity in the output. To plan for one agent (e.g. a robot among pedestrians), put it in the
   arrays with the pedestrians and solve only its row.
 
+Example: one robot among pedestrians, the pedestrians not expected to yield (responsibility 1 for the robot):
+
+    pos = np.vstack([ped_position, robot_position])              # (P + 1, 2)
+    vel = np.vstack([ped_velocity, robot_velocity])
+    rad = np.append(ped_radius, robot_radius)
+    pref = np.vstack([ped_velocity, robot_preferred])            # rows not solved are ignored
+    solve = np.r_[np.zeros(P, bool), True]
+    v_robot = orca_velocities(pos, vel, rad, pref, np.append(np.ones(P), v_max), dt=0.1, solve=solve,
+                              reactive=np.r_[np.zeros(P, bool), True], walls=segments)[-1]
+
 Per solved agent A (the paper's steps):
 1. Neighbours: the other agents within neighbour_distance, nearest first (ties by index), at most max_neighbours;
    walls within time_horizon_obstacles * max_speed + radius.
