@@ -275,6 +275,7 @@ def test_realism_command_writes_metrics_table_and_figure(tmp_path: Path) -> None
     table = (out / "table.md").read_text()
     assert "| mairl (all) | 3 |" in table and "MAIRL closer to real than social_force" in table
     assert "closer than orca on every recording" in table
+    assert "issue 14's target (closer than social_force and orca on at least 5 of the 6 measures)" in table
     assert (out / "realism.png").stat().st_size > 1000
 
 

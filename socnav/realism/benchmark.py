@@ -64,6 +64,9 @@ MAX_SEEDS = 50
 MEASURES = (("ade_m", "ADE [m]"), ("fde_m", "FDE [m]"), ("w1_speed_mps", "W1 speed [m/s]"),
             ("w1_nn_m", "W1 NN [m]"), ("w1_accel_mps2", "W1 accel [m/s^2]"), ("w1_turn_rate_dps", "W1 turn [deg/s]"))
 """The six closeness measures (lower is closer to the real tracks)."""
+TARGET_BASELINES = ("social_force", "orca")
+"""Issue 14's target: MAIRL closer than each of these on at least TARGET_WINS of the MEASURES, on every recording."""
+TARGET_WINS = 5
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -283,6 +286,14 @@ def summary_lines(results: list[RecordingResult], dataset: str) -> list[str]:
             counts = ", ".join(f"{label} {w}/{n}" for label, w in wins.items())
             lines.append(f"- {dataset} ({sub}): MAIRL closer than {b} on every recording on "
                          f"{', '.join(every) or 'no measure'} ({counts}).")
+        target = [b for b in TARGET_BASELINES if b in baselines]
+        if target:
+            met = [r.rec.name for r in results
+                   if all(len(closer_measures(r.metrics["mairl"][sub], r.metrics[b][sub])) >= TARGET_WINS
+                          for b in target)]
+            lines.append(f"- {dataset} ({sub}): issue 14's target (closer than {' and '.join(target)} on at least "
+                         f"{TARGET_WINS} of the {len(MEASURES)} measures) met on {len(met)} of {n} recordings"
+                         + (f" ({', '.join(met)})." if met else "."))
     return lines
 
 
