@@ -6,6 +6,8 @@ Baselines:
   robot_visibility).
 - `straight_line` (socnav.crowds.straight_line): straight toward the current route target at the preferred speed,
   non-reactive (formerly `cv`, a name now kept for the constant-velocity predictor only).
+- `orca` (socnav.crowds.orca): optimal reciprocal collision avoidance (socnav.orca, van den Berg et al. 2011), the
+  robot a non-reactive neighbour when visible.
 - `replay` (socnav.crowds.replay): follows recorded Speedway tracks (needs a scenario with [replay]), non-reactive.
 
 The game crowd:
@@ -39,6 +41,7 @@ from socnav.crowds.mairl import (
     load_weight_population,
     route_lookahead,
 )
+from socnav.crowds.orca import OrcaCrowd, OrcaCrowdParams
 from socnav.crowds.replay import ReplayCrowd
 from socnav.crowds.social_force import SocialForceCrowd, social_force_acceleration
 from socnav.crowds.straight_line import StraightLineCrowd
@@ -49,3 +52,4 @@ CROWDS.retire("cv", "the crowd that walks straight to its targets at the preferr
               "('cv' names only the constant-velocity predictor and forecaster)")
 register_crowd("replay", ReplayCrowd)
 register_crowd("mairl", MairlCrowd)
+register_crowd("orca", OrcaCrowd)
