@@ -26,9 +26,10 @@ from mairl.features.standard import (
     proximity_feature,
     speed_feature,
 )
+from mairl.features.ttc import CROWD_FEATURES, ttc_feature  # noqa: E402 (the time-to-collision term, issue 14)
 
 __all__ = [
     "DEFAULT_FEATURES", "DISTANCE_EPS", "FEATURES", "Feature", "FeatureParams", "FeatureTerms", "_proximity_kernel",
     "add_state_hessian", "effort_feature", "get_feature", "goal_feature", "proximity_feature", "register_feature",
-    "speed_feature",
+    "speed_feature", "CROWD_FEATURES", "ttc_feature",
 ]

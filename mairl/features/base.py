@@ -41,6 +41,8 @@ class FeatureParams:
     obstacle_radii: (K,) their radii [m] (present when obstacles are).
     proximity_rate: a [1/m] of the proximity kernel f(d) = (a d + 1)^-10 (0.2: the paper's; larger is shorter
         range).
+    obstacle_velocities: optional (T+1, K, 2) velocities [m/s] of the obstacles (features that anticipate, such as
+        the time-to-collision term, read them; None: they are taken as static).
     """
 
     goals: np.ndarray
@@ -50,6 +52,7 @@ class FeatureParams:
     obstacles: np.ndarray | None = None
     obstacle_radii: np.ndarray | None = None
     proximity_rate: float = 0.2
+    obstacle_velocities: np.ndarray | None = None
 
     @property
     def num_agents(self) -> int:
@@ -57,7 +60,7 @@ class FeatureParams:
 
     @staticmethod
     def create(goals, v_pref, radii, pair_weights=None, obstacles=None, obstacle_radii=0.3,
-               proximity_rate=0.2) -> FeatureParams:
+               proximity_rate=0.2, obstacle_velocities=None) -> FeatureParams:
         """Build and validate parameters; ``pair_weights`` defaults to all-ones off the diagonal."""
         goals = np.asarray(goals, dtype=float)
         if goals.ndim != 2 or goals.shape[1] != 2:
@@ -86,6 +89,13 @@ class FeatureParams:
             obs_r = np.broadcast_to(np.asarray(obstacle_radii, dtype=float), (obstacles.shape[1],)).copy()
             if not (np.all(np.isfinite(obstacles)) and np.all(np.isfinite(obs_r))):
                 raise ValueError("FeatureParams: obstacles contain NaN or inf")
+            if obstacle_velocities is not None:
+                obstacle_velocities = np.asarray(obstacle_velocities, dtype=float)
+                if obstacle_velocities.shape != obstacles.shape or not np.all(np.isfinite(obstacle_velocities)):
+                    raise ValueError(f"FeatureParams: obstacle_velocities must be finite with the obstacles' shape "
+                                     f"{obstacles.shape}, got {obstacle_velocities.shape}")
+        elif obstacle_velocities is not None:
+            raise ValueError("FeatureParams: obstacle_velocities given without obstacles")
         if not (np.isfinite(proximity_rate) and proximity_rate > 0):
             raise ValueError(f"FeatureParams: proximity_rate must be positive, got {proximity_rate}")
         top = np.sort(radii)[::-1]
@@ -97,7 +107,8 @@ class FeatureParams:
                              f"singular for overlapping discs of radii summing to {reach:g} m; need "
                              f"proximity_rate < {1.0 / reach:g}")
         return FeatureParams(goals=goals, v_pref=v_pref, radii=radii, pair_weights=pair_weights,
-                             obstacles=obstacles, obstacle_radii=obs_r, proximity_rate=float(proximity_rate))
+                             obstacles=obstacles, obstacle_radii=obs_r, proximity_rate=float(proximity_rate),
+                             obstacle_velocities=obstacle_velocities)
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,7 +118,9 @@ class FeatureTerms:
     The state Hessian is stored compactly and assembled by :attr:`hess_x` on demand:
     ``hess_local`` (..., N, 4, 4) holds agent-local blocks d^2 phi_i / d s_i^2, and ``hess_pair``
     (..., N, N, 2, 2) holds pair blocks M_ij of position terms m_ij(p_i - p_j), which enter agent i's Hessian as
-    [[+M, -M], [-M, +M]] on (p_i, p_j). Fields that a feature does not depend on are None (zero).
+    [[+M, -M], [-M, +M]] on (p_i, p_j); a pair block of shape (..., N, N, 4, 4) is that of a term
+    m_ij(s_i - s_j) of the whole relative state (positions and velocities: the time-to-collision term), entered
+    the same way on (s_i, s_j). Fields that a feature does not depend on are None (zero).
     """
 
     value: np.ndarray
@@ -139,13 +152,14 @@ def add_state_hessian(out: np.ndarray, terms: FeatureTerms, weights: np.ndarray)
         # Non-adjacent advanced indices put their broadcast axis first: target shape (N, ..., 4, 4).
         o6[..., idx, idx, :, idx, :] += np.moveaxis(local, -3, 0)
     if terms.hess_pair is not None:
-        m = weights[..., None, None, None] * terms.hess_pair  # (..., N, N, 2, 2), zero diagonal
-        mm = np.moveaxis(np.moveaxis(m, -3, 0), -3, 0)  # (N_i, N_j, ..., 2, 2)
+        k = terms.hess_pair.shape[-1]  # 2: positions only; 4: the whole state
+        m = weights[..., None, None, None] * terms.hess_pair  # (..., N, N, k, k), zero diagonal
+        mm = np.moveaxis(np.moveaxis(m, -3, 0), -3, 0)  # (N_i, N_j, ..., k, k)
         ii, jj = idx[:, None], idx[None, :]
-        o6[..., ii, jj, :2, jj, :2] += mm  # (p_j, p_j) block of agent i
-        o6[..., ii, ii, :2, jj, :2] -= mm  # (p_i, p_j)
-        o6[..., ii, jj, :2, ii, :2] -= mm  # (p_j, p_i)
-        o6[..., idx, idx, :2, idx, :2] += np.moveaxis(np.sum(m, axis=-3), -3, 0)  # (p_i, p_i): sum_j M_ij
+        o6[..., ii, jj, :k, jj, :k] += mm  # (p_j, p_j) block of agent i
+        o6[..., ii, ii, :k, jj, :k] -= mm  # (p_i, p_j)
+        o6[..., ii, jj, :k, ii, :k] -= mm  # (p_j, p_i)
+        o6[..., idx, idx, :k, idx, :k] += np.moveaxis(np.sum(m, axis=-3), -3, 0)  # (p_i, p_i): sum_j M_ij
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,150 @@
+"""The anticipatory time-to-collision interaction term (after Karamouzas, Skinner and Guy, PRL 2014).
+
+Karamouzas et al. found that the interaction energy of two pedestrians is a function of their time to collision
+tau under constant velocity, E(tau) = k tau^-2 exp(-tau / tau_0) with tau_0 ~ 3 s: a pair on a collision course
+repels long before it is close, a pair on parallel or diverging paths does not interact at all. Their tau is
+undefined off a collision course and the energy jumps at grazing, so the game's term is a smoothed version that is
+finite and twice differentiable everywhere:
+
+    z = s_i - s_j = (dp, dv)                  relative state (4,) of the pair [m, m/s]
+    t = softplus_st(-dp.dv / (|dv|^2 + eps_v))  time of closest approach at constant velocity, >= 0 [s]
+    m = dp + t dv,  d = sqrt(|m|^2 + eps^2)    miss vector and miss distance [m]
+    g = softplus_sg(d - (r_i + r_j))           how far the pair misses contact, >= 0 [m]
+    q = t / tau_0 + 2 log((t + tau_s) / tau_s) + g^2 / (2 sigma^2)
+    E = exp(-q) = exp(-t / tau_0) (tau_s / (t + tau_s))^2 exp(-g^2 / 2 sigma^2)  in (0, 1]
+
+The first two factors are Karamouzas' energy with tau regularized at zero (tau_s: it is 1 at t = 0); the third is
+the collision-course gate (1 when the pair would touch at its closest approach, decaying with the miss distance):
+on a collision course t is close to the time to collision, and a pair that misses by more than a few sigma has
+(near) zero cost. phi_i = sum_j w_ij E_ij (+ sum_k E_ik over the non-reactive obstacles, with their velocities
+``FeatureParams.obstacle_velocities``, static when None).
+
+Gauss-Newton Hessian: E = r^2 with r = exp(-q / 2), so the Gauss-Newton Hessian of each pair term is
+2 grad r grad r^T = (E / 2) grad q grad q^T (PSD), entered as a pair block on the whole relative state
+(FeatureTerms.hess_pair of shape (..., N, N, 4, 4)). The exact Hessian adds 2 r hess r (indefinite); with
+``exact_hessian=True`` it is computed by central differences (step 1e-5) of the analytic gradient (a diagnostic
+path: the solver uses Gauss-Newton Hessians by default).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mairl.features.base import DISTANCE_EPS, Feature, FeatureParams, FeatureTerms, register_feature
+
+TTC_TAU0 = 3.0
+"""tau_0 [s]: Karamouzas et al.'s exponential cutoff of the anticipation time."""
+TTC_TAU_S = 1.0
+"""tau_s [s]: regularizes tau^-2 at tau = 0 (the energy is 1 there)."""
+TTC_SIGMA = 0.35
+"""sigma [m]: width of the collision-course gate in miss distance beyond contact."""
+TTC_TIME_SMOOTHING = 0.2
+"""st [s]: softplus scale of the time of closest approach (a pair moving apart has t -> 0 smoothly)."""
+TTC_GAP_SMOOTHING = 0.1
+"""sg [m]: softplus scale of the miss gap (overlapping at closest approach: g -> 0 smoothly)."""
+TTC_VELOCITY_EPS = 0.01
+"""eps_v [m^2/s^2]: added to |dv|^2 so that t stays finite for pairs at equal velocities."""
+
+
+def _softplus(x: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """scale log(1 + exp(x / scale)) and its derivative sigmoid(x / scale), overflow-safe."""
+    y = x / scale
+    return scale * np.logaddexp(0.0, y), 0.5 * (1.0 + np.tanh(0.5 * y))
+
+
+def ttc_energy(z: np.ndarray, contact: np.ndarray, derivatives: bool = True
+               ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """The smoothed energy E (...), its gradient grad q (..., 4) of q = -log E, for relative states z (..., 4) =
+    (dp, dv) [m, m/s] and contact distances (...) r_i + r_j [m] (see the module docstring).
+
+    Returns (E, grad q, grad E = -E grad q); the last two are None with derivatives=False.
+    """
+    dp, dv = z[..., :2], z[..., 2:]
+    a = np.sum(dv * dv, axis=-1) + TTC_VELOCITY_EPS  # (...)
+    b = np.sum(dp * dv, axis=-1)
+    s = -b / a
+    t, dt_ds = _softplus(s, TTC_TIME_SMOOTHING)
+    m = dp + t[..., None] * dv  # (..., 2)
+    d = np.sqrt(np.sum(m * m, axis=-1) + DISTANCE_EPS**2)
+    g, dg_dd = _softplus(d - contact, TTC_GAP_SMOOTHING)
+    q = t / TTC_TAU0 + 2.0 * np.log((t + TTC_TAU_S) / TTC_TAU_S) + g * g / (2.0 * TTC_SIGMA**2)
+    energy = np.exp(-q)
+    if not derivatives:
+        return energy, None, None
+    # d s / d dp = -dv / a ;  d s / d dv = -dp / a + 2 b dv / a^2
+    ds = np.concatenate([-dv / a[..., None], -dp / a[..., None] + (2.0 * b / a**2)[..., None] * dv], axis=-1)
+    dt = dt_ds[..., None] * ds  # (..., 4)
+    # m = dp + t dv: d m / d dp = I + dv dt_dp^T, d m / d dv = t I + dv dt_dv^T ; d d = m^T d m / d
+    e = m / d[..., None]  # (..., 2)
+    edv = np.sum(e * dv, axis=-1)  # (...)
+    dd = edv[..., None] * dt
+    dd[..., :2] += e
+    dd[..., 2:] += t[..., None] * e
+    dq = (1.0 / TTC_TAU0 + 2.0 / (t + TTC_TAU_S))[..., None] * dt \
+        + (g * dg_dd / TTC_SIGMA**2)[..., None] * dd  # (..., 4)
+    return energy, dq, -energy[..., None] * dq
+
+
+FD_STEP = 1e-5
+"""Central-difference step [m, m/s] of the exact Hessian (exact_hessian=True only)."""
+
+
+def _exact_energy_hessian(z: np.ndarray, contact: np.ndarray) -> np.ndarray:
+    """Hessian (..., 4, 4) of E at z (..., 4), by central differences of the analytic gradient."""
+    cols = []
+    for a in range(4):
+        step = np.zeros(4)
+        step[a] = FD_STEP
+        cols.append((ttc_energy(z + step, contact)[2] - ttc_energy(z - step, contact)[2]) / (2 * FD_STEP))
+    h = np.stack(cols, axis=-1)
+    return 0.5 * (h + np.swapaxes(h, -1, -2))
+
+
+def ttc_feature(x, u, params: FeatureParams, exact_hessian: bool = False, derivatives: bool = True
+                ) -> FeatureTerms:
+    """phi_i = sum_{j != i} w_ij E(s_i - s_j) (+ sum_k E(s_i - o_k) over obstacles); E in (0, 1].
+
+    Gradient: d phi_i / d s_i = sum_j w_ij grad E_ij, d phi_i / d s_j = -w_ij grad E_ij. Gauss-Newton Hessian:
+    pair blocks w_ij (E / 2) grad q grad q^T on (s_i, s_j) (and local blocks for the obstacles), PSD.
+    x (..., N, 4) -> FeatureTerms in the layout of mairl.features.base.
+    """
+    n = x.shape[-2]
+    z = x[..., :, None, :] - x[..., None, :, :]  # (..., N, N, 4): s_i - s_j
+    contact = params.radii[:, None] + params.radii[None, :]  # (N, N)
+    energy, dq, de = ttc_energy(z, contact, derivatives)
+    w = params.pair_weights  # (N, N), zero diagonal
+    value = np.sum(w * energy, axis=-1)
+    obstacle_terms = None
+    if params.obstacles is not None and params.obstacles.shape[1] > 0:
+        ov = params.obstacle_velocities if params.obstacle_velocities is not None else np.zeros_like(
+            params.obstacles)
+        obs = np.concatenate([params.obstacles, ov], axis=-1)  # (T+1, K, 4)
+        zo = x[..., :, None, :] - obs[:, None, :, :]  # (..., T+1, N, K, 4)
+        ocontact = params.radii[:, None] + params.obstacle_radii[None, :]  # (N, K)
+        obstacle_terms = ttc_energy(zo, ocontact, derivatives)
+        value = value + np.sum(obstacle_terms[0], axis=-1)
+    if not derivatives:
+        return FeatureTerms(value)
+    gi = w[..., None] * de  # (..., N, N, 4)
+    idx = np.arange(n)
+    grad_x = -gi  # d phi_i / d s_j (zero for j = i since w_ii = 0)
+    grad_x[..., idx, idx, :] = np.sum(gi, axis=-2)  # d phi_i / d s_i
+    if exact_hessian:
+        pair = w[..., None, None] * _exact_energy_hessian(z, contact)
+    else:
+        pair = (0.5 * w * energy)[..., None, None] * (dq[..., :, None] * dq[..., None, :])  # (..., N, N, 4, 4)
+    local = None
+    if obstacle_terms is not None:
+        oe, odq, ode = obstacle_terms
+        grad_x[..., idx, idx, :] += np.sum(ode, axis=-2)
+        if exact_hessian:
+            local = np.sum(_exact_energy_hessian(zo, ocontact), axis=-3)
+        else:
+            local = np.sum((0.5 * oe)[..., None, None] * (odq[..., :, None] * odq[..., None, :]), axis=-3)
+    return FeatureTerms(value, grad_x, hess_local=local, hess_pair=pair)
+
+
+register_feature(Feature("ttc", "state", ttc_feature, quadratic=False))
+
+CROWD_FEATURES: tuple[str, ...] = ("goal", "speed", "effort", "proximity", "ttc")
+"""The feature set of the simulated crowd's games (the predictor's default stays DEFAULT_FEATURES)."""
