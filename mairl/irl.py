@@ -650,3 +650,161 @@ def adapt_weights(
     bounds = [(max(lo, p - config.block_trust), min(hi, p + config.block_trust)) for p in psi0]
     res = minimize(fun, psi0, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": iterations})
     return np.exp(res.x.reshape(K, F))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Shared weights on the exact likelihood (the simulated crowd's fit) and the simulation noise level
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class SharedFit:
+    """One weight vector shared by every agent of every demonstration, fitted on the exact demonstrated-action
+    likelihood (games re-solved at every evaluation).
+
+    weights: (F,) the weights, in the order of ``features``.
+    features: feature names.
+    objective: mean negative log-likelihood per demonstrated action [nats] at ``weights``.
+    gradient: (F,) d objective / d log theta at ``weights`` (central differences of step ``fd_step``).
+    gradient_norm: Euclidean norm of ``gradient`` over the weights not at a bound (the projected gradient).
+    converged: the optimizer's test passed (projected gradient norm below ``gtol``) and the last solves converged.
+    iterations: optimizer iterations; evaluations: objective evaluations (each solves every game).
+    message: the optimizer's message.
+    history: (I+1,) objective per iteration (0 = start).
+    """
+
+    weights: np.ndarray
+    features: tuple[str, ...]
+    objective: float
+    gradient: np.ndarray
+    gradient_norm: float
+    converged: bool
+    iterations: int
+    evaluations: int
+    message: str
+    history: np.ndarray
+
+
+def fit_shared_weights(demos: Sequence[Demonstration], init_weights: np.ndarray, config: IRLConfig = IRLConfig(),
+                       max_iterations: int = 60, gtol: float = 1e-4, fd_step: float = 1e-3) -> SharedFit:
+    """Maximize the exact demonstrated-action likelihood over one shared weight vector (F,) by L-BFGS-B on
+    log theta, the gradient by central differences of step ``fd_step`` in log-weight (each evaluation re-solves
+    every game, warm-started from the last solution at the current point). Every agent plays with the same weights
+    (``Demonstration.roles`` are ignored). Converged when the projected gradient norm is below ``gtol``
+    [nats per action per unit log-weight]; the returned gradient is recomputed at the final weights.
+    """
+    if not demos:
+        raise ValueError("fit_shared_weights: no demonstrations")
+    features = demos[0].game.features
+    if any(d.game.features != features for d in demos):
+        raise ValueError(f"fit_shared_weights: every demonstration needs the features {features}")
+    F = len(features)
+    w0 = np.asarray(init_weights, dtype=float)
+    if w0.shape != (F,) or np.any(w0 <= 0):
+        raise ValueError(f"fit_shared_weights: init_weights must be ({F},) positive, got {w0}")
+    n_actions = sum(d.game.horizon * d.game.num_agents for d in demos)
+    warm: list[np.ndarray | None] = [None] * len(demos)
+    count = {"evaluations": 0, "unconverged": 0}
+
+    def nll(psi: np.ndarray, keep: bool = False) -> float:
+        theta = np.exp(psi)
+        total = 0.0
+        count["evaluations"] += 1
+        unconverged = 0
+        for k, d in enumerate(demos):
+            sol = solve_game(d.game, d.x0, np.tile(theta, (d.game.num_agents, 1)), config.solver,
+                             initial_controls=warm[k])
+            unconverged += int(not sol.converged)
+            if keep:
+                warm[k] = sol.controls
+            total += float(action_log_likelihood(sol, d).sum())
+        if keep:
+            count["unconverged"] = unconverged
+        return -total / n_actions
+
+    def fun(psi):
+        f0 = nll(psi, keep=True)
+        g = np.empty(F)
+        for k in range(F):
+            e = np.zeros(F)
+            e[k] = fd_step
+            g[k] = (nll(psi + e) - nll(psi - e)) / (2 * fd_step)
+        return f0, g
+
+    lo, hi = np.log(config.min_weight), np.log(config.max_weight)
+    history = [nll(np.log(w0), keep=True)]
+    res = minimize(fun, np.log(w0), jac=True, method="L-BFGS-B", bounds=[(lo, hi)] * F,
+                   callback=lambda xk: history.append(nll(xk)),
+                   options={"maxiter": max_iterations, "gtol": gtol, "ftol": 1e-12})
+    f_end, g_end = fun(res.x)
+    free = (res.x > lo + 1e-9) & (res.x < hi - 1e-9)
+    gnorm = float(np.linalg.norm(g_end[free]))
+    return SharedFit(weights=np.exp(res.x), features=tuple(features), objective=float(f_end), gradient=g_end,
+                     gradient_norm=gnorm, converged=bool(gnorm < gtol and count["unconverged"] == 0),
+                     iterations=int(res.nit), evaluations=count["evaluations"], message=str(res.message),
+                     history=np.asarray(history))
+
+
+@dataclass(frozen=True)
+class NoiseEstimate:
+    """The behavioural action noise of demonstrations, separated from the tracker's position jitter.
+
+    residual_var: (2,) per-axis variance [(m/s^2)^2] of the residuals u_D - policy mean (lag 0), pooled.
+    lag1_cov: (2,) per-axis lag-1 autocovariance of the residuals along time (within each agent's demonstration).
+    jitter_var: (2,) per-axis position noise variance [m^2] of the tracker: -lag1 dt^4 / 4 (>= 0).
+    behaviour_var: (2,) per-axis behavioural acceleration noise variance [(m/s^2)^2]: lag 0 + 1.5 lag 1 (>= 0).
+    policy_var: mean over the demonstrated actions of tr(Sigma) / 2 of the max-ent policy at temperature 1.
+    covariance_scale: mean(behaviour_var) / policy_var: the scale c of the policy covariance with the same
+        per-axis acceleration variance.
+    num_actions: residuals used.
+    dt: the step [s].
+    """
+
+    residual_var: np.ndarray
+    lag1_cov: np.ndarray
+    jitter_var: np.ndarray
+    behaviour_var: np.ndarray
+    policy_var: float
+    covariance_scale: float
+    num_actions: int
+    dt: float
+
+
+NOISE_CRITERION = ("u_D - policy mean = w + (e_{t+2} - 2 e_{t+1} + e_t) / dt^2, w white behavioural acceleration "
+                   "noise, e white tracker position noise: lag-1 autocovariance -4 var(e) / dt^4, lag 0 var(w) + "
+                   "6 var(e) / dt^4; so var(w) = lag0 + 1.5 lag1 (per axis, pooled), and c = mean var(w) / mean "
+                   "tr(Sigma) / 2 at temperature 1")
+"""The criterion of :func:`estimate_action_noise` in one line (stored with the estimate)."""
+
+
+def estimate_action_noise(demos: Sequence[Demonstration], weights: np.ndarray,
+                          config: IRLConfig = IRLConfig()) -> NoiseEstimate:
+    """Estimate the simulated crowd's noise level from demonstrations at the fitted shared weights (F,).
+
+    The residuals r_t = u_D,t - (k_t - K_t x_D,t) of the demonstrated actions around the equilibrium policy's mean
+    are modelled as white behavioural acceleration noise w plus the second difference of white tracker position
+    noise e (the controls are second differences of tracked positions): per axis, lag 0 = var(w) + 6 var(e)/dt^4
+    and lag 1 = -4 var(e)/dt^4 (lag-1 products within each agent's demonstration). Solved for var(w) and var(e)
+    (each clipped at 0), and matched to the policy covariance: c = mean var(w) / mean tr(Sigma) / 2.
+    """
+    lag0, lag1, pol = np.zeros(2), np.zeros(2), 0.0
+    n0, n1 = 0, 0
+    dt = float(demos[0].game.dynamics.dt)
+    for d in demos:
+        sol = solve_game(d.game, d.x0, np.tile(weights, (d.game.num_agents, 1)), config.solver)
+        policy = sol.policy()
+        T = d.game.horizon
+        x = d.states[:-1].reshape(T, -1)
+        r = d.controls - (policy.k - np.einsum("tidn,tn->tid", policy.K, x))  # (T, N, 2)
+        lag0 += np.sum(r**2, axis=(0, 1))
+        lag1 += np.sum(r[1:] * r[:-1], axis=(0, 1))
+        n0 += T * d.game.num_agents
+        n1 += (T - 1) * d.game.num_agents
+        pol += float(np.sum(np.trace(policy.Sigma, axis1=-2, axis2=-1))) / 2.0
+    lag0, lag1 = lag0 / n0, lag1 / n1
+    jitter = np.maximum(-lag1 / 4.0, 0.0) * dt**4
+    behaviour = np.maximum(lag0 - 6.0 * jitter / dt**4, 0.0)
+    policy_var = pol / n0
+    return NoiseEstimate(residual_var=lag0, lag1_cov=lag1, jitter_var=jitter, behaviour_var=behaviour,
+                         policy_var=policy_var, covariance_scale=float(np.mean(behaviour) / policy_var),
+                         num_actions=n0, dt=dt)

@@ -15,6 +15,48 @@ import numpy as np
 from mairl.features import DEFAULT_FEATURES
 from mairl.scenes import DEFAULT_THETA
 
+DEFAULT_SIM_NOISE_SCALE = 1.0
+"""The simulation noise scale of a weights file without a ``sim_noise`` field (files made before issue 14): 1, the
+policy covariance at temperature 1, which is how those files were played (their episodes are unchanged)."""
+
+
+@dataclass(frozen=True)
+class SimNoise:
+    """The action noise of simulated pedestrians, fitted separately from the weights (the temperature is not
+    identifiable jointly with them: it is a scale convention, DESIGN.md section 2).
+
+    covariance_scale: c >= 0; a simulated pedestrian's control noise is N(0, c Sigma), Sigma the max-ent policy
+        covariance at temperature 1 (0: mean actions).
+    accel_std_mps2: the behavioural acceleration noise per axis [m/s^2] the scale was matched to.
+    jitter_std_m: the tracker position noise per axis [m] removed from the residuals.
+    dt: the time step [s] of the estimate (the game step the crowd plays).
+    criterion: how it was estimated (one line).
+    """
+
+    covariance_scale: float
+    accel_std_mps2: float = float("nan")
+    jitter_std_m: float = float("nan")
+    dt: float = float("nan")
+    criterion: str = ""
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.covariance_scale) and self.covariance_scale >= 0):
+            raise ValueError(f"SimNoise: covariance_scale must be finite and >= 0, got {self.covariance_scale!r}")
+
+    def to_dict(self) -> dict:
+        return {"covariance_scale": self.covariance_scale, "accel_std_mps2": self.accel_std_mps2,
+                "jitter_std_m": self.jitter_std_m, "dt": self.dt, "criterion": self.criterion}
+
+    @staticmethod
+    def from_dict(d: dict, source: str = "<dict>") -> SimNoise:
+        if not isinstance(d, dict) or "covariance_scale" not in d:
+            raise ValueError(f"{source}: sim_noise must be an object with a 'covariance_scale' field")
+        try:
+            return SimNoise(float(d["covariance_scale"]), float(d.get("accel_std_mps2", "nan")),
+                            float(d.get("jitter_std_m", "nan")), float(d.get("dt", "nan")), str(d.get("criterion", "")))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{source}: sim_noise: {err}") from None
+
 
 @dataclass(frozen=True, eq=False)
 class WeightPopulation:
@@ -25,6 +67,8 @@ class WeightPopulation:
     log_cov: (F, F) covariance of log theta (symmetric positive semi-definite).
     num_agents: how many per-agent weight vectors it was fitted to (0 for a hand-set prior).
     provenance: free-form record of where it came from (data files, command, version, date).
+    sim_noise: the fitted action noise of simulated pedestrians (None: DEFAULT_SIM_NOISE_SCALE, see
+        :attr:`sim_noise_scale`).
     """
 
     features: tuple[str, ...]
@@ -32,6 +76,13 @@ class WeightPopulation:
     log_cov: np.ndarray
     num_agents: int = 0
     provenance: dict | None = None
+    sim_noise: SimNoise | None = None
+
+    @property
+    def sim_noise_scale(self) -> float:
+        """The covariance scale c of simulated pedestrians' action noise: the file's sim_noise, else
+        DEFAULT_SIM_NOISE_SCALE (1: files made before issue 14)."""
+        return DEFAULT_SIM_NOISE_SCALE if self.sim_noise is None else float(self.sim_noise.covariance_scale)
 
     def __post_init__(self) -> None:
         F = len(self.features)
@@ -87,18 +138,22 @@ class WeightPopulation:
         return -0.5 * (np.sum(z * sol, axis=-1) + logdet + len(self.features) * np.log(2 * np.pi))
 
     def to_dict(self) -> dict:
-        return {"features": list(self.features), "log_mean": self.log_mean.tolist(),
-                "log_cov": self.log_cov.tolist(), "median": self.median.tolist(), "num_agents": self.num_agents,
-                "provenance": self.provenance or {}}
+        out = {"features": list(self.features), "log_mean": self.log_mean.tolist(),
+               "log_cov": self.log_cov.tolist(), "median": self.median.tolist(), "num_agents": self.num_agents,
+               "provenance": self.provenance or {}}
+        if self.sim_noise is not None:
+            out["sim_noise"] = self.sim_noise.to_dict()
+        return out
 
     @staticmethod
     def from_dict(d: dict, source: str = "<dict>") -> WeightPopulation:
         if not isinstance(d, dict):
             raise ValueError(f"{source}: expected a JSON object holding a weight population, got {type(d).__name__}")
         try:
+            noise = None if d.get("sim_noise") is None else SimNoise.from_dict(d["sim_noise"], source)
             return WeightPopulation(tuple(d["features"]), np.asarray(d["log_mean"], dtype=float),
                                     np.asarray(d["log_cov"], dtype=float), int(d.get("num_agents", 0)),
-                                    d.get("provenance"))
+                                    d.get("provenance"), noise)
         except KeyError as err:
             raise ValueError(f"{source}: missing field {err.args[0]!r} of a weight population") from None
         except (TypeError, ValueError) as err:

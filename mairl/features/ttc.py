@@ -7,7 +7,7 @@ undefined off a collision course and the energy jumps at grazing, so the game's 
 finite and twice differentiable everywhere:
 
     z = s_i - s_j = (dp, dv)                  relative state (4,) of the pair [m, m/s]
-    t = softplus_st(-dp.dv / (|dv|^2 + eps_v))  time of closest approach at constant velocity, >= 0 [s]
+    t = softplus_st(-dp.dv / (|dv|^2 + eps_v))  time of closest approach (regularized), >= 0 [s]
     m = dp + t dv,  d = sqrt(|m|^2 + eps^2)    miss vector and miss distance [m]
     g = softplus_sg(d - (r_i + r_j))           how far the pair misses contact, >= 0 [m]
     q = t / tau_0 + 2 log((t + tau_s) / tau_s) + g^2 / (2 sigma^2)
@@ -42,8 +42,11 @@ TTC_TIME_SMOOTHING = 0.2
 """st [s]: softplus scale of the time of closest approach (a pair moving apart has t -> 0 smoothly)."""
 TTC_GAP_SMOOTHING = 0.1
 """sg [m]: softplus scale of the miss gap (overlapping at closest approach: g -> 0 smoothly)."""
-TTC_VELOCITY_EPS = 0.01
-"""eps_v [m^2/s^2]: added to |dv|^2 so that t stays finite for pairs at equal velocities."""
+TTC_VELOCITY_EPS = 1.0
+"""eps_v [m^2/s^2]: added to |dv|^2. It keeps t finite for pairs at equal velocities, and it damps t where the
+relative speed is small (below ~1 m/s): there -dp.dv / |dv|^2 changes by seconds with a few cm/s of velocity noise,
+and with eps_v = 0.01 a third of 30 sampled ETH/UCY training games (up to 4 walkers) did not converge in 100 solver
+iterations (with 1.0, all did); a head-on pair closing at 2.6 m/s keeps 87% of its t."""
 
 
 def _softplus(x: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:

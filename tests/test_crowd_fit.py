@@ -1,0 +1,96 @@
+"""The simulated crowd's fit (mairl.irl.fit_shared_weights, estimate_action_noise) and its weights file fields
+(mairl.population.SimNoise)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mairl import Game, GameSolverConfig, solve_game
+from mairl.irl import Demonstration, IRLConfig, estimate_action_noise, fit_shared_weights
+from mairl.population import DEFAULT_SIM_NOISE_SCALE, SimNoise, WeightPopulation
+from mairl.policy import sample_rollouts
+
+FEATURES = ("goal", "speed", "effort", "proximity")
+TRUE = np.array([0.08, 1.0, 0.6, 0.3])
+CONFIG = IRLConfig(solver=GameSolverConfig(tol=1e-6, max_iterations=60))
+
+
+def _synthetic_demos(num: int = 4, seed: int = 0, scale: float = 1.0) -> list[Demonstration]:
+    """Pairs of walkers crossing at right angles, acting on the max-ent policy of TRUE (actions sampled with
+    covariance scale x Sigma)."""
+    rng = np.random.default_rng(seed)
+    demos = []
+    for _ in range(num):
+        x0 = np.array([[-3.0, rng.uniform(-0.5, 0.5), 1.2, 0.0], [rng.uniform(-0.5, 0.5), -3.0, 0.0, 1.3]])
+        goals = x0[:, :2] + 4.0 * x0[:, 2:] / np.linalg.norm(x0[:, 2:], axis=1, keepdims=True)
+        game = Game.create(0.3, 10, goals, [1.2, 1.3], 0.25, features=FEATURES)
+        sol = solve_game(game, x0, np.tile(TRUE, (2, 1)), CONFIG.solver)
+        pol = sol.policy()
+        ro = sample_rollouts(pol, x0.reshape(-1), 1, noise=np.sqrt(scale) * rng.standard_normal((1, 10, 2, 2)))
+        demos.append(Demonstration(game, ro.states[0], ro.controls[0], np.zeros(2, dtype=int)))
+    return demos
+
+
+def test_shared_fit_from_two_starts_agrees_within_five_percent_and_recovers_the_weights():
+    demos = _synthetic_demos()
+    a = fit_shared_weights(demos, np.array([0.05, 0.5, 0.3, 0.1]), CONFIG, gtol=1e-4)
+    b = fit_shared_weights(demos, np.array([0.3, 3.0, 2.0, 1.0]), CONFIG, gtol=1e-4)
+    assert a.converged and b.converged, (a.message, b.message)
+    assert a.gradient_norm < 1e-4 and b.gradient_norm < 1e-4
+    assert np.max(np.abs(b.weights / a.weights - 1.0)) < 0.05
+    assert abs(a.objective - b.objective) < 1e-6
+    # the maximum-likelihood weights of 80 sampled actions lie near the truth (the scale is identified here:
+    # the actions were sampled at temperature 1)
+    assert np.all(np.abs(np.log(a.weights[:3] / TRUE[:3])) < np.log(2.0))
+    assert a.history[-1] <= a.history[0]
+
+
+@pytest.mark.parametrize("scale", [0.25, 1.0])
+def test_action_noise_estimate_recovers_the_sampling_scale_without_jitter(scale):
+    demos = _synthetic_demos(num=30, seed=1, scale=scale)
+    est = estimate_action_noise(demos, TRUE, CONFIG)
+    assert np.allclose(est.jitter_var, 0.0, atol=1e-4)
+    assert est.covariance_scale == pytest.approx(scale, rel=0.25)
+
+
+def test_action_noise_estimate_removes_white_position_jitter():
+    """Positions jittered by 5 cm: the residuals' lag-1 autocovariance gives the jitter back, and the behavioural
+    scale stays near the sampling scale."""
+    rng = np.random.default_rng(3)
+    clean = _synthetic_demos(num=30, seed=2, scale=0.5)
+    dt, sd = 0.3, 0.05
+    noisy = []
+    for d in clean:
+        p = d.states[:, :, :2] + rng.normal(0.0, sd, d.states[:, :, :2].shape)  # (T+1, N, 2)
+        prev = d.states[0, :, :2] - d.states[0, :, 2:] * dt + rng.normal(0.0, sd, p[0].shape)
+        v = np.diff(np.concatenate([prev[None], p]), axis=0) / dt
+        u = np.diff(v, axis=0) / dt
+        noisy.append(Demonstration(d.game, np.concatenate([p, v], axis=-1), u, d.roles))
+    est = estimate_action_noise(noisy, TRUE, CONFIG)
+    assert np.sqrt(est.jitter_var.mean()) == pytest.approx(sd, rel=0.3)
+    assert est.covariance_scale == pytest.approx(0.5, rel=0.5)
+    raw = float(np.mean(est.residual_var) / est.policy_var)
+    assert raw > 2.0 * est.covariance_scale  # without the jitter removal the noise would be overstated
+
+
+def test_sim_noise_round_trips_and_old_files_get_the_stated_default(tmp_path):
+    pop = WeightPopulation(FEATURES, np.log(TRUE), 1e-4 * np.eye(4), 10, {"source": "test"},
+                           SimNoise(0.2, 0.4, 0.01, 0.3, "lag-1"))
+    path = tmp_path / "w.json"
+    pop.save(path)
+    back = WeightPopulation.load(path)
+    assert back.sim_noise == pop.sim_noise and back.sim_noise_scale == 0.2
+    old = WeightPopulation(FEATURES, np.log(TRUE), 1e-4 * np.eye(4))
+    old.save(path)
+    assert WeightPopulation.load(path).sim_noise is None
+    assert WeightPopulation.load(path).sim_noise_scale == DEFAULT_SIM_NOISE_SCALE == 1.0
+
+
+def test_sim_noise_rejects_a_negative_scale_naming_the_field(tmp_path):
+    path = tmp_path / "w.json"
+    d = WeightPopulation(FEATURES, np.log(TRUE), 1e-4 * np.eye(4)).to_dict()
+    d["sim_noise"] = {"covariance_scale": -1.0}
+    path.write_text(__import__("json").dumps(d))
+    with pytest.raises(ValueError, match="covariance_scale"):
+        WeightPopulation.load(path)
