@@ -197,6 +197,21 @@ def shipped_weights_path() -> Path:
     return Path(__file__).with_name("weights") / "speedway_dense.json"
 
 
+def shipped_crowd_weights_path() -> Path:
+    """Where the simulated crowd's default weights and noise level live (mairl/weights/crowd_all.json: fitted for
+    simulation on the walkers of ETH/UCY's training files and both Speedway recordings, experiments/fit_crowd.py;
+    the predictor's default stays :func:`shipped_weights_path`)."""
+    return Path(__file__).with_name("weights") / "crowd_all.json"
+
+
+def load_default_crowd_population() -> WeightPopulation:
+    """The shipped crowd population (:func:`shipped_crowd_weights_path`); MissingWeightsError when it is absent."""
+    path = shipped_crowd_weights_path()
+    if not path.is_file():
+        raise MissingWeightsError(path)
+    return WeightPopulation.load(path)
+
+
 def hand_set_population() -> WeightPopulation:
     """The hand-set prior (:meth:`WeightPopulation.default`: the demo weights, 20% log-spread), by name, for tests
     and code that want weights that do not depend on the shipped file."""

@@ -89,7 +89,7 @@ def _spawn_due(world: World, peds: Pedestrians, pending: np.ndarray, clearance: 
         if np.any(present & (surface < clearance)):
             waited[i] = True
             continue
-        world.spawn(int(i), start)
+        world.spawn(int(i), start, None if peds.start_velocity is None else peds.start_velocity[i])
         pending[i] = False
         present[i], pos[i] = True, start
     return waited

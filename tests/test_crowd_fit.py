@@ -8,8 +8,8 @@ import pytest
 
 from mairl import Game, GameSolverConfig, solve_game
 from mairl.irl import Demonstration, IRLConfig, estimate_action_noise, fit_shared_weights
-from mairl.population import DEFAULT_SIM_NOISE_SCALE, SimNoise, WeightPopulation
 from mairl.policy import sample_rollouts
+from mairl.population import DEFAULT_SIM_NOISE_SCALE, SimNoise, WeightPopulation
 
 FEATURES = ("goal", "speed", "effort", "proximity")
 TRUE = np.array([0.08, 1.0, 0.6, 0.3])

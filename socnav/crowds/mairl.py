@@ -13,7 +13,7 @@ from mairl import DoubleIntegrator, Game, GameSolverConfig, solve_game
 from mairl.dynamics import constant_velocity_rollout
 from mairl.features import FeatureParams
 from mairl.grouping import NeighbourGroup, closest_approach, group_neighbours  # noqa: F401 (socnav.crowds re-exports)
-from mairl.population import WeightPopulation, load_default_population
+from mairl.population import WeightPopulation, load_default_crowd_population
 from socnav.crowds.base import RouteFollower, unit
 from socnav.episode import RobotState, WorldState
 from socnav.scenario import Pedestrians, Scenario
@@ -115,11 +115,12 @@ def weights_path(path: str, scenario_source: str = "") -> Path | None:
 
 def load_weight_population(path: str, scenario_source: str = "") -> WeightPopulation:
     """The crowd's weight population: the file `path` names (see `weights_path`) or, when empty, mairl's shipped
-    population (mairl.population.load_default_population; MissingWeightsError when that file is absent). A
-    ValueError naming the scenario and the key when the named file does not exist."""
+    crowd population (mairl.population.load_default_crowd_population, mairl/weights/crowd_all.json: weights and
+    noise level fitted for simulation; MissingWeightsError when that file is absent). A ValueError naming the
+    scenario and the key when the named file does not exist."""
     p = weights_path(path, scenario_source)
     if p is None:
-        return load_default_population()
+        return load_default_crowd_population()
     if not p.is_file():
         raise ValueError(f"{scenario_source or '<scenario>'}: crowd.mairl.weights: no such file: '{p}'")
     return WeightPopulation.load(p)
@@ -154,7 +155,7 @@ class MairlCrowdStats:
 class _GamePlan:
     """A solved game kept until the next pass: members (M,) pedestrian indices, with_robot, solve_tick;
     states (T+1, G, 4) and controls (T, G, 2) of the mean trajectory, gains (T, G, 2, 4G), chol (T, G, 2, 2)
-    Cholesky factors of temperature x Sigma (None at temperature 0)."""
+    Cholesky factors of c x Sigma, c the noise scale (None at c = 0)."""
 
     members: np.ndarray
     with_robot: bool
@@ -178,14 +179,19 @@ class MairlCrowd:
     drawn at reset from the population; the goal is the point `tau_i v_pref,i` ahead along its remaining route
     (`route_lookahead`), where tau_i (`equilibrium_lookahead_time`) makes a lone walker keep its preferred speed.
     The robot's row: goal ahead along its current velocity, v_pref = its current speed, proximity weight 0 (it is
-    not steered by the pedestrians in the prediction), effort ROBOT_EFFORT_FACTOR x the median; the pedestrians'
-    pair weight on avoiding it is robot_visibility (0: the robot is not in any game).
+    not steered by the pedestrians in the prediction), effort ROBOT_EFFORT_FACTOR x the median, proximity and ttc
+    weights 0; the pedestrians' pair weight on avoiding it is robot_visibility (0: the robot is not in any game), so
+    with visibility 1 (the default) they yield to it as to a person. A seen robot near a group whose game is full
+    enters that game as a non-reactive obstacle at constant velocity (like the other neighbours left out).
 
     Each tick, every pedestrian follows the stored feedback policy of its game around the mean trajectory at the
     elapsed time s since the solve (game step t = floor(s / game_dt), the mean state propagated to s):
-    u = u_bar_t - K_t (x_now - x_bar(s)) + sqrt(temperature) chol(Sigma_t) z, z ~ N(0, I) drawn from the episode's
+    u = u_bar_t - K_t (x_now - x_bar(s)) + sqrt(c) chol(Sigma_t) z, z ~ N(0, I) drawn from the episode's
     Generator once per game step (held for the ticks inside it); the desired velocity is v + u dt. Members who left
-    the world enter x_now at their mean state. Temperature 0 gives the Nash means and never draws.
+    the world enter x_now at their mean state. Sigma_t is the max-ent policy covariance at temperature 1 and the
+    noise scale c = crowd.mairl.temperature x the weights file's fitted sim_noise (its covariance_scale, estimated
+    on the training walkers at the game step: mairl.irl.estimate_action_noise; a file without it: 1). c = 0 gives
+    the Nash means and never draws.
 
     Pedestrians spawned since the last pass get games of their own at once (grouped among themselves, with the
     robot when near) and join everyone's grouping at the next scheduled pass. A game that did not converge within
@@ -236,8 +242,10 @@ class MairlCrowd:
         col = {f: i for i, f in enumerate(self.features)}
         robot_theta = pop.median.copy()
         robot_theta[col["effort"]] *= ROBOT_EFFORT_FACTOR
-        if "proximity" in col:
-            robot_theta[col["proximity"]] = 0.0
+        for name in ("proximity", "ttc"):  # the robot is predicted, not steered by the pedestrians
+            if name in col:
+                robot_theta[col[name]] = 0.0
+        self.noise_scale = float(p.temperature) * pop.sim_noise_scale  # c: noise N(0, c Sigma)
         self.robot_theta = robot_theta  # (F,)
         both = np.vstack([self.theta, robot_theta[None]])
         tau = equilibrium_lookahead_time(both[:, col["goal"]], both[:, col["speed"]], both[:, col["effort"]],
@@ -293,7 +301,7 @@ class MairlCrowd:
             key[idx] = (plan.solve_tick, step)
             if plan.chol is not None:
                 chol[idx] = plan.chol[step, rows]
-        if self.params.temperature > 0.0:
+        if self.noise_scale > 0.0:
             # a fresh N(0, I) per pedestrian and game step, held for the ticks inside the step; drawn in index order
             fresh = planned & np.any(self.noise_key != key, axis=1)
             if fresh.any():
@@ -387,13 +395,23 @@ class MairlCrowd:
                 gap = closest_approach(world.position[others], world.velocity[others], contact_time,
                                        world.position[members], world.velocity[members])  # (K, M)
                 others = others[np.any(gap < p.neighbour_radius, axis=1)]
-            obstacles, obstacle_radii = None, 0.0
-            if others.size:
+            o_pos, o_vel, o_rad = world.position[others], world.velocity[others], world.radius[others]
+            if seen and not group.with_robot and np.any(closest_approach(
+                    robot.position[None], robot.velocity[None], contact_time, world.position[members],
+                    world.velocity[members]) < p.neighbour_radius):
+                # a seen robot near the group but not in its game (the game is full): a non-reactive obstacle,
+                # so that nobody walks into it
+                o_pos = np.vstack([o_pos, robot.position[None]])
+                o_vel = np.vstack([o_vel, robot.velocity[None]])
+                o_rad = np.concatenate([o_rad, [robot.radius]])
+            obstacles, obstacle_radii, obstacle_velocities = None, 0.0, None
+            if o_pos.shape[0]:
                 t = p.game_dt * np.arange(horizon + 1)  # (T+1,)
-                obstacles = constant_velocity_rollout(world.position[others], world.velocity[others],
-                                                      t).transpose(1, 0, 2)  # (T+1, K, 2)
-                obstacle_radii = world.radius[others]
-            params = FeatureParams.create(g, v_pref, radii, pair, obstacles, obstacle_radii)
+                obstacles = constant_velocity_rollout(o_pos, o_vel, t).transpose(1, 0, 2)  # (T+1, K, 2)
+                obstacle_velocities = np.broadcast_to(o_vel[None], obstacles.shape)
+                obstacle_radii = o_rad
+            params = FeatureParams.create(g, v_pref, radii, pair, obstacles, obstacle_radii,
+                                          obstacle_velocities=obstacle_velocities)
             game = Game(DoubleIntegrator(p.game_dt), horizon, params, self.features, p.terminal_goal_scale)
             sol = solve_game(game, x0, theta, self.config, initial_controls=warm)
             self._counts["solves"] += 1
@@ -406,8 +424,8 @@ class MairlCrowd:
                 self._counts["failed_solves"] += 1
                 continue
             chol = None
-            if p.temperature > 0.0:
-                chol = np.sqrt(p.temperature) * np.linalg.cholesky(sol.lq.Sigma)  # (T, G, 2, 2)
+            if self.noise_scale > 0.0:
+                chol = np.sqrt(self.noise_scale) * np.linalg.cholesky(sol.lq.Sigma)  # (T, G, 2, 2)
             self.plan_of[members] = len(self.plans)
             self.row_of[members] = np.arange(m)
             self.plans.append(_GamePlan(members=members, with_robot=group.with_robot, solve_tick=int(world.tick),

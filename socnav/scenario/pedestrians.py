@@ -36,6 +36,8 @@ class Pedestrians:
     track (N, F, 2) [m] and track_valid (N, F) bool: the recorded positions at frame times
     track_t0 + f * track_dt for replayed pedestrians (None otherwise).
     dropped_tracks: replay track pieces left out for being shorter than min_frames.
+    start_velocity (N, 2) [m/s]: the velocity a pedestrian enters the world with: flow pedestrians walk in at their
+    preferred speed along their route's first leg, the others start at rest (None: everyone at rest).
     """
 
     route: np.ndarray
@@ -50,6 +52,7 @@ class Pedestrians:
     track_t0: float = 0.0
     track_dt: float = SPEEDWAY_FRAME_DT
     dropped_tracks: int = 0
+    start_velocity: np.ndarray | None = None
 
     @property
     def count(self) -> int:
@@ -76,12 +79,16 @@ def _pack(routes: list[np.ndarray], v: list[float], r: list[float], t: list[floa
     order = np.argsort(np.asarray(t, dtype=float), kind="stable")
     track = extra.pop("track", None)
     valid = extra.pop("track_valid", None)
+    vel = extra.pop("start_velocity", None)
+    if vel is not None:
+        vel = np.asarray(vel, dtype=float).reshape(-1, 2)[order]
     return Pedestrians(
         route=route[order], preferred_speed=np.asarray(v, dtype=float)[order],
         radius=np.asarray(r, dtype=float)[order], spawn_time=np.asarray(t, dtype=float)[order],
         despawn_after=np.asarray(after, dtype=float)[order], source=np.asarray(src, dtype=np.int64)[order],
         track_id=np.asarray(tid, dtype=np.int64)[order],
-        track=None if track is None else track[order], track_valid=None if valid is None else valid[order], **extra)
+        track=None if track is None else track[order], track_valid=None if valid is None else valid[order],
+        start_velocity=vel, **extra)
 
 
 def _line_intersection(p: np.ndarray, d: np.ndarray, q: np.ndarray, e: np.ndarray) -> np.ndarray | None:
@@ -145,7 +152,8 @@ def expand_pedestrians(scenario: Scenario, rng: np.random.Generator,
 
     Explicit agents first, then each flow in file order: Poisson arrivals (exponential gaps) from
     start_time - warmup to min(end_time, duration); per arrival a clipped-normal preferred speed and a lateral
-    position s ~ U(-1, 1). Arrivals before t = 0 start at t = 0 part-way along their route (dropped if they would
+    position s ~ U(-1, 1); a flow pedestrian enters at its preferred speed along its route's first leg (start_velocity).
+    Arrivals before t = 0 start at t = 0 part-way along their route (dropped if they would
     already have left). A replay window adds one pedestrian per track piece inside the region. Rows are sorted by
     spawn time (stable). Overlapping spawns are not resolved here: the rollout delays them until free.
     """
@@ -156,6 +164,7 @@ def expand_pedestrians(scenario: Scenario, rng: np.random.Generator,
     after: list[float] = []
     src: list[int] = []
     tid: list[int] = []
+    vel: list[np.ndarray] = []  # start velocities: flows walk in at their preferred speed, the others at rest
     for ped in scenario.pedestrians:
         routes.append(np.array([ped.start, *ped.via, ped.goal], dtype=float))
         v.append(ped.preferred_speed)
@@ -164,6 +173,7 @@ def expand_pedestrians(scenario: Scenario, rng: np.random.Generator,
         after.append(ped.stay_until)
         src.append(SOURCE_EXPLICIT)
         tid.append(-1)
+        vel.append(np.zeros(2))
     for i, fl in enumerate(scenario.flows):
         t_end = min(fl.end_time, scenario.duration)
         time = fl.start_time - fl.warmup
@@ -187,6 +197,8 @@ def expand_pedestrians(scenario: Scenario, rng: np.random.Generator,
             after.append(0.0)
             src.append(i)
             tid.append(-1)
+            leg = route[1] - route[0]
+            vel.append(speed * leg / max(float(np.linalg.norm(leg)), 1e-9))
     extra: dict[str, Any] = {}
     if scenario.replay is not None:
         rep = _replay_tracks(scenario, resolve_data_dir(data_dir))
@@ -200,12 +212,13 @@ def expand_pedestrians(scenario: Scenario, rng: np.random.Generator,
             after.append(f[-1] * SPEEDWAY_FRAME_DT)
             src.append(SOURCE_REPLAY)
             tid.append(int(rep.agent_id[k]))
+            vel.append(np.zeros(2))
         f_len = rep.track.shape[1]
         track = np.zeros((len(routes), f_len, 2))
         valid = np.zeros((len(routes), f_len), dtype=bool)
         track[n_syn:], valid[n_syn:] = rep.track, rep.track_valid
         extra = {"track": track, "track_valid": valid, "dropped_tracks": rep.dropped}
-    return _pack(routes, v, r, t, after, src, tid, **extra)
+    return _pack(routes, v, r, t, after, src, tid, start_velocity=np.array(vel).reshape(-1, 2), **extra)
 
 
 @dataclass(frozen=True, eq=False)

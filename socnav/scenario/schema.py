@@ -290,7 +290,9 @@ class MairlCrowdParams:
     game_dt: float = 0.3
     """Time step of the game [s]."""
     temperature: float = 1.0
-    """Max-ent temperature of the sampled policy (0 = deterministic Nash means)."""
+    """Multiplier of the weights file's fitted noise level (sim_noise): actions are drawn from N(mean, temperature x
+    covariance_scale x Sigma), Sigma the max-ent policy covariance at temperature 1 (0 = deterministic Nash means;
+    a weights file without sim_noise has covariance_scale 1)."""
     terminal_goal_scale: float = 10.0
     """The goal feature at the horizon weighs this many stage steps (use the value the weights were fitted with)."""
     solver_tol: float = 0.1
