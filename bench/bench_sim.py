@@ -1,11 +1,14 @@
 """Simulation speed: a 60 s intersection_dense episode at 10 Hz with the goal_seek robot, for 10/20/40/80
-pedestrians present at once, as the ratio of simulated to wall-clock time (median of repeats), on one core.
+pedestrians present at once, as the ratio of simulated to wall-clock time (median of repeats), on one core. Several
+crowds (``--crowd mairl,social_force``) run side by side in one run (same scenarios, same seed, interleaved per
+count), and the report adds their ratios: crowd time per tick and pedestrian-pedestrian contacts per simulated
+minute relative to the last crowd listed.
 
 The flow rates of intersection_dense are scaled so that the mean number of pedestrians present equals the target
 count (calibrated with a few social-force runs; the walkways are pre-filled at t = 0), and the
 robot's preferred speed is lowered so that it is still crossing at 60 s (the episode runs the full minute).
 
-    .venv/bin/python bench/bench_sim.py [--crowd social_force] [--counts 10,20,40,80] [--repeats 3]
+    .venv/bin/python bench/bench_sim.py [--crowd mairl,social_force] [--counts 10,20,40,80] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -66,50 +69,64 @@ def _weights_note(base: Scenario) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--crowd", default="social_force", help=f"crowd model ({', '.join(crowd_names())})")
+    p.add_argument("--crowd", default="social_force",
+                   help=f"crowd model(s), comma list ({', '.join(crowd_names())}); ratios are to the last one")
     p.add_argument("--counts", default="10,20,40,80", help="pedestrians present at once, comma list")
     p.add_argument("--repeats", type=int, default=3, help="repeats per count (median reported)")
     p.add_argument("--duration", type=float, default=60.0, help="simulated time per episode [s]")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=str(REPO / "results" / "bench" / "sim.md"), help="markdown report")
     args = p.parse_args(argv)
-    if args.crowd not in crowd_names():
-        p.error(f"argument --crowd: unknown crowd model '{args.crowd}' (registered: {', '.join(crowd_names())})")
+    crowds = args.crowd.split(",")
+    for c in crowds:
+        if c not in crowd_names():
+            p.error(f"argument --crowd: unknown crowd model '{c}' (registered: {', '.join(crowd_names())})")
     counts = [int(c) for c in args.counts.split(",")]
     base = load_scenario(REPO / "scenarios" / "intersection_dense.toml")
 
-    header = ("| target N | present mean / max | total N | sim / wall (median) | min-max | sim / CPU (median) | "
-              "crowd ms/tick | physics ms/tick | planner ms/tick | ped-ped contacts |")
+    header = ("| crowd | target N | present mean / max | total N | sim / wall (median) | min-max | "
+              "sim / CPU (median) | crowd ms/tick | physics ms/tick | planner ms/tick | ped-ped contacts | "
+              "contacts / sim min |")
     lines = [header, "|---" * (header.count("|") - 1) + "|"]
     print(header)
     print(lines[1])
     load_before = os.getloadavg()
     diagnostics = []
+    ratio_rows = []
     for count in counts:
         s = calibrated_scenario(base, count, args.duration, args.seed)
-        ratios, cpu_ratios, eps = [], [], []
-        for _ in range(args.repeats):
-            crowd, planner = make_crowd(args.crowd), make_planner("goal_seek")
-            t0, c0 = time.perf_counter(), time.process_time()
-            ep = run_episode(s, planner, crowd, args.seed)
-            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-            ratios.append(ep.duration_s / wall)
-            cpu_ratios.append(ep.duration_s / cpu)
-            eps.append(ep)
-        if hasattr(crowd, "stats"):  # e.g. the mairl crowd's solver diagnostics (last repeat)
-            diagnostics.append(f"- {count}: {crowd.stats}")
-        ep = eps[0]
-        present = ep.ped_active.sum(axis=1)
-        c = ep.contacts
-        line = (f"| {count} | {present.mean():.1f} / {present.max()} | {ep.num_pedestrians} | "
-                f"{statistics.median(ratios):.0f}x | {min(ratios):.0f}-{max(ratios):.0f}x | "
-                f"{statistics.median(cpu_ratios):.0f}x | "
-                f"{1e3 * np.median([e.crowd_time_s.mean() for e in eps]):.2f} | "
-                f"{1e3 * np.median([e.physics_time_s.mean() for e in eps]):.2f} | "
-                f"{1e3 * np.median([e.plans.time_s.mean() for e in eps]):.3f} | "
-                f"{int(np.count_nonzero((c.a >= 0) & (c.b >= 0)))} |")
-        print(line, flush=True)
-        lines.append(line)
+        per_crowd = {}
+        for crowd_name in crowds:
+            ratios, cpu_ratios, eps = [], [], []
+            for _ in range(args.repeats):
+                crowd, planner = make_crowd(crowd_name), make_planner("goal_seek")
+                t0, c0 = time.perf_counter(), time.process_time()
+                ep = run_episode(s, planner, crowd, args.seed)
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                ratios.append(ep.duration_s / wall)
+                cpu_ratios.append(ep.duration_s / cpu)
+                eps.append(ep)
+            if hasattr(crowd, "stats"):  # e.g. the mairl crowd's solver diagnostics (last repeat)
+                diagnostics.append(f"- {crowd_name} {count}: {crowd.stats}")
+            ep = eps[0]
+            present = ep.ped_active.sum(axis=1)
+            c = ep.contacts
+            contacts = int(np.count_nonzero((c.a >= 0) & (c.b >= 0)))
+            crowd_ms = 1e3 * float(np.median([e.crowd_time_s.mean() for e in eps]))
+            per_min = contacts / (ep.duration_s / 60.0)
+            per_crowd[crowd_name] = (crowd_ms, per_min)
+            line = (f"| {crowd_name} | {count} | {present.mean():.1f} / {present.max()} | {ep.num_pedestrians} | "
+                    f"{statistics.median(ratios):.0f}x | {min(ratios):.0f}-{max(ratios):.0f}x | "
+                    f"{statistics.median(cpu_ratios):.0f}x | {crowd_ms:.2f} | "
+                    f"{1e3 * np.median([e.physics_time_s.mean() for e in eps]):.2f} | "
+                    f"{1e3 * np.median([e.plans.time_s.mean() for e in eps]):.3f} | {contacts} | {per_min:.1f} |")
+            print(line, flush=True)
+            lines.append(line)
+        ref_ms, ref_c = per_crowd[crowds[-1]]
+        for crowd_name in crowds[:-1]:
+            ms, cm = per_crowd[crowd_name]
+            ratio_rows.append(f"| {crowd_name} / {crowds[-1]} | {count} | {ms / ref_ms:.1f}x | "
+                              f"{cm:.1f} / {ref_c:.1f} |")
 
     command = "OMP_NUM_THREADS=1 .venv/bin/python bench/bench_sim.py " + " ".join(
         a for a in (sys.argv[1:] if argv is None else argv))
@@ -118,8 +135,9 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"`{command.strip()}`",
         "",
-        f"A {args.duration:.0f} s `intersection_dense` episode at 10 Hz (dt = 0.1 s, 10 physics substeps), crowd",
-        f"`{args.crowd}`, robot `goal_seek` (preferred speed lowered to 0.35 m/s so it is still crossing at the end),",
+        f"A {args.duration:.0f} s `intersection_dense` episode at 10 Hz (dt = 0.1 s, 10 physics substeps), crowd(s)",
+        f"`{args.crowd}` (side by side in this run), robot `goal_seek` (preferred speed lowered to 0.35 m/s so it",
+        "is still crossing at the end),",
         "flow rates scaled so the mean number of pedestrians present equals the target (calibrated with social force;",
         "walkways pre-filled at t = 0). Ratio = simulated time / wall-clock time of `run_episode`, median of",
         f"{args.repeats} repeats, one process, BLAS threads 1; sim / CPU uses the process CPU time instead (robust to",
@@ -128,11 +146,14 @@ def main(argv: list[str] | None = None) -> int:
         "",
         *lines,
         "",
+        *(["Ratios (same scenario and seed, this run):", "",
+           "| crowds | target N | crowd time per tick | ped-ped contacts per simulated minute |",
+           "|---|---|---|---|", *ratio_rows, ""] if ratio_rows else []),
         f"Load average (1, 5, 15 min) before: {', '.join(f'{x:.2f}' for x in load_before)}; after: "
         f"{', '.join(f'{x:.2f}' for x in os.getloadavg())} (on {os.cpu_count()} cores).",
         "",
         *(["Crowd diagnostics (last repeat):", "", *diagnostics, ""] if diagnostics else []),
-        *([f"mairl weights: {_weights_note(base)}", ""] if args.crowd == "mairl" else []),
+        *([f"mairl weights: {_weights_note(base)}", ""] if "mairl" in crowds else []),
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
         f"numpy {np.__version__}, pymunk {importlib.metadata.version('pymunk')}.",
         "",
