@@ -4,10 +4,10 @@ MAIRL crowd).
     python experiments/parked_robot.py --seeds 0:20 --crowds mairl,social_force --out results/crowd/parked_robot.md
 
 Each scenario's robot starts at the midpoint of its start-goal segment and stands still there
-(``socnav.planners.stand_still:StandStill``) for the scenario's duration. A contact event is a rising edge of the
-robot-pedestrian collision mask (socnav.metrics.safety.find_collision_events); with the robot at rest every event
-is pedestrian-initiated (the pedestrian moved into the robot faster than the robot moved into it); the table counts
-those (robot_at_fault False).
+(``socnav.rollout.Parked``, the counterfactual run's planner) for the scenario's duration. A contact event is a
+rising edge of the robot-pedestrian collision mask (socnav.metrics.safety.find_collision_events); with the robot
+at rest every event is pedestrian-initiated (the pedestrian moved into the robot faster than the robot moved into
+it); the table counts those (robot_at_fault False).
 """
 
 from __future__ import annotations
@@ -23,8 +23,7 @@ import numpy as np
 
 from socnav.crowds import make_crowd
 from socnav.metrics.safety import find_collision_events
-from socnav.planners.stand_still import StandStill
-from socnav.rollout import run_episode
+from socnav.rollout import Parked, run_episode
 from socnav.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
@@ -62,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             ped, robot, hit = 0, 0, 0
             for seed in seeds:
-                ep = run_episode(s, StandStill(), make_crowd(crowd), seed)
+                ep = run_episode(s, Parked(), make_crowd(crowd), seed)
                 ev = find_collision_events(ep)
                 n_ped = int(np.count_nonzero(~ev.robot_at_fault))
                 ped += n_ped
