@@ -182,12 +182,18 @@ SHIPPED_WEIGHTS_RECIPE = ("mairl fit --dataset speedway --data-dir DATA/speedway
 """How the shipped weights file is made (the README's commands), quoted by MissingWeightsError."""
 
 
-class MissingWeightsError(FileNotFoundError, ValueError):
-    """The shipped learned weights file is not where the package expects it (path: the expected file). Both a
-    FileNotFoundError and a ValueError, so that callers reporting bad inputs as ValueError report it too."""
+SHIPPED_CROWD_WEIGHTS_RECIPE = ("python experiments/fit_crowd.py --dataset all --data-dir DATA --out crowd_all.json, "
+                                "and copy the file there (mairl/weights/README.md)")
+"""How the shipped crowd weights file is made, quoted by MissingWeightsError for that file."""
 
-    def __init__(self, path: Path) -> None:
-        super().__init__(f"{path}: the shipped MAIRL weights file is missing; make it with {SHIPPED_WEIGHTS_RECIPE} "
+
+class MissingWeightsError(FileNotFoundError, ValueError):
+    """The shipped learned weights file is not where the package expects it (path: the expected file; recipe: how
+    to make it). Both a FileNotFoundError and a ValueError, so that callers reporting bad inputs as ValueError
+    report it too."""
+
+    def __init__(self, path: Path, recipe: str = SHIPPED_WEIGHTS_RECIPE) -> None:
+        super().__init__(f"{path}: the shipped MAIRL weights file is missing; make it with {recipe} "
                          "(for the hand-set prior instead, use mairl.population.hand_set_population())")
         self.path = path
 
@@ -208,7 +214,7 @@ def load_default_crowd_population() -> WeightPopulation:
     """The shipped crowd population (:func:`shipped_crowd_weights_path`); MissingWeightsError when it is absent."""
     path = shipped_crowd_weights_path()
     if not path.is_file():
-        raise MissingWeightsError(path)
+        raise MissingWeightsError(path, SHIPPED_CROWD_WEIGHTS_RECIPE)
     return WeightPopulation.load(path)
 
 

@@ -74,7 +74,13 @@ from multiprocessing.connection import wait as mp_wait
 from pathlib import Path
 from typing import Any
 
-from mairl.population import MissingWeightsError, WeightPopulation, shipped_weights_path
+from mairl.population import (
+    SHIPPED_CROWD_WEIGHTS_RECIPE,
+    MissingWeightsError,
+    WeightPopulation,
+    shipped_crowd_weights_path,
+    shipped_weights_path,
+)
 from socnav.crowds import CrowdModel, make_crowd
 from socnav.crowds.mairl import MairlCrowd, load_weight_population, weights_path
 from socnav.episode import Episode, FailureKind, Observation, PlanOutput, save_episode
@@ -251,13 +257,18 @@ def job_weights_sha256(scenario: Scenario, crowd: str, predictor: str) -> str:
     """JobSpec.weights_sha256 of a job: the SHA-256 of the MAIRL weights file(s) it reads.
 
     A mairl crowd with the scenario's own crowd.mairl.weights file (resolved against the scenario file's
-    directory): that file's hash, followed by '+' and the shipped file's hash unless the predictor is one that
+    directory; without one, the shipped crowd weights mairl/weights/crowd_all.json, which it then reads): that
+    file's hash, followed by '+' and the shipped file's hash unless the predictor is one that
     reads no weights (NO_WEIGHTS_PREDICTORS; the mairl forecasters read the shipped file, plug-ins may). Every other
-    job (a mairl crowd on the shipped weights, a mairl forecaster, and the jobs that use no MAIRL weights at all):
+    job (a mairl forecaster, and the jobs that use no MAIRL weights at all):
     the shipped file's hash, as before this function existed, so their identity (and a finished run's resume) is
     unchanged. ScenarioError when the scenario's own weights file does not exist; MissingWeightsError when the job
     needs the shipped file and it is absent (a job without MAIRL weights then has '')."""
     own = weights_path(scenario.crowd.mairl.weights, scenario.source) if crowd == "mairl" else None
+    if crowd == "mairl" and own is None:  # the mairl crowd's default: the shipped crowd weights (issue 14)
+        own = shipped_crowd_weights_path()
+        if not own.is_file():
+            raise MissingWeightsError(own, SHIPPED_CROWD_WEIGHTS_RECIPE)
     if own is None:
         if not shipped_weights_sha256() and (crowd == "mairl" or mairl_predictor_name(predictor) is not None):
             raise MissingWeightsError(shipped_weights_path())

@@ -17,6 +17,7 @@ from mairl.population import (
     WeightPopulation,
     hand_set_population,
     load_default_population,
+    shipped_crowd_weights_path,
     shipped_weights_path,
 )
 from socnav.batch import Job, expand_grid, job_resources, job_weights_sha256, run_job, shipped_weights_sha256
@@ -174,8 +175,14 @@ def test_editing_a_scenario_own_weights_file_changes_its_jobs_and_the_shipped_fi
 def test_jobs_on_the_shipped_weights_keep_the_identity_they_had(tmp_path: Path) -> None:
     """No own weights file: weights_sha256 is the shipped file's hash, the JobSpec default, as before."""
     path = mairl_crossing(tmp_path)
+    shipped = socnav.batch.file_sha256(shipped_weights_path())
+    crowd = socnav.batch.file_sha256(shipped_crowd_weights_path())
     for spec in expand_grid([path], ["goal_seek"], ["none", "mairl", "robot_free"], ["mairl", "social_force"], [0]):
-        assert spec.weights_sha256 == socnav.batch.file_sha256(shipped_weights_path())
+        if spec.crowd == "mairl":  # the mairl crowd reads the shipped crowd weights (issue 14): their hash first
+            assert spec.weights_sha256 == (crowd if spec.predictor in ("none", "robot_free") else
+                                           f"{crowd}+{shipped}")
+            continue
+        assert spec.weights_sha256 == shipped
         default = socnav.batch.JobSpec(spec.scenario, spec.scenario_path, spec.scenario_sha256, spec.planner,
                                        spec.predictor, spec.crowd, spec.seed, spec.counterfactual)
         assert spec.hash == default.hash
@@ -199,8 +206,11 @@ def test_a_missing_own_weights_file_is_a_scenario_error_naming_the_key(tmp_path:
 def no_shipped_weights(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """The shipped weights file moved away (the package looks for a path that does not exist)."""
     gone = tmp_path / "weights" / "speedway_dense.json"
+    gone_crowd = tmp_path / "weights" / "crowd_all.json"  # the shipped crowd weights too
     monkeypatch.setattr(mairl.population, "shipped_weights_path", lambda: gone)
     monkeypatch.setattr(socnav.batch, "shipped_weights_path", lambda: gone)
+    monkeypatch.setattr(mairl.population, "shipped_crowd_weights_path", lambda: gone_crowd)
+    monkeypatch.setattr(socnav.batch, "shipped_crowd_weights_path", lambda: gone_crowd)
     socnav.batch.shipped_weights_sha256.cache_clear()
     yield gone
     socnav.batch.shipped_weights_sha256.cache_clear()
@@ -215,8 +225,8 @@ def test_a_missing_shipped_weights_file_is_an_error_naming_the_path_and_how_to_m
     assert "calibration" in message and "hand_set_population()" in message
     assert err.value.path == no_shipped_weights
     assert isinstance(err.value, FileNotFoundError) and isinstance(err.value, ValueError)
-    with pytest.raises(MissingWeightsError, match="speedway_dense.json"):
-        load_weight_population("", "")
+    with pytest.raises(MissingWeightsError, match="crowd_all.json.*fit_crowd.py"):
+        load_weight_population("", "")  # the crowd's default: the shipped crowd weights
 
 
 def test_the_hand_set_prior_is_there_by_name(no_shipped_weights: Path) -> None:
@@ -230,14 +240,15 @@ def test_without_shipped_weights_mairl_jobs_are_refused_and_the_others_run(tmp_p
                                                                           no_shipped_weights: Path) -> None:
     path = mairl_crossing(tmp_path / "scen")
     for crowd, predictor in (("mairl", "none"), ("cv", "mairl"), ("cv", "maxent"), ("cv", "mairl:mairl")):
-        with pytest.raises(MissingWeightsError, match=str(no_shipped_weights)):
+        with pytest.raises(MissingWeightsError, match=str(no_shipped_weights.parent)):
             expand_grid([path], ["goal_seek"], [predictor], [crowd], [0])
     (spec,) = expand_grid([path], ["goal_seek"], ["cv"], ["social_force"], [0])
     assert spec.weights_sha256 == ""
     # the batch's setup says the same for a job run from code: a crash row naming the file
     outcome = socnav.batch.execute_job(dataclasses.replace(spec, crowd="mairl"), load_scenario(path))
     assert outcome.episode is None and outcome.row["failure"] == "crash"
-    assert outcome.row["error"].startswith("MissingWeightsError: ") and str(no_shipped_weights) in outcome.row["error"]
+    assert outcome.row["error"].startswith("MissingWeightsError: ")
+    assert str(no_shipped_weights.parent) in outcome.row["error"]
 
 
 def test_socnav_run_without_shipped_weights_is_a_one_line_error_naming_the_file(
@@ -248,4 +259,5 @@ def test_socnav_run_without_shipped_weights_is_a_one_line_error_naming_the_file(
             main(["run", str(path), "--seeds", "0", "--no-progress", "--out", str(tmp_path / "out"), *extra])
         assert err.value.code == 2, extra
         lines = [ln for ln in capsys.readouterr().err.splitlines() if "error:" in ln]
-        assert len(lines) == 1 and str(no_shipped_weights) in lines[0] and "--settings shipped" in lines[0], extra
+        recipe = "fit_crowd.py" if extra[1] == "mairl" else "--settings shipped"  # the crowd's file, the forecaster's
+        assert len(lines) == 1 and str(no_shipped_weights.parent) in lines[0] and recipe in lines[0], extra
