@@ -22,6 +22,11 @@ ROBOT_EFFORT_FACTOR = 10.0
 """The robot's row in a pedestrian game: effort weight = this x the population median (a near-constant-velocity
 prediction of the robot, not a controller)."""
 
+ROBOT_ROW = -2
+"""A stacked plan's row that is the robot (see MairlCrowd._stack_plans)."""
+PAD_ROW = -1
+"""A stacked plan's padding row."""
+
 ARRIVAL_DISTANCE = 1.0
 """Within goal_tolerance + this [m] of its final goal a pedestrian walks straight onto it: the game has no notion
 of leaving, and a noisy walker could otherwise pass its goal just outside the tolerance and circle it."""
@@ -254,6 +259,7 @@ class MairlCrowd:
         self.config = GameSolverConfig(tol=p.solver_tol, max_iterations=p.max_iterations)
         n = pedestrians.count
         self.plans: list[_GamePlan] = []
+        self._stack: dict | None = None
         self.plan_of = np.full(n, -1, dtype=np.int64)  # (N,) index into plans
         self.attempted = np.zeros(n, dtype=bool)  # (N,) in a game solved since the last scheduled pass
         self.row_of = np.zeros(n, dtype=np.int64)  # (N,) agent row in its game
@@ -281,26 +287,25 @@ class MairlCrowd:
         goals = self.goals(world.position)
         if world.tick - self.last_replan >= self.params.replan_every:
             self._replan(world, robot, goals, np.flatnonzero(world.active), regular=True)
+            self._stack_plans()
         else:
             newcomers = np.flatnonzero(world.active & ~self.attempted)  # spawned since the last pass
             if newcomers.size:
                 self._replan(world, robot, goals, newcomers, regular=False)
+                self._stack_plans()
         n = world.active.shape[0]
         u = np.zeros((n, 2))  # (N, 2) [m/s^2]
         chol = np.zeros((n, 2, 2))
         key = np.full((n, 2), -1, dtype=np.int64)
-        planned = np.zeros(n, dtype=bool)
-        for plan in self.plans:
-            rows = np.flatnonzero(world.active[plan.members])
-            if rows.size == 0:
-                continue
-            idx = plan.members[rows]
-            u_mean, step = self._feedback(plan, world, robot)
-            u[idx] = u_mean[rows]
-            planned[idx] = True
-            key[idx] = (plan.solve_tick, step)
-            if plan.chol is not None:
-                chol[idx] = plan.chol[step, rows]
+        planned = world.active & (self.plan_of >= 0)
+        if planned.any():
+            u_all, step, chol_all = self._feedback_all(world, robot)  # (P, G, 2), (P,), (P, G, 2, 2) or None
+            idx = np.flatnonzero(planned)
+            pl, rw = self.plan_of[idx], self.row_of[idx]
+            u[idx] = u_all[pl, rw]
+            key[idx, 0], key[idx, 1] = self._stack["solve_tick"][pl], step[pl]
+            if chol_all is not None:
+                chol[idx] = chol_all[pl, rw]
         if self.noise_scale > 0.0:
             # a fresh N(0, I) per pedestrian and game step, held for the ticks inside the step; drawn in index order
             fresh = planned & np.any(self.noise_key != key, axis=1)
@@ -323,26 +328,63 @@ class MairlCrowd:
         out[arrive] = e[arrive] * np.minimum(self.v_pref[arrive], dist[arrive] / self.dt)[:, None]
         return out
 
-    def _feedback(self, plan: _GamePlan, world: WorldState, robot: RobotState) -> tuple[np.ndarray, int]:
-        """Mean controls (M, 2) [m/s^2] of the plan's pedestrians now, and the game step used.
+    def _stack_plans(self) -> None:
+        """Stack the current plans, padded to the largest game, for the vectorized feedback of every tick:
+        states (P, T+1, G, 4), controls (P, T, G, 2), gains (P, T, G, 2, 4G) (zero on padding), chol
+        (P, T, G, 2, 2) or None, rows (P, G) who each row is (pedestrian index, ROBOT_ROW or PAD_ROW),
+        solve_tick (P,)."""
+        plans = self.plans
+        if not plans:
+            self._stack = None
+            return
+        horizon = plans[0].controls.shape[0]
+        g = max(pl.states.shape[1] for pl in plans)
+        num = len(plans)
+        states = np.zeros((num, horizon + 1, g, 4))
+        controls = np.zeros((num, horizon, g, 2))
+        gains = np.zeros((num, horizon, g, 2, g, 4))
+        chol = np.zeros((num, horizon, g, 2, 2)) if self.noise_scale > 0.0 else None
+        rows = np.full((num, g), PAD_ROW, dtype=np.int64)
+        for k, pl in enumerate(plans):
+            size, m = pl.states.shape[1], pl.members.shape[0]
+            states[k, :, :size], controls[k, :, :size] = pl.states, pl.controls
+            gains[k, :, :size, :, :size] = pl.gains.reshape(horizon, size, 2, size, 4)
+            if chol is not None and pl.chol is not None:
+                chol[k, :, :size] = pl.chol
+            rows[k, :m] = pl.members
+            if pl.with_robot:
+                rows[k, m] = ROBOT_ROW
+        self._stack = {"states": states, "controls": controls, "gains": gains.reshape(num, horizon, g, 2, 4 * g),
+                       "chol": chol, "rows": rows,
+                       "solve_tick": np.array([pl.solve_tick for pl in plans], dtype=np.int64)}
+
+    def _feedback_all(self, world: WorldState, robot: RobotState
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Mean controls (P, G, 2) [m/s^2] of every plan's agents now, the game step used per plan (P,), and the
+        noise factors (P, G, 2, 2) at that step (None without noise).
 
         u = u_bar_t - K_t (x_now - x_bar(s)), x_bar(s) the mean state at s = (tick - solve_tick) dt, exact for the
-        double integrator: p_t + v_t r + u_bar_t r^2 / 2, v_t + u_bar_t r with r = s - t game_dt.
+        double integrator: p_t + v_t r + u_bar_t r^2 / 2, v_t + u_bar_t r with r = s - t game_dt. Members who left
+        the world (and padding) enter x_now at their mean state.
         """
-        horizon, gdt = plan.controls.shape[0], self.params.game_dt
-        s = (world.tick - plan.solve_tick) * self.dt
-        step = min(int(np.floor(s / gdt + 1e-9)), horizon - 1)
-        r = s - step * gdt
-        xs, ub = plan.states[step], plan.controls[step]  # (G, 4), (G, 2)
-        ref = np.concatenate([xs[:, :2] + xs[:, 2:] * r + 0.5 * ub * r * r, xs[:, 2:] + ub * r], axis=1)  # (G, 4)
+        st = self._stack
+        num, horizon = st["controls"].shape[:2]
+        gdt = self.params.game_dt
+        s = (world.tick - st["solve_tick"]) * self.dt  # (P,)
+        step = np.minimum(np.floor(s / gdt + 1e-9).astype(np.int64), horizon - 1)
+        r = (s - step * gdt)[:, None, None]  # (P, 1, 1)
+        p = np.arange(num)
+        xs, ub = st["states"][p, step], st["controls"][p, step]  # (P, G, 4), (P, G, 2)
+        ref = np.concatenate([xs[..., :2] + xs[..., 2:] * r + 0.5 * ub * r * r, xs[..., 2:] + ub * r], axis=-1)
         now = ref.copy()
-        m = plan.members.shape[0]
-        on = world.active[plan.members]
-        now[:m][on] = world.states[plan.members[on]]
-        if plan.with_robot:
-            now[m] = robot.state
-        u = ub - plan.gains[step] @ (now - ref).reshape(-1)  # (G, 2)
-        return u[:m], step
+        rows = st["rows"]
+        ped = rows >= 0
+        ped[ped] = world.active[rows[ped]]
+        now[ped] = world.states[rows[ped]]
+        now[rows == ROBOT_ROW] = robot.state
+        u = ub - np.einsum("pgak,pk->pga", st["gains"][p, step], (now - ref).reshape(num, -1))  # (P, G, 2)
+        chol = None if st["chol"] is None else st["chol"][p, step]
+        return u, step, chol
 
     def _replan(self, world: WorldState, robot: RobotState, goals: np.ndarray, present: np.ndarray,
                 regular: bool) -> None:
