@@ -140,12 +140,13 @@ class GameData:
     v_pref: np.ndarray
     obstacles: np.ndarray | None
     obstacle_velocities: np.ndarray | None
+    source: str = ""
 
 
 def build_games(recs: list[tuple[str, list[Track]]], dt: float, horizon: int) -> tuple[list[GameData], dict]:
     """Consecutive games of `horizon` steps on each recording's clock (see the module docstring)."""
     games, stats = [], {"walker_tracks": 0, "walker_steps": 0, "walker_steps_in_games": 0, "mover_tracks": 0}
-    for _, tracks in recs:
+    for name, tracks in recs:
         if not tracks:
             continue
         stats["walker_tracks"] += sum(t.walker for t in tracks)
@@ -186,7 +187,8 @@ def build_games(recs: list[tuple[str, list[Track]]], dt: float, horizon: int) ->
                         tt = dt * np.arange(horizon + 1)
                         obstacles = (op[near][None] + ov[near][None] * tt[:, None, None])  # (T+1, K, 2)
                         obstacle_v = np.broadcast_to(ov[near][None], obstacles.shape).copy()
-                games.append(GameData(states[:, m], controls[:, m], dest[m], v_pref[m], obstacles, obstacle_v))
+                games.append(GameData(states[:, m], controls[:, m], dest[m], v_pref[m], obstacles, obstacle_v,
+                                      "speedway" if name.startswith("speedway") else "ethucy"))
                 stats["walker_steps_in_games"] += horizon * m.shape[0]
     return games, stats
 
@@ -230,7 +232,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", choices=["ethucy", "speedway", "all"], required=True)
     p.add_argument("--data-dir", type=Path, required=True, help="the dataset's directory (all: the data root)")
-    p.add_argument("--max-games", type=int, default=120, help="games used (a seeded random subset; default 120)")
+    p.add_argument("--max-games", type=int, default=120,
+                   help="games used (a seeded random subset; all: half from each data set; default 120)")
     p.add_argument("--seed", type=int, default=0, help="seed of the subset")
     p.add_argument("--max-iterations", type=int, default=40, help="L-BFGS-B iterations per fit")
     p.add_argument("--gtol", type=float, default=1e-3, help="projected gradient norm of convergence")
@@ -245,8 +248,14 @@ def main(argv: list[str] | None = None) -> int:
     recs, files = load_recordings(args.dataset, args.data_dir, params.game_dt)
     games, stats = build_games(recs, params.game_dt, params.horizon)
     rng = np.random.default_rng(args.seed)
-    if len(games) > args.max_games:
-        games = [games[i] for i in np.sort(rng.choice(len(games), args.max_games, replace=False))]
+    kinds = sorted({g.source for g in games})  # all: half of the subset from each data set (ETH/UCY has ~30x more)
+    quota = {k: args.max_games // len(kinds) + (i < args.max_games % len(kinds)) for i, k in enumerate(kinds)}
+    chosen = []
+    for k in kinds:
+        mine = [g for g in games if g.source == k]
+        pick = np.sort(rng.choice(len(mine), quota[k], replace=False)) if len(mine) > quota[k] else range(len(mine))
+        chosen += [mine[i] for i in pick]
+    games = chosen
     agents = sum(g.states.shape[1] for g in games)
     print(f"{len(games)} games, {agents} walker-games ({stats})", flush=True)
     config = IRLConfig(solver=GameSolverConfig(tol=1e-5, max_iterations=60))
