@@ -237,6 +237,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the subset")
     p.add_argument("--max-iterations", type=int, default=40, help="L-BFGS-B iterations per fit")
     p.add_argument("--gtol", type=float, default=1e-3, help="projected gradient norm of convergence")
+    p.add_argument("--single-start", action="store_true",
+                   help="fit from the first start only (no starts agreement; for a time-bounded run)")
     p.add_argument("--out", type=Path, required=True, help="weights JSON to write (not inside the packages)")
     args = p.parse_args(argv)
     out = args.out.resolve()
@@ -270,9 +272,9 @@ def main(argv: list[str] | None = None) -> int:
 
     demos = demonstrations(games, START_A, params)
     a = fit(START_A, demos, "start A")
-    b = fit(START_A * START_B_FACTORS, demos, "start B")
+    b = None if args.single_start else fit(START_A * START_B_FACTORS, demos, "start B")
     tau_goals, tau_fit = (float(lookahead_time(w, params)) for w in (START_A, a.weights))
-    agreement = float(np.max(np.abs(b.weights / a.weights - 1.0)))
+    agreement = float("nan") if b is None else float(np.max(np.abs(b.weights / a.weights - 1.0)))
     noise = estimate_action_noise(demos, a.weights, config)
     print(f"starts agree within {100 * agreement:.2f}%; noise: behaviour std "
           f"{np.sqrt(noise.behaviour_var).round(3).tolist()} m/s^2, jitter std "
@@ -292,8 +294,9 @@ def main(argv: list[str] | None = None) -> int:
         "lookahead_time_s": {"goals": tau_goals, "fitted_weights": tau_fit},
         "starts": {"A": {"start": START_A.tolist(), "weights": a.weights.tolist(), "objective": a.objective,
                          "gradient_norm": a.gradient_norm, "converged": a.converged},
-                   "B": {"start": (START_A * START_B_FACTORS).tolist(), "weights": b.weights.tolist(),
-                         "objective": b.objective, "gradient_norm": b.gradient_norm, "converged": b.converged}},
+                   **({} if b is None else {"B": {
+                       "start": (START_A * START_B_FACTORS).tolist(), "weights": b.weights.tolist(),
+                       "objective": b.objective, "gradient_norm": b.gradient_norm, "converged": b.converged}})},
         "starts_max_relative_difference": agreement,
         "noise": {"residual_var": noise.residual_var.tolist(), "lag1_cov": noise.lag1_cov.tolist(),
                   "jitter_var_m2": noise.jitter_var.tolist(), "behaviour_var": noise.behaviour_var.tolist(),

@@ -27,6 +27,15 @@ ROBOT_ROW = -2
 PAD_ROW = -1
 """A stacked plan's padding row."""
 
+CONTACT_MARGIN = 0.05
+"""The contact reflex (MairlCrowd._contact_reflex) keeps a pedestrian's own approach from closing a surface gap
+below this [m]."""
+BRAKE_TIME = 0.3
+"""The contact reflex lets a pedestrian close (gap - CONTACT_MARGIN) toward a disc in no less than this [s] (the
+game step)."""
+REFLEX_RANGE = 1.0
+"""Discs within this surface distance [m] are checked by the contact reflex."""
+
 ARRIVAL_DISTANCE = 1.0
 """Within goal_tolerance + this [m] of its final goal a pedestrian walks straight onto it: the game has no notion
 of leaving, and a noisy walker could otherwise pass its goal just outside the tolerance and circle it."""
@@ -206,6 +215,12 @@ class MairlCrowd:
     Arriving: within goal_tolerance + ARRIVAL_DISTANCE of its final goal a pedestrian walks straight onto it at
     v_pref (as the cv crowd does), and waits there while it may not leave yet (a replayed track's end lies ahead).
 
+    Contact reflex (after the game's actions): a pedestrian's own approach toward a disc within REFLEX_RANGE is
+    capped so that it never closes the surface gap below CONTACT_MARGIN in less than BRAKE_TIME (half and half with
+    another pedestrian, wholly its own toward a seen robot; see _contact_reflex). The game's interaction energies
+    are bounded (a fitted weight times at most ~1 at contact), so without it a walker may accept a contact; with it
+    a standing robot (or person) is never walked into.
+
     Walls: the game has no wall feature; pedestrians keep off walls through their route waypoints and the physics
     (contacts) only.
 
@@ -326,6 +341,45 @@ class MairlCrowd:
         last_leg = self.follower.index == self.follower.route.shape[1] - 1
         arrive = world.active & last_leg & (dist < self.goal_tolerance + ARRIVAL_DISTANCE)
         out[arrive] = e[arrive] * np.minimum(self.v_pref[arrive], dist[arrive] / self.dt)[:, None]
+        return self._contact_reflex(out, world, robot)
+
+    def _contact_reflex(self, want: np.ndarray, world: WorldState, robot: RobotState) -> np.ndarray:
+        """Desired velocities (N, 2) [m/s] with the approach toward near discs capped (see CONTACT_MARGIN).
+
+        For pedestrian i and a disc j within REFLEX_RANGE (surface distance gap_ij), n the unit vector from i to j:
+        i's speed toward j, want_i . n, is capped at max(gap_ij - CONTACT_MARGIN, 0) / BRAKE_TIME, shared half
+        and half with another pedestrian, wholly i's own toward the robot (when it is seen: visibility > 0). The
+        excess is removed along n (nearest disc first, one pass), so a pedestrian never walks into a standing
+        robot or a standing person; the game's bounded interaction energies alone do not guarantee that.
+        """
+        act = np.flatnonzero(world.active)
+        if act.size == 0:
+            return want
+        pos, rad = world.position[act], world.radius[act]  # (M, 2), (M,)
+        other_pos, other_rad, share = pos, rad, np.full(act.size, 0.5)
+        if self.visibility > 0.0:
+            other_pos = np.vstack([pos, robot.position[None]])
+            other_rad = np.concatenate([rad, [robot.radius]])
+            share = np.concatenate([share, [1.0]])
+        d = other_pos[None, :, :] - pos[:, None, :]  # (M, K, 2): i -> j
+        dist = np.linalg.norm(d, axis=-1)  # (M, K)
+        gap = dist - rad[:, None] - other_rad[None, :]
+        near = (gap < REFLEX_RANGE) & (dist > 1e-9)
+        near[np.arange(act.size), np.arange(act.size)] = False
+        if not near.any():
+            return want
+        out = want.copy()
+        v = out[act]  # (M, 2)
+        cap = share[None, :] * np.maximum(gap - CONTACT_MARGIN, 0.0) / BRAKE_TIME  # (M, K) [m/s]
+        n = d / np.maximum(dist, 1e-9)[..., None]  # (M, K, 2)
+        order = np.argsort(np.where(near, gap, np.inf), axis=1)
+        for k in range(int(near.sum(axis=1).max())):
+            j = order[:, k]  # (M,) the k-th nearest disc of each pedestrian
+            rows = np.flatnonzero(near[np.arange(act.size), j])
+            nj = n[rows, j[rows]]  # (R, 2)
+            excess = np.sum(v[rows] * nj, axis=-1) - cap[rows, j[rows]]
+            v[rows] -= np.maximum(excess, 0.0)[:, None] * nj
+        out[act] = v
         return out
 
     def _stack_plans(self) -> None:
