@@ -221,15 +221,16 @@ def _md5(path: Path) -> str:
 
 
 def _relative(path: Path) -> str:
-    """A data path as written in provenance: relative to the repository's parent's parent where possible."""
+    """A data path as written in provenance: ../shared/... when under the repository's sibling shared/, else its
+    name (runs before this fix recorded names only)."""
     try:
-        return str(Path("..") / path.resolve().relative_to(REPO.parent.parent.resolve() / "shared"))
+        return str(Path("..") / "shared" / path.resolve().relative_to(REPO.parent.resolve() / "shared"))
     except ValueError:
         return path.name
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="experiments/fit_crowd.py", description=__doc__.splitlines()[0])
     p.add_argument("--dataset", choices=["ethucy", "speedway", "all"], required=True)
     p.add_argument("--data-dir", type=Path, required=True, help="the dataset's directory (all: the data root)")
     p.add_argument("--max-games", type=int, default=120,

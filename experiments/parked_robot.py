@@ -45,7 +45,7 @@ def _seeds(text: str) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="experiments/parked_robot.py", description=__doc__.splitlines()[0])
     p.add_argument("--seeds", default="0:20")
     p.add_argument("--crowds", default="mairl,social_force")
     p.add_argument("--scenarios", default=",".join(SCENARIOS))

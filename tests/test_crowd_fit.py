@@ -94,3 +94,16 @@ def test_sim_noise_rejects_a_negative_scale_naming_the_field(tmp_path):
     path.write_text(__import__("json").dumps(d))
     with pytest.raises(ValueError, match="covariance_scale"):
         WeightPopulation.load(path)
+
+
+@pytest.mark.parametrize("package", ["mairl", "socnav"])
+def test_fit_crowd_refuses_to_write_into_a_package(tmp_path, capsys, package):
+    from pathlib import Path
+
+    from experiments import fit_crowd
+
+    target = Path(fit_crowd.__file__).resolve().parents[1] / package / "weights" / "x.json"
+    with pytest.raises(SystemExit) as info:
+        fit_crowd.main(["--dataset", "speedway", "--data-dir", str(tmp_path), "--out", str(target)])
+    assert info.value.code == 2 and "--out" in capsys.readouterr().err
+    assert not target.exists()
