@@ -13,7 +13,7 @@ from mairl import DoubleIntegrator, Game, GameSolverConfig, solve_game
 from mairl.dynamics import constant_velocity_rollout
 from mairl.features import FeatureParams
 from mairl.grouping import NeighbourGroup, closest_approach, group_neighbours  # noqa: F401 (socnav.crowds re-exports)
-from mairl.population import WeightPopulation, load_default_population
+from mairl.population import WeightPopulation, load_default_crowd_population
 from socnav.crowds.base import RouteFollower, unit
 from socnav.episode import RobotState, WorldState
 from socnav.scenario import Pedestrians, Scenario
@@ -21,6 +21,20 @@ from socnav.scenario import Pedestrians, Scenario
 ROBOT_EFFORT_FACTOR = 10.0
 """The robot's row in a pedestrian game: effort weight = this x the population median (a near-constant-velocity
 prediction of the robot, not a controller)."""
+
+ROBOT_ROW = -2
+"""A stacked plan's row that is the robot (see MairlCrowd._stack_plans)."""
+PAD_ROW = -1
+"""A stacked plan's padding row."""
+
+CONTACT_MARGIN = 0.05
+"""The contact reflex (MairlCrowd._contact_reflex) keeps a pedestrian's own approach from closing a surface gap
+below this [m]."""
+BRAKE_TIME = 0.3
+"""The contact reflex lets a pedestrian close (gap - CONTACT_MARGIN) toward a disc in no less than this [s] (the
+game step)."""
+REFLEX_RANGE = 1.0
+"""Discs within this surface distance [m] are checked by the contact reflex."""
 
 ARRIVAL_DISTANCE = 1.0
 """Within goal_tolerance + this [m] of its final goal a pedestrian walks straight onto it: the game has no notion
@@ -115,11 +129,12 @@ def weights_path(path: str, scenario_source: str = "") -> Path | None:
 
 def load_weight_population(path: str, scenario_source: str = "") -> WeightPopulation:
     """The crowd's weight population: the file `path` names (see `weights_path`) or, when empty, mairl's shipped
-    population (mairl.population.load_default_population; MissingWeightsError when that file is absent). A
-    ValueError naming the scenario and the key when the named file does not exist."""
+    crowd population (mairl.population.load_default_crowd_population, mairl/weights/crowd_all.json: weights and
+    noise level fitted for simulation; MissingWeightsError when that file is absent). A ValueError naming the
+    scenario and the key when the named file does not exist."""
     p = weights_path(path, scenario_source)
     if p is None:
-        return load_default_population()
+        return load_default_crowd_population()
     if not p.is_file():
         raise ValueError(f"{scenario_source or '<scenario>'}: crowd.mairl.weights: no such file: '{p}'")
     return WeightPopulation.load(p)
@@ -154,7 +169,7 @@ class MairlCrowdStats:
 class _GamePlan:
     """A solved game kept until the next pass: members (M,) pedestrian indices, with_robot, solve_tick;
     states (T+1, G, 4) and controls (T, G, 2) of the mean trajectory, gains (T, G, 2, 4G), chol (T, G, 2, 2)
-    Cholesky factors of temperature x Sigma (None at temperature 0)."""
+    Cholesky factors of c x Sigma, c the noise scale (None at c = 0)."""
 
     members: np.ndarray
     with_robot: bool
@@ -178,14 +193,19 @@ class MairlCrowd:
     drawn at reset from the population; the goal is the point `tau_i v_pref,i` ahead along its remaining route
     (`route_lookahead`), where tau_i (`equilibrium_lookahead_time`) makes a lone walker keep its preferred speed.
     The robot's row: goal ahead along its current velocity, v_pref = its current speed, proximity weight 0 (it is
-    not steered by the pedestrians in the prediction), effort ROBOT_EFFORT_FACTOR x the median; the pedestrians'
-    pair weight on avoiding it is robot_visibility (0: the robot is not in any game).
+    not steered by the pedestrians in the prediction), effort ROBOT_EFFORT_FACTOR x the median, proximity and ttc
+    weights 0; the pedestrians' pair weight on avoiding it is robot_visibility (0: the robot is not in any game), so
+    with visibility 1 (the default) they yield to it as to a person. A seen robot near a group whose game is full
+    enters that game as a non-reactive obstacle at constant velocity (like the other neighbours left out).
 
     Each tick, every pedestrian follows the stored feedback policy of its game around the mean trajectory at the
     elapsed time s since the solve (game step t = floor(s / game_dt), the mean state propagated to s):
-    u = u_bar_t - K_t (x_now - x_bar(s)) + sqrt(temperature) chol(Sigma_t) z, z ~ N(0, I) drawn from the episode's
+    u = u_bar_t - K_t (x_now - x_bar(s)) + sqrt(c) chol(Sigma_t) z, z ~ N(0, I) drawn from the episode's
     Generator once per game step (held for the ticks inside it); the desired velocity is v + u dt. Members who left
-    the world enter x_now at their mean state. Temperature 0 gives the Nash means and never draws.
+    the world enter x_now at their mean state. Sigma_t is the max-ent policy covariance at temperature 1 and the
+    noise scale c = crowd.mairl.temperature x the weights file's fitted sim_noise (its covariance_scale, estimated
+    on the training walkers at the game step: mairl.irl.estimate_action_noise; a file without it: 1). c = 0 gives
+    the Nash means and never draws.
 
     Pedestrians spawned since the last pass get games of their own at once (grouped among themselves, with the
     robot when near) and join everyone's grouping at the next scheduled pass. A game that did not converge within
@@ -194,6 +214,12 @@ class MairlCrowd:
 
     Arriving: within goal_tolerance + ARRIVAL_DISTANCE of its final goal a pedestrian walks straight onto it at
     v_pref (as the cv crowd does), and waits there while it may not leave yet (a replayed track's end lies ahead).
+
+    Contact reflex (after the game's actions): a pedestrian's own approach toward a disc within REFLEX_RANGE is
+    capped so that it never closes the surface gap below CONTACT_MARGIN in less than BRAKE_TIME (half and half with
+    another pedestrian, wholly its own toward a seen robot; see _contact_reflex). The game's interaction energies
+    are bounded (a fitted weight times at most ~1 at contact), so without it a walker may accept a contact; with it
+    a standing robot (or person) is never walked into.
 
     Walls: the game has no wall feature; pedestrians keep off walls through their route waypoints and the physics
     (contacts) only.
@@ -236,8 +262,10 @@ class MairlCrowd:
         col = {f: i for i, f in enumerate(self.features)}
         robot_theta = pop.median.copy()
         robot_theta[col["effort"]] *= ROBOT_EFFORT_FACTOR
-        if "proximity" in col:
-            robot_theta[col["proximity"]] = 0.0
+        for name in ("proximity", "ttc"):  # the robot is predicted, not steered by the pedestrians
+            if name in col:
+                robot_theta[col[name]] = 0.0
+        self.noise_scale = float(p.temperature) * pop.sim_noise_scale  # c: noise N(0, c Sigma)
         self.robot_theta = robot_theta  # (F,)
         both = np.vstack([self.theta, robot_theta[None]])
         tau = equilibrium_lookahead_time(both[:, col["goal"]], both[:, col["speed"]], both[:, col["effort"]],
@@ -246,6 +274,7 @@ class MairlCrowd:
         self.config = GameSolverConfig(tol=p.solver_tol, max_iterations=p.max_iterations)
         n = pedestrians.count
         self.plans: list[_GamePlan] = []
+        self._stack: dict | None = None
         self.plan_of = np.full(n, -1, dtype=np.int64)  # (N,) index into plans
         self.attempted = np.zeros(n, dtype=bool)  # (N,) in a game solved since the last scheduled pass
         self.row_of = np.zeros(n, dtype=np.int64)  # (N,) agent row in its game
@@ -273,27 +302,26 @@ class MairlCrowd:
         goals = self.goals(world.position)
         if world.tick - self.last_replan >= self.params.replan_every:
             self._replan(world, robot, goals, np.flatnonzero(world.active), regular=True)
+            self._stack_plans()
         else:
             newcomers = np.flatnonzero(world.active & ~self.attempted)  # spawned since the last pass
             if newcomers.size:
                 self._replan(world, robot, goals, newcomers, regular=False)
+                self._stack_plans()
         n = world.active.shape[0]
         u = np.zeros((n, 2))  # (N, 2) [m/s^2]
         chol = np.zeros((n, 2, 2))
         key = np.full((n, 2), -1, dtype=np.int64)
-        planned = np.zeros(n, dtype=bool)
-        for plan in self.plans:
-            rows = np.flatnonzero(world.active[plan.members])
-            if rows.size == 0:
-                continue
-            idx = plan.members[rows]
-            u_mean, step = self._feedback(plan, world, robot)
-            u[idx] = u_mean[rows]
-            planned[idx] = True
-            key[idx] = (plan.solve_tick, step)
-            if plan.chol is not None:
-                chol[idx] = plan.chol[step, rows]
-        if self.params.temperature > 0.0:
+        planned = world.active & (self.plan_of >= 0)
+        if planned.any():
+            u_all, step, chol_all = self._feedback_all(world, robot)  # (P, G, 2), (P,), (P, G, 2, 2) or None
+            idx = np.flatnonzero(planned)
+            pl, rw = self.plan_of[idx], self.row_of[idx]
+            u[idx] = u_all[pl, rw]
+            key[idx, 0], key[idx, 1] = self._stack["solve_tick"][pl], step[pl]
+            if chol_all is not None:
+                chol[idx] = chol_all[pl, rw]
+        if self.noise_scale > 0.0:
             # a fresh N(0, I) per pedestrian and game step, held for the ticks inside the step; drawn in index order
             fresh = planned & np.any(self.noise_key != key, axis=1)
             if fresh.any():
@@ -313,28 +341,104 @@ class MairlCrowd:
         last_leg = self.follower.index == self.follower.route.shape[1] - 1
         arrive = world.active & last_leg & (dist < self.goal_tolerance + ARRIVAL_DISTANCE)
         out[arrive] = e[arrive] * np.minimum(self.v_pref[arrive], dist[arrive] / self.dt)[:, None]
+        return self._contact_reflex(out, world, robot)
+
+    def _contact_reflex(self, want: np.ndarray, world: WorldState, robot: RobotState) -> np.ndarray:
+        """Desired velocities (N, 2) [m/s] with the approach toward near discs capped (see CONTACT_MARGIN).
+
+        For pedestrian i and a disc j within REFLEX_RANGE (surface distance gap_ij), n the unit vector from i to j:
+        i's speed toward j, want_i . n, is capped at max(gap_ij - CONTACT_MARGIN, 0) / BRAKE_TIME, shared half
+        and half with another pedestrian, wholly i's own toward the robot (when it is seen: visibility > 0). The
+        excess is removed along n (nearest disc first, one pass), so a pedestrian never walks into a standing
+        robot or a standing person; the game's bounded interaction energies alone do not guarantee that.
+        """
+        act = np.flatnonzero(world.active)
+        if act.size == 0:
+            return want
+        pos, rad = world.position[act], world.radius[act]  # (M, 2), (M,)
+        other_pos, other_rad, share = pos, rad, np.full(act.size, 0.5)
+        if self.visibility > 0.0:
+            other_pos = np.vstack([pos, robot.position[None]])
+            other_rad = np.concatenate([rad, [robot.radius]])
+            share = np.concatenate([share, [1.0]])
+        d = other_pos[None, :, :] - pos[:, None, :]  # (M, K, 2): i -> j
+        dist = np.linalg.norm(d, axis=-1)  # (M, K)
+        gap = dist - rad[:, None] - other_rad[None, :]
+        near = (gap < REFLEX_RANGE) & (dist > 1e-9)
+        near[np.arange(act.size), np.arange(act.size)] = False
+        if not near.any():
+            return want
+        out = want.copy()
+        v = out[act]  # (M, 2)
+        cap = share[None, :] * np.maximum(gap - CONTACT_MARGIN, 0.0) / BRAKE_TIME  # (M, K) [m/s]
+        n = d / np.maximum(dist, 1e-9)[..., None]  # (M, K, 2)
+        order = np.argsort(np.where(near, gap, np.inf), axis=1)
+        for k in range(int(near.sum(axis=1).max())):
+            j = order[:, k]  # (M,) the k-th nearest disc of each pedestrian
+            rows = np.flatnonzero(near[np.arange(act.size), j])
+            nj = n[rows, j[rows]]  # (R, 2)
+            excess = np.sum(v[rows] * nj, axis=-1) - cap[rows, j[rows]]
+            v[rows] -= np.maximum(excess, 0.0)[:, None] * nj
+        out[act] = v
         return out
 
-    def _feedback(self, plan: _GamePlan, world: WorldState, robot: RobotState) -> tuple[np.ndarray, int]:
-        """Mean controls (M, 2) [m/s^2] of the plan's pedestrians now, and the game step used.
+    def _stack_plans(self) -> None:
+        """Stack the current plans, padded to the largest game, for the vectorized feedback of every tick:
+        states (P, T+1, G, 4), controls (P, T, G, 2), gains (P, T, G, 2, 4G) (zero on padding), chol
+        (P, T, G, 2, 2) or None, rows (P, G) who each row is (pedestrian index, ROBOT_ROW or PAD_ROW),
+        solve_tick (P,)."""
+        plans = self.plans
+        if not plans:
+            self._stack = None
+            return
+        horizon = plans[0].controls.shape[0]
+        g = max(pl.states.shape[1] for pl in plans)
+        num = len(plans)
+        states = np.zeros((num, horizon + 1, g, 4))
+        controls = np.zeros((num, horizon, g, 2))
+        gains = np.zeros((num, horizon, g, 2, g, 4))
+        chol = np.zeros((num, horizon, g, 2, 2)) if self.noise_scale > 0.0 else None
+        rows = np.full((num, g), PAD_ROW, dtype=np.int64)
+        for k, pl in enumerate(plans):
+            size, m = pl.states.shape[1], pl.members.shape[0]
+            states[k, :, :size], controls[k, :, :size] = pl.states, pl.controls
+            gains[k, :, :size, :, :size] = pl.gains.reshape(horizon, size, 2, size, 4)
+            if chol is not None and pl.chol is not None:
+                chol[k, :, :size] = pl.chol
+            rows[k, :m] = pl.members
+            if pl.with_robot:
+                rows[k, m] = ROBOT_ROW
+        self._stack = {"states": states, "controls": controls, "gains": gains.reshape(num, horizon, g, 2, 4 * g),
+                       "chol": chol, "rows": rows,
+                       "solve_tick": np.array([pl.solve_tick for pl in plans], dtype=np.int64)}
+
+    def _feedback_all(self, world: WorldState, robot: RobotState
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Mean controls (P, G, 2) [m/s^2] of every plan's agents now, the game step used per plan (P,), and the
+        noise factors (P, G, 2, 2) at that step (None without noise).
 
         u = u_bar_t - K_t (x_now - x_bar(s)), x_bar(s) the mean state at s = (tick - solve_tick) dt, exact for the
-        double integrator: p_t + v_t r + u_bar_t r^2 / 2, v_t + u_bar_t r with r = s - t game_dt.
+        double integrator: p_t + v_t r + u_bar_t r^2 / 2, v_t + u_bar_t r with r = s - t game_dt. Members who left
+        the world (and padding) enter x_now at their mean state.
         """
-        horizon, gdt = plan.controls.shape[0], self.params.game_dt
-        s = (world.tick - plan.solve_tick) * self.dt
-        step = min(int(np.floor(s / gdt + 1e-9)), horizon - 1)
-        r = s - step * gdt
-        xs, ub = plan.states[step], plan.controls[step]  # (G, 4), (G, 2)
-        ref = np.concatenate([xs[:, :2] + xs[:, 2:] * r + 0.5 * ub * r * r, xs[:, 2:] + ub * r], axis=1)  # (G, 4)
+        st = self._stack
+        num, horizon = st["controls"].shape[:2]
+        gdt = self.params.game_dt
+        s = (world.tick - st["solve_tick"]) * self.dt  # (P,)
+        step = np.minimum(np.floor(s / gdt + 1e-9).astype(np.int64), horizon - 1)
+        r = (s - step * gdt)[:, None, None]  # (P, 1, 1)
+        p = np.arange(num)
+        xs, ub = st["states"][p, step], st["controls"][p, step]  # (P, G, 4), (P, G, 2)
+        ref = np.concatenate([xs[..., :2] + xs[..., 2:] * r + 0.5 * ub * r * r, xs[..., 2:] + ub * r], axis=-1)
         now = ref.copy()
-        m = plan.members.shape[0]
-        on = world.active[plan.members]
-        now[:m][on] = world.states[plan.members[on]]
-        if plan.with_robot:
-            now[m] = robot.state
-        u = ub - plan.gains[step] @ (now - ref).reshape(-1)  # (G, 2)
-        return u[:m], step
+        rows = st["rows"]
+        ped = rows >= 0
+        ped[ped] = world.active[rows[ped]]
+        now[ped] = world.states[rows[ped]]
+        now[rows == ROBOT_ROW] = robot.state
+        u = ub - np.einsum("pgak,pk->pga", st["gains"][p, step], (now - ref).reshape(num, -1))  # (P, G, 2)
+        chol = None if st["chol"] is None else st["chol"][p, step]
+        return u, step, chol
 
     def _replan(self, world: WorldState, robot: RobotState, goals: np.ndarray, present: np.ndarray,
                 regular: bool) -> None:
@@ -387,13 +491,23 @@ class MairlCrowd:
                 gap = closest_approach(world.position[others], world.velocity[others], contact_time,
                                        world.position[members], world.velocity[members])  # (K, M)
                 others = others[np.any(gap < p.neighbour_radius, axis=1)]
-            obstacles, obstacle_radii = None, 0.0
-            if others.size:
+            o_pos, o_vel, o_rad = world.position[others], world.velocity[others], world.radius[others]
+            if seen and not group.with_robot and np.any(closest_approach(
+                    robot.position[None], robot.velocity[None], contact_time, world.position[members],
+                    world.velocity[members]) < p.neighbour_radius):
+                # a seen robot near the group but not in its game (the game is full): a non-reactive obstacle,
+                # so that nobody walks into it
+                o_pos = np.vstack([o_pos, robot.position[None]])
+                o_vel = np.vstack([o_vel, robot.velocity[None]])
+                o_rad = np.concatenate([o_rad, [robot.radius]])
+            obstacles, obstacle_radii, obstacle_velocities = None, 0.0, None
+            if o_pos.shape[0]:
                 t = p.game_dt * np.arange(horizon + 1)  # (T+1,)
-                obstacles = constant_velocity_rollout(world.position[others], world.velocity[others],
-                                                      t).transpose(1, 0, 2)  # (T+1, K, 2)
-                obstacle_radii = world.radius[others]
-            params = FeatureParams.create(g, v_pref, radii, pair, obstacles, obstacle_radii)
+                obstacles = constant_velocity_rollout(o_pos, o_vel, t).transpose(1, 0, 2)  # (T+1, K, 2)
+                obstacle_velocities = np.broadcast_to(o_vel[None], obstacles.shape)
+                obstacle_radii = o_rad
+            params = FeatureParams.create(g, v_pref, radii, pair, obstacles, obstacle_radii,
+                                          obstacle_velocities=obstacle_velocities)
             game = Game(DoubleIntegrator(p.game_dt), horizon, params, self.features, p.terminal_goal_scale)
             sol = solve_game(game, x0, theta, self.config, initial_controls=warm)
             self._counts["solves"] += 1
@@ -406,8 +520,8 @@ class MairlCrowd:
                 self._counts["failed_solves"] += 1
                 continue
             chol = None
-            if p.temperature > 0.0:
-                chol = np.sqrt(p.temperature) * np.linalg.cholesky(sol.lq.Sigma)  # (T, G, 2, 2)
+            if self.noise_scale > 0.0:
+                chol = np.sqrt(self.noise_scale) * np.linalg.cholesky(sol.lq.Sigma)  # (T, G, 2, 2)
             self.plan_of[members] = len(self.plans)
             self.row_of[members] = np.arange(m)
             self.plans.append(_GamePlan(members=members, with_robot=group.with_robot, solve_tick=int(world.tick),

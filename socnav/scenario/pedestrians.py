@@ -37,7 +37,8 @@ class Pedestrians:
     track_t0 + f * track_dt for replayed pedestrians (None otherwise).
     dropped_tracks: replay track pieces left out for being shorter than min_frames.
     start_velocity (N, 2) [m/s]: the velocity a pedestrian enters the world with: explicit pedestrians their
-    `velocity` (a replayed real pedestrian's first velocity), the others start at rest (None: everyone at rest).
+    `velocity` (a replayed real pedestrian's first velocity), flow pedestrians walk in at their preferred speed along
+    their route's first leg, the others start at rest (None: everyone at rest).
     """
 
     route: np.ndarray
@@ -152,7 +153,8 @@ def expand_pedestrians(scenario: Scenario, rng: np.random.Generator,
 
     Explicit agents first, then each flow in file order: Poisson arrivals (exponential gaps) from
     start_time - warmup to min(end_time, duration); per arrival a clipped-normal preferred speed and a lateral
-    position s ~ U(-1, 1). Arrivals before t = 0 start at t = 0 part-way along their route (dropped if they would
+    position s ~ U(-1, 1); a flow pedestrian enters at its preferred speed along its route's first leg (start_velocity).
+    Arrivals before t = 0 start at t = 0 part-way along their route (dropped if they would
     already have left). A replay window adds one pedestrian per track piece inside the region. Rows are sorted by
     spawn time (stable). Overlapping spawns are not resolved here: the rollout delays them until free.
     """
@@ -163,7 +165,7 @@ def expand_pedestrians(scenario: Scenario, rng: np.random.Generator,
     after: list[float] = []
     src: list[int] = []
     tid: list[int] = []
-    vel: list[np.ndarray] = []  # start velocities: explicit pedestrians their `velocity`, the others at rest
+    vel: list[np.ndarray] = []  # start velocities: explicit pedestrians their `velocity`, flows their preferred speed
     for ped in scenario.pedestrians:
         routes.append(np.array([ped.start, *ped.via, ped.goal], dtype=float))
         v.append(ped.preferred_speed)
@@ -196,7 +198,8 @@ def expand_pedestrians(scenario: Scenario, rng: np.random.Generator,
             after.append(0.0)
             src.append(i)
             tid.append(-1)
-            vel.append(np.zeros(2))
+            leg = route[1] - route[0]
+            vel.append(speed * leg / max(float(np.linalg.norm(leg)), 1e-9))
     extra: dict[str, Any] = {}
     if scenario.replay is not None:
         rep = _replay_tracks(scenario, resolve_data_dir(data_dir))
