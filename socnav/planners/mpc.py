@@ -11,9 +11,12 @@ The quadratic program, built once with cvxpy Parameters (DPP) and re-solved ever
                 c_m^T u_t <= a_max cos(pi/M),  t = 0..H-1    (3) M-gon inscribed in the acceleration disc
                 n_jt^T p_t >= b_jt - s_jt,  s_jt >= 0        (4) collision half-spaces, j = K pedestrian + W wall slots
 
-r_t is the reference path at the preferred speed, stopping at the goal: the straight line to the goal, or, when a
-wall segment crosses it, a polyline around the end of that segment (see `detour`: a local substitute for a route
-planner). u_prev is the first control of the previous plan. c_m = (cos 2 pi m / M, sin 2 pi m / M): the polygons
+r_t is the reference path at the preferred speed, stopping at the goal, along the global route through the free
+space of the walls (socnav.route: grid shortest path + string pulling, the farthest route vertex in sight and the
+rest; re-planned from the robot when none is in sight; a goal that cannot be reached is a NoRouteError, a
+ValueError, at the first tick). With `MPCConfig.route = False` (the behaviour before the route): the straight line
+to the goal, or, when a wall segment crosses it, a polyline around the end of that segment (`detour`, local).
+u_prev is the first control of the previous plan. c_m = (cos 2 pi m / M, sin 2 pi m / M): the polygons
 are inner approximations (every vertex on the circle), so a feasible plan respects the true disc limits.
 
 Chance constraints (4), pedestrians (Blackmore, Ono & Williams 2011, linearized): pedestrian k at step t is
@@ -76,6 +79,7 @@ import numpy as np
 from mairl.types import GaussianForecast
 from socnav.episode import Observation, PlanOutput
 from socnav.geometry import closest_points, segment_distances
+from socnav.route import RouteFollower
 from socnav.scenario import Scenario
 
 STATUS_CODES: dict[str, int] = {
@@ -138,6 +142,9 @@ class MPCConfig:
     """cvxpy solver names, tried in order each tick."""
     stale_after: float = 1.0
     """A previous plan older than this [s] is not used for linearization (the reference path is)."""
+    route: bool = True
+    """Reference along the global route through the walls' free space (socnav.route); False: the local `detour`
+    around the first blocking segments (the behaviour before the route existed)."""
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -539,6 +546,7 @@ class MPCPlanner:
         self.fallback_count = 0
         self._warm: set[str] = set()  # solvers already set up in this episode
         self._wall_side = 0.0  # the side blocking walls were passed on last tick (+1 left, -1 right, 0 none)
+        self._route: RouteFollower | None = None  # built at the first tick (the clearance needs the robot radius)
 
     def _wall_clearance(self, robot_radius: float) -> float:
         """Distance kept between the robot centre and a wall segment [m]."""
@@ -647,9 +655,16 @@ class MPCPlanner:
             direction = velocity / speed
         else:
             direction = np.array([1.0, 0.0])
-        waypoints, self._wall_side = detour(position, goal, walls, self._wall_clearance(robot_r) + cfg.safety_margin,
-                                            np.array([-direction[1], direction[0]]), self._wall_side,
-                                            -1.0 if cfg.keep_right else 1.0)
+        if cfg.route and walls.shape[0]:
+            if self._route is None:
+                self._route = RouteFollower(self._wall_clearance(robot_r))
+            waypoints = self._route.waypoints(position, goal, walls)  # NoRouteError (a ValueError) if unreachable
+            self._wall_side = float(waypoints.shape[0] > 1)
+        else:
+            waypoints, self._wall_side = detour(position, goal, walls,
+                                                self._wall_clearance(robot_r) + cfg.safety_margin,
+                                                np.array([-direction[1], direction[0]]), self._wall_side,
+                                                -1.0 if cfg.keep_right else 1.0)
         ref = reference_path(position, waypoints, self.preferred_speed, cfg.dt, h)
         first = waypoints[0] - position
         if float(np.hypot(*first)) > _TINY:
