@@ -152,7 +152,7 @@ def test_head_on_pedestrian_is_passed_on_the_configured_side(keep_right, sign):
 
 def clearance_for(sigma: float) -> float:
     ped = np.array([3.0, 0.0])
-    p = planner()
+    p = planner(risk_allocation="per_step")  # z = MPCConfig().z at every step (the joint one: test_mpc_risk.py)
     out = p.plan(observe(velocity=(1.2, 0.0), peds=[ped], forecast=static_forecast([ped], sigma)))
     assert out.stats["max_slack"] <= 1e-6
     return float(np.min(np.linalg.norm(out.path[1:] - ped, axis=1)))

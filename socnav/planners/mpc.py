@@ -27,9 +27,22 @@ P(n^T (p_t - q) >= r) >= 1 - eps for q ~ N(mu, Sigma) holds iff
 
 Since |p - mu| >= n^T (p - mu), the half-space keeps the mean at least r away for any unit n. The right-hand side
 b_kt is computed in numpy, so the normals and offsets are separate Parameters and n * p is parameter x variable
-(DPP); n x mu would be parameter x parameter and is not (see ../shared/FACTS.md). eps is per pedestrian and step
-(no union bound over the horizon). The slack s >= 0 with its L1 penalty (an exact penalty when w_slack exceeds the
-multipliers) keeps the problem feasible when a pedestrian is already too close.
+(DPP); n x mu would be parameter x parameter and is not (see ../shared/FACTS.md). The slack s >= 0 with its L1
+penalty (an exact penalty when w_slack exceeds the multipliers) keeps the problem feasible when a pedestrian is
+already too close.
+
+Risk allocation (`MPCConfig.risk_allocation = "joint"`, the default): one budget Delta bounds the probability that
+the plan violates any pedestrian half-space, over all pedestrians, mixture modes and steps, by Boole's inequality;
+each constraint (j, t) gets its own eps_jt, z_jt = Phi^-1(1 - eps_jt) (see `allocate_risk`: a floor share spread
+evenly, the rest over the constraints that matter, in proportion to lead time). Forecasts may be Gaussian or
+Gaussian mixtures (mairl.types.as_mixture; a Gaussian is K = 1): every mode of weight >= `mode_threshold` (and
+lighter ones beyond the allowance `drop_share` Delta) is a slot of its own with conditional risk eps / w (its
+share of the risk); the dropped modes' weight is charged to the budget once per pedestrian. Slots go to the
+pedestrian-modes nearest to the linearization path (`max_pedestrians` of them); farther pedestrians are outside
+the constraint set. "per_step" is the behaviour before: eps = `risk` for every pedestrian and step (no union
+bound). Deadlock escape (`_escape`): without `deadlock_progress` along the route in `deadlock_window`, Delta is
+doubled per level (up to `escape_levels`; the mean clearance r, the walls and the slack penalty stay), and from
+level 2 the route is re-planned around standing pedestrians.
 
 Walls: the W wall segments nearest to the linearization path. For any unit normal n the half-space
 n^T p_t >= max(n^T a, n^T b) + r_robot + wall half-thickness + margin keeps the whole segment [a, b] that far away.
@@ -62,7 +75,9 @@ values are finite. When all fail, the robot brakes at the maximum deceleration a
 Per-tick `PlanOutput.stats`: status_code (STATUS_CODES), solver (index into MPCConfig.solvers, -1: braking),
 secondary (1: a later solver was needed), fallback (1: braking), fallback_count (braking ticks this episode),
 iterations, solve_time_s (solver-reported), solve_wall_s (wall time of the problem.solve calls), max_slack and
-sum_slack [m], num_pedestrians and num_walls (slots in use), detour (1: the reference goes around a wall).
+sum_slack [m], num_pedestrians (pedestrian-mode slots) and num_walls (slots in use), detour (1: the reference
+has a waypoint before the goal), escape_level, route_replans, and for the joint allocation risk_budget (Delta at
+this level), risk_spent (sum w eps + dropped_mass), dropped_mass, constraints_matter, pedestrians_constrained.
 """
 
 from __future__ import annotations
@@ -75,8 +90,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.special import ndtri
 
-from mairl.types import GaussianForecast
+from mairl.types import GaussianForecast, GaussianMixtureForecast, as_mixture
 from socnav.episode import Observation, PlanOutput
 from socnav.geometry import closest_points, segment_distances
 from socnav.route import RouteFollower
@@ -119,7 +135,31 @@ class MPCConfig:
     max_walls: int = 8
     """W: wall slots; the W wall segments nearest to the linearization path."""
     risk: float = 0.05
-    """eps: allowed probability of violating one pedestrian half-space at one step; z = Phi^-1(1 - eps)."""
+    """risk_allocation "per_step" only: eps, the allowed probability of violating one pedestrian half-space at one
+    step; z = Phi^-1(1 - eps)."""
+    risk_allocation: str = "joint"
+    """"joint": one risk budget per plan over all pedestrians, modes and steps (Boole's inequality, see
+    `allocate_risk`); "per_step": the same eps = `risk` for every pedestrian and step (the behaviour before)."""
+    risk_budget: float = 0.2
+    """Delta: bound on the probability that the plan violates any pedestrian half-space (joint allocation)."""
+    floor_share: float = 0.1
+    """Share of Delta spread evenly over every pedestrian constraint in use; the rest goes to those that matter."""
+    matter_band: float = 1.0
+    """A constraint matters when, at the linearization point, its mean clearance excess is below this plus
+    3 sigma [m]."""
+    mode_threshold: float = 0.05
+    """Mixture modes lighter than this may be dropped (their weight is then charged to the budget once)."""
+    drop_share: float = 0.5
+    """At most this share of Delta may be spent on dropped modes (lightest first)."""
+    deadlock_window: float = 4.0
+    """Deadlock escape: a window [s] in which the remaining route must shrink by `deadlock_progress`."""
+    deadlock_progress: float = 0.3
+    """Progress [m] along the route that counts as moving (else the escape level goes up by one)."""
+    escape_levels: int = 3
+    """Highest escape level L; level l multiplies Delta by `escape_factor`^l (eps never above 0.5); from level 2
+    the route is re-planned around standing pedestrians."""
+    escape_factor: float = 2.0
+    """Budget factor per escape level."""
     w_tracking: float = 1.0
     """Weight of the squared distance to the reference path, per step [1/m^2]."""
     w_terminal: float = 10.0
@@ -155,6 +195,15 @@ class MPCConfig:
             raise ValueError("MPCConfig.max_pedestrians and max_walls must be >= 0")
         if not 0.0 < self.risk <= 0.5:
             raise ValueError(f"MPCConfig.risk must be in (0, 0.5], got {self.risk}")
+        if self.risk_allocation not in ("joint", "per_step"):
+            raise ValueError(f"MPCConfig.risk_allocation must be 'joint' or 'per_step', got {self.risk_allocation!r}")
+        if not 0.0 < self.risk_budget < 1.0:
+            raise ValueError(f"MPCConfig.risk_budget must be in (0, 1), got {self.risk_budget}")
+        for name in ("floor_share", "mode_threshold", "drop_share"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"MPCConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.escape_levels < 0 or not self.escape_factor >= 1.0 or not self.deadlock_window > 0.0:
+            raise ValueError("MPCConfig.escape_levels must be >= 0, escape_factor >= 1 and deadlock_window > 0")
         for name in ("w_tracking", "w_terminal", "w_effort", "w_smoothness", "safety_margin", "min_lateral",
                      "stale_after"):
             if not getattr(self, name) >= 0.0:
@@ -226,16 +275,27 @@ def resample_forecast(position: np.ndarray, mean: np.ndarray, cov: np.ndarray, f
     return m, c
 
 
-def pedestrian_halfspaces(path: np.ndarray, mean: np.ndarray, cov: np.ndarray, clearance: np.ndarray, z: float,
-                          direction: np.ndarray, min_lateral: float, default_side: float
+def pedestrian_halfspaces(path: np.ndarray, mean: np.ndarray, cov: np.ndarray, clearance: np.ndarray,
+                          z: float | np.ndarray, direction: np.ndarray, min_lateral: float, default_side: float
                           ) -> tuple[np.ndarray, np.ndarray]:
     """Linearized chance constraints n_kt^T p_t >= b_kt.
 
     path (H, 2) [m]: linearization points p_bar_t; mean (K, H, 2) [m], cov (K, H, 2, 2) [m^2]: predictions;
-    clearance (K,) [m]: r_robot + r_ped + margin; direction (2,): unit goal direction (lateral = its left normal);
-    default_side: +1 (pass on the robot's left) or -1 (right) for a pedestrian exactly on the line.
+    clearance (K,) [m]: r_robot + r_ped + margin; z: quantile, a number or (K, H); direction (2,): unit goal
+    direction (lateral = its left normal); default_side: +1 (pass on the robot's left) or -1 (right) for a
+    pedestrian exactly on the line.
     -> normals (K, H, 2), offsets (K, H) [m], b = n^T mu + clearance + z sqrt(n^T Sigma n).
     """
+    n = pedestrian_normals(path, mean, direction, min_lateral, default_side)
+    spread = np.einsum("khi,khij,khj->kh", n, cov, n)  # (K, H): n^T Sigma n
+    b = np.einsum("khi,khi->kh", n, mean) + clearance[:, None] + z * np.sqrt(np.maximum(spread, 0.0))
+    return n, b
+
+
+def pedestrian_normals(path: np.ndarray, mean: np.ndarray, direction: np.ndarray, min_lateral: float,
+                       default_side: float) -> np.ndarray:
+    """Unit normals (K, H, 2) of pedestrian_halfspaces: from mean (K, H, 2) toward path (H, 2), the lateral part
+    raised to min_lateral on the passing side (see the module docstring)."""
     lateral_dir = np.array([-direction[1], direction[0]])
     d = path[None] - mean  # (K, H, 2): pedestrian -> linearization point
     lon = d @ direction  # (K, H)
@@ -249,10 +309,58 @@ def pedestrian_halfspaces(path: np.ndarray, mean: np.ndarray, cov: np.ndarray, c
     n = lon[..., None] * direction + lat[..., None] * lateral_dir  # (K, H, 2)
     length = np.linalg.norm(n, axis=-1, keepdims=True)  # (K, H, 1)
     fallback = default_side * lateral_dir
-    n = np.where(length > _TINY, n / np.maximum(length, _TINY), fallback)
-    spread = np.einsum("khi,khij,khj->kh", n, cov, n)  # (K, H): n^T Sigma n
-    b = np.einsum("khi,khi->kh", n, mean) + clearance[:, None] + z * np.sqrt(np.maximum(spread, 0.0))
-    return n, b
+    return np.where(length > _TINY, n / np.maximum(length, _TINY), fallback)
+
+
+def drop_light_modes(weights: np.ndarray, threshold: float, allowance: float) -> np.ndarray:
+    """Which (pedestrian, mode) pairs to keep, weights (N, M) -> keep (N, M) bool.
+
+    Modes lighter than `threshold` are dropped lightest first (ties by index) while the total dropped weight stays
+    within `allowance`; zero-weight modes are always dropped. The most probable mode of every pedestrian is kept.
+    """
+    keep = weights > 0.0
+    keep[np.arange(weights.shape[0]), np.argmax(weights, axis=1)] = True
+    flat = np.where(keep & (weights < threshold), weights, np.inf).ravel()
+    order = np.argsort(flat, kind="stable")
+    spent = 0.0
+    for i in order:
+        if not np.isfinite(flat[i]) or spent + flat[i] > allowance:
+            break
+        spent += flat[i]
+        keep.flat[i] = False
+    keep[np.arange(weights.shape[0]), np.argmax(weights, axis=1)] = True
+    return keep
+
+
+def allocate_risk(budget: float, weight: np.ndarray, matters: np.ndarray, dropped: float,
+                  floor_share: float) -> np.ndarray:
+    """Risk allocation of a joint chance constraint over pedestrian-mode slots and steps (Boole's inequality).
+
+    budget: Delta, the bound on P(any pedestrian half-space of the plan is violated); weight (J,): the mode weight
+    w_j of each slot in use (1 for a Gaussian); matters (J, H) bool: the constraints near enough to bind;
+    dropped: the total weight of the modes left out (a pedestrian follows a left-out mode with that probability,
+    once per trajectory, so it is charged once). With the event 'pedestrian k in mode m' a latent variable,
+
+        P(any violation) <= dropped + sum_{j,t} w_j P(violation of (j, t) | mode j) = dropped + sum_{j,t} a_jt,
+
+    and the shares a_jt of B = Delta - dropped are: floor_share B spread evenly over all J H constraints, and the
+    rest over the constraints that matter in proportion to the lead time t (a later step's plan is revised, at
+    every control period, before it is reached; its wide covariance gets the larger share); if none matters, all
+    of B is spread evenly. The conditional risk of a slot's constraint is eps_jt = a_jt / w_j (a light mode gets
+    a looser constraint), capped at 0.5 (z >= 0: the mean stays `clearance` away); a capped share is not
+    redistributed, so sum w eps + dropped = Delta exactly when no cap binds and < Delta otherwise.
+    -> eps (J, H).
+    """
+    j, h = matters.shape
+    if j == 0:
+        return np.zeros((0, h))
+    spend = max(budget - dropped, 0.0)
+    lead = np.arange(1, h + 1, dtype=float)[None, :] * matters  # (J, H)
+    if lead.sum() > 0.0:
+        share = spend * (floor_share / (j * h) + (1.0 - floor_share) * lead / lead.sum())
+    else:
+        share = np.full((j, h), spend / (j * h))
+    return np.minimum(share / np.maximum(weight, _TINY)[:, None], 0.5)
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -430,7 +538,12 @@ def check_finite(observation: Observation) -> None:
             raise ValueError(f"mpc: observation.{name} contains NaN or inf{where}; refusing to pass it to the solver")
 
 
-def _check_forecast(forecast: GaussianForecast, n: int) -> None:
+def _check_forecast(forecast: GaussianForecast | GaussianMixtureForecast, n: int) -> None:
+    if isinstance(forecast, GaussianMixtureForecast):  # its own constructor checked the shapes and weights
+        if forecast.n_agents != n or forecast.horizon < 1 or not forecast.dt > 0.0:
+            raise ValueError(f"mpc: observation.forecast (a mixture) must have {n} agents, >= 1 step and dt > 0, "
+                             f"got mean {forecast.mean.shape}, dt {forecast.dt}")
+        return
     mean, cov = np.asarray(forecast.mean), np.asarray(forecast.cov)
     if mean.ndim != 3 or mean.shape[0] != n or mean.shape[2] != 2 or mean.shape[1] < 1:
         raise ValueError(f"mpc: observation.forecast.mean must have shape ({n}, F >= 1, 2), got {mean.shape}")
@@ -501,7 +614,6 @@ class MPCPlanner:
 
     def __init__(self, config: MPCConfig | None = None) -> None:
         self.config = config or MPCConfig()
-        self.z = self.config.z
         self._program = _Program(self.config)
         self._primary = self.config.solvers[0].upper()
         self.last_error = ""
@@ -547,6 +659,49 @@ class MPCPlanner:
         self._warm: set[str] = set()  # solvers already set up in this episode
         self._wall_side = 0.0  # the side blocking walls were passed on last tick (+1 left, -1 right, 0 none)
         self._route: RouteFollower | None = None  # built at the first tick (the clearance needs the robot radius)
+        self._level = 0  # deadlock escape level
+        self._best = math.inf  # shortest remaining route seen in the current window [m]
+        self._since = math.nan  # start of the current progress window [s]
+        self._goal_key = b""
+        self._around_people = False  # the route avoids standing pedestrians (escape level >= 2)
+
+    def _escape(self, now: float, position: np.ndarray, goal: np.ndarray, waypoints: np.ndarray,
+                obs: Observation) -> float:
+        """Deadlock escape: update the level from the progress along the route and return the joint risk budget.
+
+        The remaining route length (robot -> waypoints -> goal) must shrink by `deadlock_progress` within every
+        `deadlock_window`; when it does not, the level goes up by one (at most `escape_levels`), when it does, down
+        by one. Level l plans with Delta_l = min(risk_budget escape_factor^l, 0.99): the probabilistic tightening
+        shrinks while the mean clearance (radii + margin), the wall constraints and the slack penalty stay. Entering
+        level 2 re-plans the route with the pedestrians standing (< 0.3 m/s) within 4 m as disc obstacles (another
+        way round a blocked passage, when there is one); back at level 0 the route is re-planned without them.
+        """
+        cfg = self.config
+        key = goal.tobytes()
+        remaining = float(np.sum(np.linalg.norm(np.diff(np.vstack([position[None], waypoints]), axis=0), axis=1)))
+        if key != self._goal_key or not math.isfinite(self._since):
+            self._goal_key, self._best, self._since, self._level = key, remaining, now, 0
+        elif remaining < self._best - cfg.deadlock_progress:
+            self._best, self._since = remaining, now
+            self._level = max(self._level - 1, 0)
+        elif now - self._since > cfg.deadlock_window:
+            self._best, self._since = remaining, now
+            self._level = min(self._level + 1, cfg.escape_levels)
+        walls = np.asarray(obs.walls, dtype=float).reshape(-1, 2, 2)
+        if self._route is not None and walls.shape[0]:
+            if self._level >= 2 and not self._around_people:
+                peds = obs.pedestrians
+                act = np.asarray(peds.active, dtype=bool)
+                p = np.asarray(peds.position, dtype=float)[act]
+                slow = np.linalg.norm(np.asarray(peds.velocity, dtype=float)[act], axis=1) < 0.3
+                near = np.linalg.norm(p - position, axis=1) < 4.0
+                r = np.asarray(peds.radius, dtype=float)[act] + cfg.safety_margin
+                discs = np.column_stack([p, r])[slow & near]
+                self._around_people = bool(discs.shape[0]) and self._route.replan(position, goal, walls, discs)
+            elif self._level == 0 and self._around_people:
+                self._route.replan(position, goal, walls)
+                self._around_people = False
+        return min(cfg.risk_budget * cfg.escape_factor ** self._level, 0.99)
 
     def _wall_clearance(self, robot_radius: float) -> float:
         """Distance kept between the robot centre and a wall segment [m]."""
@@ -583,9 +738,10 @@ class MPCPlanner:
         p = p + beyond[:, None] * cfg.dt * v_end
         return p[1:] + (position - p[0])
 
-    def _constraint_data(self, obs: Observation, path: np.ndarray, direction: np.ndarray, robot_r: float
-                         ) -> tuple[np.ndarray, np.ndarray, int, int]:
-        """Normals (J, H, 2), offsets (J, H) [m] of all slots, and the numbers of pedestrian and wall slots used."""
+    def _constraint_data(self, obs: Observation, path: np.ndarray, direction: np.ndarray, robot_r: float,
+                         budget: float) -> tuple[np.ndarray, np.ndarray, int, int, dict[str, float]]:
+        """Normals (J, H, 2), offsets (J, H) [m] of all slots, the numbers of pedestrian(-mode) and wall slots used,
+        and the risk statistics; `budget`: Delta of the joint allocation at the current escape level."""
         cfg = self.config
         h, k_max, w_max = cfg.horizon, cfg.max_pedestrians, cfg.max_walls
         position = np.asarray(obs.robot.position, dtype=float)
@@ -596,24 +752,59 @@ class MPCPlanner:
         peds = obs.pedestrians
         idx = np.flatnonzero(np.asarray(peds.active, dtype=bool))
         n_peds = 0
+        risk = {"risk_budget": math.nan, "risk_spent": math.nan, "dropped_mass": 0.0, "constraints_matter": 0.0,
+                "pedestrians_constrained": 0.0}
         if idx.size and k_max:
             pos = np.asarray(peds.position, dtype=float)[idx]
             if obs.forecast is None:
-                mean = np.repeat(pos[:, None], h, axis=1)  # (Na, H, 2): static at the current positions
-                cov = np.zeros((idx.size, h, 2, 2))
+                mean = np.repeat(pos[:, None, None], h, axis=2)  # (Na, 1, H, 2): static at the current positions
+                cov = np.zeros((idx.size, 1, h, 2, 2))
+                weights = np.ones((idx.size, 1))
             else:
-                fc = obs.forecast
-                mean, cov = resample_forecast(pos, np.asarray(fc.mean, dtype=float)[idx],
-                                              np.asarray(fc.cov, dtype=float)[idx], float(fc.dt), cfg.dt, h)
+                fc = as_mixture(obs.forecast)
+                m_all = np.asarray(fc.mean, dtype=float)[idx]  # (Na, M, F, 2)
+                c_all = np.asarray(fc.cov, dtype=float)[idx]
+                n_modes = m_all.shape[1]
+                mean, cov = resample_forecast(np.repeat(pos, n_modes, axis=0), m_all.reshape(-1, *m_all.shape[2:]),
+                                              c_all.reshape(-1, *c_all.shape[2:]), float(fc.dt), cfg.dt, h)
+                mean = mean.reshape(idx.size, n_modes, h, 2)
+                cov = cov.reshape(idx.size, n_modes, h, 2, 2)
+                weights = np.asarray(fc.weights, dtype=float)[idx]  # (Na, M)
+            joint = cfg.risk_allocation == "joint"
+            allowance = cfg.drop_share * budget if joint else 0.0
+            keep = drop_light_modes(weights, cfg.mode_threshold, allowance)  # (Na, M)
+            ped_of, mode_of = np.nonzero(keep)  # candidate slots, pedestrian-major
             radius = np.asarray(peds.radius, dtype=float)[idx]
-            gap = np.min(np.linalg.norm(mean - path[None], axis=-1), axis=1)  # (Na,)
-            gap = np.minimum(gap, np.linalg.norm(pos - position, axis=1)) - radius
+            gap = np.min(np.linalg.norm(mean[ped_of, mode_of] - path[None], axis=-1), axis=1)  # (C,)
+            gap = np.minimum(gap, np.linalg.norm(pos[ped_of] - position, axis=1)) - radius[ped_of]
             pick = nearest_rows(gap, k_max)
+            kp, km = ped_of[pick], mode_of[pick]
+            w = weights[kp, km]  # (J,)
+            constrained = np.unique(kp)
+            slotted = np.zeros_like(weights)
+            slotted[kp, km] = weights[kp, km]
+            dropped = float(np.sum(1.0 - slotted[constrained].sum(axis=1)))  # left-out modes of constrained peds
             side = -1.0 if cfg.keep_right else 1.0
-            n, b = pedestrian_halfspaces(path, mean[pick], cov[pick], robot_r + radius[pick] + cfg.safety_margin,
-                                         self.z, direction, cfg.min_lateral, side)
-            normals[: pick.size], offsets[: pick.size] = n, b
-            n_peds = int(pick.size)
+            mu, sig = mean[kp, km], cov[kp, km]  # (J, H, 2), (J, H, 2, 2)
+            clearance = robot_r + radius[kp] + cfg.safety_margin  # (J,)
+            n = pedestrian_normals(path, mu, direction, cfg.min_lateral, side)
+            sd = np.sqrt(np.maximum(np.einsum("khi,khij,khj->kh", n, sig, n), 0.0))  # (J, H)
+            if joint:
+                excess = np.einsum("khi,khi->kh", n, path[None] - mu) - clearance[:, None]  # (J, H)
+                matters = excess < cfg.matter_band + 3.0 * sd
+                eps = allocate_risk(budget, w, matters, dropped, cfg.floor_share)
+                risk.update({"risk_budget": budget, "dropped_mass": dropped,
+                             "risk_spent": float(np.sum(w[:, None] * eps) + dropped),
+                             "constraints_matter": float(matters.sum())})
+            else:  # one eps per pedestrian and step, shared by its kept modes in proportion to their number
+                count = np.bincount(kp, minlength=idx.size)[kp]  # (J,)
+                eps = np.broadcast_to(np.minimum(cfg.risk / (count * np.maximum(w, _TINY)), 0.5)[:, None],
+                                      (kp.size, h))
+            z = -ndtri(eps)  # Phi^-1(1 - eps)
+            b = np.einsum("khi,khi->kh", n, mu) + clearance[:, None] + z * sd
+            normals[: kp.size], offsets[: kp.size] = n, b
+            n_peds = int(kp.size)
+            risk["pedestrians_constrained"] = float(constrained.size)
 
         walls = np.asarray(obs.walls, dtype=float).reshape(-1, 2, 2)
         n_walls = 0
@@ -627,7 +818,7 @@ class MPCPlanner:
         # keep every normal entry nonzero: cvxpy drops exact zeros, and a changed sparsity pattern forces the solver
         # to set up from scratch instead of updating
         normals = np.where(np.abs(normals) < _TINY, np.where(normals < 0.0, -_TINY, _TINY), normals)
-        return normals, offsets, n_peds, n_walls
+        return normals, offsets, n_peds, n_walls, risk
 
     # -- the tick -------------------------------------------------------------------------------------------------
 
@@ -670,7 +861,9 @@ class MPCPlanner:
         if float(np.hypot(*first)) > _TINY:
             direction = first / float(np.hypot(*first))
         path = self._linearization(float(observation.time), position, ref)
-        normals, offsets, n_peds, n_walls = self._constraint_data(observation, path, direction, robot_r)
+        budget = self._escape(float(observation.time), position, goal, waypoints, observation)
+        normals, offsets, n_peds, n_walls, risk = self._constraint_data(observation, path, direction, robot_r,
+                                                                         budget)
 
         # 2. parameters
         prog.x0.value = np.concatenate([position, v0])
@@ -717,6 +910,9 @@ class MPCPlanner:
             "num_pedestrians": float(n_peds),
             "num_walls": float(n_walls),
             "detour": float(self._wall_side != 0.0),
+            "escape_level": float(self._level),
+            "route_replans": float(0 if self._route is None else self._route.replans),
+            **risk,
         }
         if solved_by < 0:
             return self._brake(observation, position, velocity, stats)
