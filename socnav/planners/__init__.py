@@ -1,4 +1,10 @@
-"""Robot planners: the Planner protocol, a registry by name, and the built-in planners."""
+"""Robot planners: the Planner protocol, a registry by name, and the built-in planners.
+
+Registered: `mpc` (chance-constrained MPC), `dwa` (dynamic window), `orca` (the robot as an ORCA agent),
+`social_force`, `goal_seek`, and for each of them `cbf+NAME`: the planner NAME behind the control-barrier-function
+safety filter (socnav.planners.cbf; `+` keeps it apart from the `package.module:Class` plug-in syntax; a plug-in
+is wrapped in Python with `CBFSafetyFilter(planner)`).
+"""
 
 from socnav.planners.base import (
     PLANNERS,
@@ -9,14 +15,20 @@ from socnav.planners.base import (
     planner_names,
     register_planner,
 )
+from socnav.planners.cbf import CBF_PREFIX, CBFConfig, CBFSafetyFilter
+from socnav.planners.dwa import DWAConfig, DWAPlanner
 from socnav.planners.goal_seek import GoalSeek
 from socnav.planners.mpc import MPCConfig, MPCPlanner
+from socnav.planners.orca import ORCAPlanner, ORCAPlannerConfig
 from socnav.planners.social_force import SocialForcePlanner, SocialForcePlannerConfig
 
-register_planner("goal_seek", GoalSeek)
-register_planner("mpc", MPCPlanner)
-register_planner("social_force", SocialForcePlanner)
+_BUILTIN = {"goal_seek": GoalSeek, "mpc": MPCPlanner, "social_force": SocialForcePlanner, "dwa": DWAPlanner,
+            "orca": ORCAPlanner}
+for _name, _factory in _BUILTIN.items():
+    register_planner(_name, _factory)
+    register_planner(CBF_PREFIX + _name, lambda _f=_factory: CBFSafetyFilter(_f()))
 
-__all__ = ["PLANNERS", "GoalSeek", "MPCConfig", "MPCPlanner", "Planner", "SocialForcePlanner",
+__all__ = ["CBF_PREFIX", "PLANNERS", "CBFConfig", "CBFSafetyFilter", "DWAConfig", "DWAPlanner", "GoalSeek",
+           "MPCConfig", "MPCPlanner", "ORCAPlanner", "ORCAPlannerConfig", "Planner", "SocialForcePlanner",
            "SocialForcePlannerConfig", "is_plugin", "load_planner_factory", "make_planner", "planner_names",
            "register_planner"]
