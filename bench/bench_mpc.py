@@ -11,7 +11,7 @@ walls, advanced by its command every control period of 0.1 s. The tick time is t
 checks, the constraint data in numpy, the parameter assignment, the solve and the output; its CPU (thread) time is
 reported too, since other processes on the machine inflate wall times. The planner is built (and its problem
 compiled) before the first tick; the first tick of each repeat (the solver's setup) is reported separately.
-Targets: median < 5 ms, p95 < 10 ms.
+Targets: median < 25 ms, p95 < 50 ms (issue 16; the earlier 5 / 10 ms are reported too).
 """
 
 from __future__ import annotations
@@ -113,13 +113,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="results/bench/mpc.md")
     ap.add_argument("--pin", action="store_true", help="pin the process to the first allowed CPU (Linux)")
+    ap.add_argument("--interaction-iterations", type=int, default=0,
+                    help="MPCConfig.interaction_iterations (2: the mpc_ia planner)")
+    ap.add_argument("--risk-allocation", default="joint", choices=("joint", "per_step"))
     args = ap.parse_args(argv)
     if args.pin and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     import cvxpy
     import piqp
 
-    config = MPCConfig(horizon=20, dt=0.2, max_pedestrians=args.pedestrians)
+    config = MPCConfig(horizon=20, dt=0.2, max_pedestrians=args.pedestrians,
+                       interaction_iterations=args.interaction_iterations, risk_allocation=args.risk_allocation)
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     MPCPlanner(config)
@@ -150,8 +154,9 @@ def main(argv: list[str] | None = None) -> int:
         f"react and walk into the robot); min executed surface clearance {r0['min_clearance'][0]:.3f} m.",
         f"Load average (1 min) before / after: {load_before:.2f} / {load_after:.2f} on {os.cpu_count()} cores "
         f"(niceness {os.nice(0)}; other processes inflate wall times, the CPU-time row is unaffected by waiting).",
-        f"Targets (pooled wall time): median < 5 ms: {med:.2f} ms ({'met' if med < 5 else 'MISSED'}); "
-        f"p95 < 10 ms: {p95:.2f} ms ({'met' if p95 < 10 else 'MISSED'}).",
+        f"Targets (pooled wall time): issue 16: median < 25 ms: {med:.2f} ms ({'met' if med < 25 else 'MISSED'}), "
+        f"p95 < 50 ms: {p95:.2f} ms ({'met' if p95 < 50 else 'MISSED'}); the earlier ones: median < 5 ms "
+        f"({'met' if med < 5 else 'MISSED'}), p95 < 10 ms ({'met' if p95 < 10 else 'MISSED'}).",
     ]
     print("\n".join(lines + [""] + summary))
     given = " ".join(argv if argv is not None else sys.argv[1:])
@@ -170,7 +175,8 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Work: {args.pedestrians} pedestrians with constant-velocity forecasts and growing anisotropic covariances, "
         f"horizon {config.horizon} at dt {config.dt} s, {config.max_walls} wall slots (2 corridor walls), "
-        f"{config.polygon_faces}-gon speed and acceleration limits, solver {config.solvers[0]} "
+        f"{config.polygon_faces}-gon speed and acceleration limits, risk allocation {config.risk_allocation}, "
+        f"interaction iterations {config.interaction_iterations}, solver {config.solvers[0]} "
         f"(fallback {', '.join(config.solvers[1:])}); the robot crosses the crowd and back over {args.ticks} "
         f"control ticks of {CONTROL_DT} s (seed {args.seed}). Tick = time of `plan()`: input checks, the constraint "
         "data in numpy, the parameter assignment, the cvxpy solve and the output.",

@@ -308,7 +308,7 @@ def failing_solve(*args, **kwargs):
 
 
 def test_primary_failure_falls_back_to_the_secondary_solver(monkeypatch):
-    p = planner()
+    p = planner(direct=False)  # PIQP through cvxpy (the direct call: test_direct_piqp_failure_falls_back...)
     monkeypatch.setattr(p._program.problems["PIQP"], "solve", failing_solve)
     out = p.plan(observe(velocity=(1.0, 0.0), peds=[(3.0, 0.2)]))
     assert out.status == "optimal"
@@ -320,6 +320,7 @@ def test_all_solvers_failing_brakes_and_counts(monkeypatch):
     p = planner()
     for prob in p._program.problems.values():
         monkeypatch.setattr(prob, "solve", failing_solve)
+    monkeypatch.setattr(p._direct, "solve", failing_solve)
     v0 = np.array([0.9, 0.6])
     speed0 = float(np.linalg.norm(v0))
     pos, vel = np.zeros(2), v0.copy()
@@ -338,7 +339,7 @@ def test_all_solvers_failing_brakes_and_counts(monkeypatch):
 
 
 def test_non_optimal_status_counts_as_failure(monkeypatch):
-    p = planner(solvers=("PIQP",))
+    p = planner(solvers=("PIQP",), direct=False)
     problem = p._program.problems["PIQP"]
     original = problem.solve
 
@@ -350,3 +351,28 @@ def test_non_optimal_status_counts_as_failure(monkeypatch):
     out = p.plan(observe(velocity=(1.0, 0.0), peds=[(2.0, 0.1)]))
     assert out.status == "fallback"
     assert out.stats["status_code"] != 0.0
+
+
+def test_direct_piqp_failure_falls_back_to_the_secondary_solver(monkeypatch):
+    p = planner()
+    monkeypatch.setattr(p._direct, "solve", failing_solve)
+    out = p.plan(observe(velocity=(1.0, 0.0), peds=[(3.0, 0.2)]))
+    assert out.status == "optimal" and out.stats["solver"] == 1.0
+    assert "forced failure" in p.last_error
+
+
+@pytest.mark.parametrize("peds", [[(3.0, 0.4)], [(2.0, 0.1), (4.0, -0.5), (1.0, 1.0)], [(0.1, 0.05)]])
+def test_the_direct_piqp_call_solves_the_same_problem_as_cvxpy(peds):
+    """Same QP, two routes to PIQP: plans equal to solver tolerance over a few ticks (with slack in the last two)."""
+    walls = [[[-1.0, -2.0], [9.0, -2.0]]]
+    outs = []
+    for direct in (True, False):
+        p = planner(direct=direct)
+        for k in range(5):
+            out = p.plan(observe(velocity=(0.8, 0.1), peds=peds, forecast=static_forecast(peds, 0.2), time=0.1 * k,
+                                 walls=walls))
+        outs.append(out)
+    assert outs[0].status == outs[1].status == "optimal"
+    np.testing.assert_allclose(outs[0].path, outs[1].path, atol=1e-6)
+    np.testing.assert_allclose(outs[0].velocity, outs[1].velocity, atol=1e-6)
+    assert outs[0].stats["max_slack"] == pytest.approx(outs[1].stats["max_slack"], abs=1e-6)

@@ -58,10 +58,8 @@ def test_a_standing_pedestrian_gets_the_closed_form_tightened_offset() -> None:
     t = np.arange(1, h + 1)
     eps = budget * (floor / h + (1 - floor) * t / t.sum())  # one pedestrian: J = 1
     r = R_ROBOT + R_PED + MARGIN
-    prog = p._program
-    j = MPCConfig().max_pedestrians + MPCConfig().max_walls  # rows: J x components, then J y components
-    n = np.stack([prog.normal.value[0], prog.normal.value[j]], axis=-1)  # (H, 2): slot 0
-    tightened = prog.offset.value[0] - n @ ped  # isotropic: n^T Sigma n = sigma^2 for every unit n
+    n = p._qp["normals"][0]  # (H, 2): slot 0's normals
+    tightened = p._qp["offsets"][0] - n @ ped  # isotropic: n^T Sigma n = sigma^2 for every unit n
     np.testing.assert_allclose(tightened, r + sigma * norm.ppf(1 - eps), atol=1e-9)
     assert out.stats["risk_spent"] == pytest.approx(budget, abs=1e-12)
     assert out.stats["constraints_matter"] == h
@@ -136,9 +134,8 @@ def test_per_step_allocation_is_the_former_behaviour() -> None:
     ped = [3.0, 0.4]
     p = planner(risk_allocation="per_step")
     p.plan(observe(peds=[ped], forecast=static_forecast([ped], 0.2)))
-    j = MPCConfig().max_pedestrians + MPCConfig().max_walls  # rows: J x components, then J y components
-    n = np.stack([p._program.normal.value[0], p._program.normal.value[j]], axis=-1)
-    np.testing.assert_allclose(p._program.offset.value[0] - n @ np.asarray(ped),
+    n = p._qp["normals"][0]
+    np.testing.assert_allclose(p._qp["offsets"][0] - n @ np.asarray(ped),
                                R_ROBOT + R_PED + MARGIN + 0.2 * MPCConfig().z, atol=1e-9)
 
 

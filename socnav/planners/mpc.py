@@ -68,9 +68,16 @@ with zero covariance (predictor `none`). Unused slots hold a valid normal and an
 the shapes never change.
 
 Solvers: `MPCConfig.solvers` in order (PIQP, then CLARABEL); a solve counts when its status is optimal and the
-values are finite. When all fail, the robot brakes at the maximum deceleration along its current velocity
-(status "fallback", counted in `stats["fallback_count"]`). The command is the planned velocity one control period
-(observation.dt) ahead. cvxpy is imported when the planner is built, not when this module is imported.
+values are finite. PIQP is called directly (`_DirectPIQP`: the same QP assembled in numpy/scipy once, its data
+updated each tick; `MPCConfig.direct`), which removes cvxpy's per-solve parameter mapping (about half the tick;
+bench/bench_mpc.py); CLARABEL goes through the cvxpy program, which gets the tick's data only when it is needed.
+Interaction-aware iterations (`interaction_iterations`, the `mpc_ia` planner): after the first solve, the forecast
+means are conditioned on the plan (`react`: the pedestrians yield to the planned robot positions), the constraints
+re-linearized about the plan and the QP solved again, a fixed number of times per tick (each warm: the solver's
+setup is updated, not rebuilt); a failed iterate keeps the previous plan. When all solvers fail, the robot brakes
+at the maximum deceleration along its current velocity (status "fallback", counted in `stats["fallback_count"]`).
+The command is the planned velocity one control period (observation.dt) ahead. cvxpy is imported when the planner
+is built, not when this module is imported.
 
 Per-tick `PlanOutput.stats`: status_code (STATUS_CODES), solver (index into MPCConfig.solvers, -1: braking),
 secondary (1: a later solver was needed), fallback (1: braking), fallback_count (braking ticks this episode),
@@ -160,6 +167,15 @@ class MPCConfig:
     the route is re-planned around standing pedestrians."""
     escape_factor: float = 2.0
     """Budget factor per escape level."""
+    interaction_iterations: int = 0
+    """Interaction-aware MPC: after the first solve, this many times: the forecast means conditioned on the plan
+    (`react`), re-linearized about the plan, solved again (0: off, the shipped `mpc`; `mpc_ia` uses 2)."""
+    reaction_gain: float = 1.0
+    """A of `react`: the pedestrians' avoidance acceleration at the clearance distance [m/s^2]."""
+    reaction_range: float = 0.5
+    """B of `react`: its decay length [m]."""
+    reaction_max_speed: float = 0.5
+    """Cap of the avoidance velocity a pedestrian adds to its forecast [m/s]."""
     w_tracking: float = 1.0
     """Weight of the squared distance to the reference path, per step [1/m^2]."""
     w_terminal: float = 10.0
@@ -180,6 +196,9 @@ class MPCConfig:
     """M: faces of the inner polygons approximating the speed and acceleration discs."""
     solvers: tuple[str, ...] = ("PIQP", "CLARABEL")
     """cvxpy solver names, tried in order each tick."""
+    direct: bool = True
+    """PIQP is called directly with the same QP (_DirectPIQP: no cvxpy in the tick, ~2x faster); False: through
+    cvxpy (the other solvers always are)."""
     stale_after: float = 1.0
     """A previous plan older than this [s] is not used for linearization (the reference path is)."""
     route: bool = True
@@ -202,6 +221,8 @@ class MPCConfig:
         for name in ("floor_share", "mode_threshold", "drop_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"MPCConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.interaction_iterations < 0 or self.reaction_gain < 0.0 or not self.reaction_range > 0.0:
+            raise ValueError("MPCConfig.interaction_iterations and reaction_gain must be >= 0, reaction_range > 0")
         if self.escape_levels < 0 or not self.escape_factor >= 1.0 or not self.deadlock_window > 0.0:
             raise ValueError("MPCConfig.escape_levels must be >= 0, escape_factor >= 1 and deadlock_window > 0")
         for name in ("w_tracking", "w_terminal", "w_effort", "w_smoothness", "safety_margin", "min_lateral",
@@ -310,6 +331,33 @@ def pedestrian_normals(path: np.ndarray, mean: np.ndarray, direction: np.ndarray
     length = np.linalg.norm(n, axis=-1, keepdims=True)  # (K, H, 1)
     fallback = default_side * lateral_dir
     return np.where(length > _TINY, n / np.maximum(length, _TINY), fallback)
+
+
+def react(mean: np.ndarray, robot_path: np.ndarray, clearance: np.ndarray, dt: float, gain: float, length: float,
+          max_speed: float) -> np.ndarray:
+    """Forecast means conditioned on the robot's plan: each pedestrian yields to the planned robot positions.
+
+    mean (J, H, 2) [m] at steps dt, 2 dt, ..., H dt; robot_path (H, 2) [m] at the same times; clearance (J,) [m].
+    An avoidance velocity w (zero at the present) integrates the acceleration a_t = A exp(-(d_t - D) / B) n_t
+    (capped at A), with d_t the distance from the robot's planned position to the displaced mean, n_t the unit
+    vector from the robot to it, D the clearance; |w| <= max_speed; the displaced mean is mu_t + sum_{s<=t} dt w_s
+    (explicit Euler). A pedestrian far from the plan (d >> D + B) keeps its forecast; one on the robot's way
+    steps aside, away from the plan. -> (J, H, 2).
+    """
+    out = mean.copy()
+    shift = np.zeros((mean.shape[0], 2))
+    w = np.zeros((mean.shape[0], 2))
+    for t in range(mean.shape[1]):
+        d_vec = mean[:, t] + shift - robot_path[t]  # (J, 2)
+        d = np.linalg.norm(d_vec, axis=1)
+        n = d_vec / np.maximum(d, _TINY)[:, None]
+        a = gain * np.minimum(np.exp(-(d - clearance) / length), 1.0)
+        w = w + dt * a[:, None] * n
+        speed = np.linalg.norm(w, axis=1)
+        w = w * np.minimum(1.0, max_speed / np.maximum(speed, _TINY))[:, None]
+        shift = shift + dt * w
+        out[:, t] = mean[:, t] + shift
+    return out
 
 
 def drop_light_modes(weights: np.ndarray, threshold: float, allowance: float) -> np.ndarray:
@@ -609,18 +657,167 @@ class _Program:
         return all(p.is_dpp() for p in self.problems.values())
 
 
+class _DirectPIQP:
+    """The same quadratic program as _Program, handed to PIQP's sparse solver directly (no cvxpy in the tick).
+
+    Variables z = (x_0..x_H (4 each), u_0..u_{H-1} (2 each), s (J H, row-major)); PIQP minimizes 1/2 z^T P z + c^T z
+    s.t. A z = b, G z <= h_u, z >= x_l, with P twice the Hessian of the module docstring's cost (its constant term
+    dropped), A the dynamics and the initial state, G the speed and acceleration polygons and the collision
+    half-spaces (-n^T p_t - s_jt <= -b_jt), x_l = 0 on the slack. The structure is built once; each tick updates
+    c (reference, u_prev), b (x_0), h_u (offsets, limits) and the values of G's normal entries (the sparsity
+    never changes: normals are kept nonzero). The first solve of an episode sets the solver up afresh.
+    """
+
+    def __init__(self, config: MPCConfig) -> None:
+        import scipy.sparse as sp
+
+        h, j = config.horizon, config.max_pedestrians + config.max_walls
+        self.h, self.j = h, j
+        self.nx, self.nu, self.ns = 4 * (h + 1), 2 * h, j * h
+        n = self.nx + self.nu + self.ns
+        self.n = n
+        xi = lambda t, i: 4 * t + i  # noqa: E731
+        ui = lambda t, i: self.nx + 2 * t + i  # noqa: E731
+        # cost Hessian (of z^T Q z): P = 2 Q
+        q = np.zeros(n)
+        rows, cols, vals = [], [], []
+        for t in range(1, h + 1):
+            for i in range(2):
+                q[xi(t, i)] += config.w_tracking + (config.w_terminal if t == h else 0.0)
+        for t in range(h):
+            for i in range(2):
+                q[ui(t, i)] += config.w_effort + config.w_smoothness * (1.0 if t == 0 else 0.0)
+        for t in range(1, h):
+            for i in range(2):
+                q[ui(t, i)] += config.w_smoothness
+                q[ui(t - 1, i)] += config.w_smoothness
+                rows += [ui(t, i), ui(t - 1, i)]
+                cols += [ui(t - 1, i), ui(t, i)]
+                vals += [-config.w_smoothness, -config.w_smoothness]
+        diag = np.flatnonzero(q)
+        self.P = sp.csc_matrix((2.0 * np.concatenate([q[diag], vals]),
+                                (np.concatenate([diag, rows]), np.concatenate([diag, cols]))), shape=(n, n))
+        # equalities: x_{t+1} - A x_t - B u_t = 0, x_0 = x0
+        a, b = double_integrator(config.dt)
+        er, ec, ev = [], [], []
+        for t in range(h):
+            for r in range(4):
+                row = 4 * t + r
+                er.append(row)
+                ec.append(xi(t + 1, r))
+                ev.append(1.0)
+                for c in range(4):
+                    if a[r, c] != 0.0:
+                        er.append(row)
+                        ec.append(xi(t, c))
+                        ev.append(-a[r, c])
+                for c in range(2):
+                    if b[r, c] != 0.0:
+                        er.append(row)
+                        ec.append(ui(t, c))
+                        ev.append(-b[r, c])
+        for r in range(4):
+            er.append(4 * h + r)
+            ec.append(xi(0, r))
+            ev.append(1.0)
+        self.A = sp.csc_matrix((ev, (er, ec)), shape=(4 * h + 4, n))
+        # inequalities: speed polygon (H M), acceleration polygon (H M), half-spaces (J H)
+        m = polygon_normals(config.polygon_faces)
+        nm = m.shape[0]
+        self.shrink = math.cos(math.pi / config.polygon_faces)
+        gr, gc, gv = [], [], []
+        for t in range(h):
+            for f in range(nm):
+                for i in range(2):
+                    gr.append(t * nm + f)
+                    gc.append(xi(t + 1, 2 + i))
+                    gv.append(m[f, i])
+                    gr.append(h * nm + t * nm + f)
+                    gc.append(ui(t, i))
+                    gv.append(m[f, i])
+        self.n_poly = 2 * h * nm
+        base = len(gv)
+        for jj in range(j):
+            for t in range(h):
+                row = self.n_poly + jj * h + t
+                gr += [row, row, row]
+                gc += [xi(t + 1, 0), xi(t + 1, 1), self.nx + self.nu + jj * h + t]
+                gv += [1.0, 1.0, -1.0]
+        marker = np.arange(1, len(gv) + 1, dtype=float)
+        g = sp.csc_matrix((marker, (gr, gc)), shape=(self.n_poly + j * h, n))
+        order = g.data.astype(np.int64) - 1  # CSC position -> COO entry
+        self._values = np.asarray(gv)[order]
+        where = np.empty_like(order)
+        where[order] = np.arange(order.size)
+        k = np.arange(j * h)
+        self._pos_nx = where[base + 3 * k]  # CSC positions of the n_x, n_y entries of half-space row k = jj H + t
+        self._pos_ny = where[base + 3 * k + 1]
+        self.G = g
+        self.x_l = np.full(n, -np.inf)
+        self.x_l[self.nx + self.nu:] = 0.0
+        self.solver: Any = None
+        self.result: Any = None
+
+    def data(self, x0: np.ndarray, ref: np.ndarray, u_prev: np.ndarray, normals: np.ndarray, offsets: np.ndarray,
+             v_max: float, a_max: float, config: MPCConfig) -> tuple[np.ndarray, np.ndarray, Any, np.ndarray]:
+        """c, b, G, h_u for this tick; normals (J, H, 2), offsets (J, H)."""
+        h = self.h
+        c = np.zeros(self.n)
+        p_idx = 4 * np.arange(1, h + 1)
+        w = np.full(h, config.w_tracking)
+        w[-1] += config.w_terminal
+        c[p_idx] = -2.0 * w * ref[:, 0]
+        c[p_idx + 1] = -2.0 * w * ref[:, 1]
+        c[self.nx: self.nx + 2] = -2.0 * config.w_smoothness * u_prev
+        c[self.nx + self.nu:] = config.slack_penalty
+        b = np.zeros(4 * h + 4)
+        b[4 * h:] = x0
+        values = self._values.copy()
+        values[self._pos_nx] = -normals[..., 0].ravel()
+        values[self._pos_ny] = -normals[..., 1].ravel()
+        g = self.G.copy()
+        g.data = values
+        nm = (self.n_poly // 2) // h
+        h_u = np.concatenate([np.full(h * nm, self.shrink * v_max), np.full(h * nm, self.shrink * a_max),
+                              -offsets.ravel()])
+        return c, b, g, h_u
+
+    def solve(self, c: np.ndarray, b: np.ndarray, g: Any, h_u: np.ndarray, fresh: bool
+              ) -> tuple[str, np.ndarray | None, int, float]:
+        """Status ('optimal' or PIQP's status name), z or None, iterations, solver time [s]."""
+        import piqp
+
+        if fresh or self.solver is None:
+            self.solver = piqp.SparseSolver()
+            self.solver.settings.compute_timings = True
+            self.solver.settings.preconditioner_reuse_on_update = True
+            self.solver.setup(self.P, c, self.A, b, g, None, h_u, self.x_l, None)
+        else:
+            self.solver.update(c=c, b=b, G=g, h_u=h_u)
+        st = self.solver.solve()
+        res = self.solver.result
+        status = "optimal" if st == piqp.PIQP_SOLVED else str(st).rsplit(".", 1)[-1].lower()
+        z = np.array(res.x) if st == piqp.PIQP_SOLVED else None
+        return status, z, int(res.info.iter), float(res.info.run_time)
+
+
 class MPCPlanner:
     """The `mpc` planner (see the module docstring). Build once; `reset` per episode; `plan` per tick."""
 
     def __init__(self, config: MPCConfig | None = None) -> None:
         self.config = config or MPCConfig()
         self._program = _Program(self.config)
+        self._direct = _DirectPIQP(self.config)
+        self._solver_stats: tuple[Any, Any] = (None, None)
+        self._qp: dict[str, np.ndarray] = {}  # the tick's data: x0, ref, u_prev, normals (J, H, 2), offsets (J, H)
+        self._sol: tuple[np.ndarray, np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0), np.zeros(0))  # x, u, s
         self._primary = self.config.solvers[0].upper()
         self.last_error = ""
         """Message of the last failed solve (exception text or cvxpy status), for diagnostics."""
         self.reset_limits(max_speed=1.5, max_accel=1.0, preferred_speed=1.2, wall_half_thickness=0.05)
         self._clear()
-        self._compile(self._primary)
+        if not (self._primary == "PIQP" and self.config.direct):
+            self._compile(self._primary)
 
     @property
     def problem(self) -> Any:
@@ -739,7 +936,8 @@ class MPCPlanner:
         return p[1:] + (position - p[0])
 
     def _constraint_data(self, obs: Observation, path: np.ndarray, direction: np.ndarray, robot_r: float,
-                         budget: float) -> tuple[np.ndarray, np.ndarray, int, int, dict[str, float]]:
+                         budget: float, robot_plan: np.ndarray | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, int, int, dict[str, float]]:
         """Normals (J, H, 2), offsets (J, H) [m] of all slots, the numbers of pedestrian(-mode) and wall slots used,
         and the risk statistics; `budget`: Delta of the joint allocation at the current escape level."""
         cfg = self.config
@@ -787,6 +985,9 @@ class MPCPlanner:
             side = -1.0 if cfg.keep_right else 1.0
             mu, sig = mean[kp, km], cov[kp, km]  # (J, H, 2), (J, H, 2, 2)
             clearance = robot_r + radius[kp] + cfg.safety_margin  # (J,)
+            if robot_plan is not None:  # the forecast conditioned on the robot's plan
+                mu = react(mu, robot_plan, clearance, cfg.dt, cfg.reaction_gain, cfg.reaction_range,
+                           cfg.reaction_max_speed)
             n = pedestrian_normals(path, mu, direction, cfg.min_lateral, side)
             sd = np.sqrt(np.maximum(np.einsum("khi,khij,khj->kh", n, sig, n), 0.0))  # (J, H)
             if joint:
@@ -827,7 +1028,7 @@ class MPCPlanner:
         if observation.forecast is not None:
             _check_forecast(observation.forecast, int(np.asarray(observation.pedestrians.position).shape[0]))
         check_finite(observation)
-        cfg, prog = self.config, self._program
+        cfg = self.config
         h = cfg.horizon
         position = np.asarray(observation.robot.position, dtype=float)
         velocity = np.asarray(observation.robot.velocity, dtype=float)
@@ -866,41 +1067,27 @@ class MPCPlanner:
                                                                          budget)
 
         # 2. parameters
-        prog.x0.value = np.concatenate([position, v0])
-        prog.ref.value = ref
-        prog.u_prev.value = np.zeros(2) if self._prev_u is None else self._prev_u[0]
-        prog.normal.value = np.concatenate([normals[..., 0], normals[..., 1]], axis=0)
-        prog.offset.value = offsets
+        self._qp = {"x0": np.concatenate([position, v0]), "ref": ref,
+                    "u_prev": np.zeros(2) if self._prev_u is None else self._prev_u[0].copy(),
+                    "normals": normals, "offsets": offsets}
 
         # 3. solve: solvers in order, then the braking fallback
-        wall_time, code, solved_by = 0.0, STATUS_CODES["exception"], -1
-        status = "fallback"
-        for i, name in enumerate(cfg.solvers):
-            name = name.upper()
-            problem = prog.problems[name]
-            t0 = time.perf_counter()
-            try:
-                with warnings.catch_warnings():  # the status is recorded; cvxpy's "may be inaccurate" is not printed
-                    warnings.simplefilter("ignore")
-                    # the first solve of an episode sets the solver up afresh (warm_start=False), so an episode
-                    # does not depend on the ones before it; later ones update that setup
-                    problem.solve(solver=name, warm_start=name in self._warm, **_SOLVER_OPTIONS.get(name, {}))
-                    self._warm.add(name)
-                status = str(problem.status)
-                code = STATUS_CODES.get(status, STATUS_CODES["solver_error"])
-                ok = status == "optimal"
-                if ok and not (prog.x.value is not None and prog.u.value is not None
-                               and np.all(np.isfinite(prog.x.value)) and np.all(np.isfinite(prog.u.value))):
-                    ok, code, status = False, STATUS_CODES["non_finite"], "non_finite"
-            except Exception as exc:  # any solver failure ends in the counted fallback, never in a crash
-                ok, code, status = False, STATUS_CODES["exception"], "exception"
-                self.last_error = f"{name}: {type(exc).__name__}: {exc}"
-            wall_time += time.perf_counter() - t0
-            if ok:
-                solved_by = i
+        solved_by, status, code, wall_time = self._solve()
+        # 3b. interaction-aware iterations: forecast conditioned on the plan (reaction model), plan again
+        reacted = 0
+        for _ in range(cfg.interaction_iterations if solved_by >= 0 else 0):
+            plan_path = self._sol[0][1:, :2].copy()
+            normals, offsets, n_peds, n_walls, risk = self._constraint_data(observation, plan_path, direction,
+                                                                             robot_r, budget, plan_path)
+            self._qp.update(normals=normals, offsets=offsets)
+            keep = self._sol
+            again, st, cd, wt = self._solve()
+            wall_time += wt
+            if again < 0:  # keep the previous iterate's plan
+                self._sol = keep
                 break
-            if status != "exception":
-                self.last_error = f"{name}: status {status}"
+            solved_by, status, code = again, st, cd
+            reacted += 1
 
         stats: dict[str, float] = {
             "status_code": float(code),
@@ -911,17 +1098,16 @@ class MPCPlanner:
             "num_walls": float(n_walls),
             "detour": float(self._wall_side != 0.0),
             "escape_level": float(self._level),
+            "interaction_iterations": float(reacted),
             "route_replans": float(0 if self._route is None else self._route.replans),
             **risk,
         }
         if solved_by < 0:
             return self._brake(observation, position, velocity, stats)
 
-        problem = prog.problems[cfg.solvers[solved_by].upper()]
-        x, u = np.array(prog.x.value), np.array(prog.u.value)
-        slack = np.maximum(np.array(prog.s.value), 0.0)
-        iters = problem.solver_stats.num_iters
-        solve_time = problem.solver_stats.solve_time
+        x, u = self._sol[0].copy(), self._sol[1].copy()
+        slack = np.maximum(self._sol[2], 0.0)
+        iters, solve_time = self._solver_stats
         stats.update({
             "fallback": 0.0,
             "fallback_count": float(self.fallback_count),
@@ -934,6 +1120,80 @@ class MPCPlanner:
         command = _velocity_at(x, cfg.dt, float(observation.dt))
         return PlanOutput(velocity=command, path=x[:, :2].copy(), status=status,
                           stats=types.MappingProxyType(stats))
+
+    def _solve(self) -> tuple[int, str, int, float]:
+        """Solve with the configured solvers in order: (index of the solver that succeeded or -1, status, status
+        code, wall time [s])."""
+        cfg, prog = self.config, self._program
+        wall_time, code, solved_by = 0.0, STATUS_CODES["exception"], -1
+        pushed = False
+        status = "fallback"
+        for i, name in enumerate(cfg.solvers):
+            name = name.upper()
+            problem = prog.problems[name]
+            t0 = time.perf_counter()
+            if name == "PIQP" and cfg.direct:
+                ok, code, status = self._solve_direct()
+                wall_time += time.perf_counter() - t0
+                if ok:
+                    solved_by = i
+                    break
+                if status != "exception":
+                    self.last_error = f"{name} (direct): status {status}"
+                continue
+            if not pushed:  # the tick's data into the cvxpy Parameters (only when cvxpy solves)
+                q = self._qp
+                prog.x0.value, prog.ref.value, prog.u_prev.value = q["x0"], q["ref"], q["u_prev"]
+                prog.normal.value = np.concatenate([q["normals"][..., 0], q["normals"][..., 1]], axis=0)
+                prog.offset.value = q["offsets"]
+                pushed = True
+            try:
+                with warnings.catch_warnings():  # the status is recorded; cvxpy's "may be inaccurate" is not printed
+                    warnings.simplefilter("ignore")
+                    # the first solve of an episode sets the solver up afresh (warm_start=False), so an episode
+                    # does not depend on the ones before it; later ones update that setup
+                    problem.solve(solver=name, warm_start=name in self._warm, **_SOLVER_OPTIONS.get(name, {}))
+                    self._warm.add(name)
+                self._solver_stats = (problem.solver_stats.num_iters, problem.solver_stats.solve_time)
+                status = str(problem.status)
+                code = STATUS_CODES.get(status, STATUS_CODES["solver_error"])
+                ok = status == "optimal"
+                if ok and not (prog.x.value is not None and prog.u.value is not None
+                               and np.all(np.isfinite(prog.x.value)) and np.all(np.isfinite(prog.u.value))):
+                    ok, code, status = False, STATUS_CODES["non_finite"], "non_finite"
+                if ok:
+                    self._sol = (np.array(prog.x.value), np.array(prog.u.value), np.array(prog.s.value))
+            except Exception as exc:  # any solver failure ends in the counted fallback, never in a crash
+                ok, code, status = False, STATUS_CODES["exception"], "exception"
+                self.last_error = f"{name}: {type(exc).__name__}: {exc}"
+            wall_time += time.perf_counter() - t0
+            if ok:
+                solved_by = i
+                break
+            if status != "exception":
+                self.last_error = f"{name}: status {status}"
+
+        return solved_by, status, code, wall_time
+
+    def _solve_direct(self) -> tuple[bool, int, str]:
+        """PIQP without cvxpy (_DirectPIQP) on the tick's data (self._qp); the solution into self._sol."""
+        d, q = self._direct, self._qp
+        try:
+            c, b, g, h_u = d.data(q["x0"], q["ref"], q["u_prev"], q["normals"], q["offsets"], self.max_speed,
+                                  self.max_accel, self.config)
+            status, z, iters, run_time = d.solve(c, b, g, h_u, fresh="PIQP_DIRECT" not in self._warm)
+            self._warm.add("PIQP_DIRECT")
+        except Exception as exc:  # any solver failure ends in the next solver or the fallback, never in a crash
+            self.last_error = f"PIQP (direct): {type(exc).__name__}: {exc}"
+            return False, STATUS_CODES["exception"], "exception"
+        self._solver_stats = (iters, run_time)
+        if z is None:
+            return False, STATUS_CODES.get(status, STATUS_CODES["solver_error"]), status
+        if not np.all(np.isfinite(z)):
+            return False, STATUS_CODES["non_finite"], "non_finite"
+        self._sol = (z[: d.nx].reshape(d.h + 1, 4), z[d.nx: d.nx + d.nu].reshape(d.h, 2),
+                     np.maximum(z[d.nx + d.nu:].reshape(d.j, d.h), 0.0))
+        return True, STATUS_CODES["optimal"], "optimal"
 
     def _brake(self, obs: Observation, position: np.ndarray, velocity: np.ndarray,
                stats: dict[str, float]) -> PlanOutput:
