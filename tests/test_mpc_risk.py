@@ -19,26 +19,27 @@ def planner(**config) -> MPCPlanner:
     return p
 
 
-def test_the_allocation_sums_to_the_budget_and_weights_light_modes_up() -> None:
+def test_the_allocation_sums_to_the_budget_active_constraints_share_it_and_light_modes_get_more() -> None:
     rng = np.random.default_rng(3)
-    h = 20
-    for _ in range(20):
+    h, budget, floor_share, kappa = 20, 0.2, 0.1, 10.0
+    for _ in range(30):
         j = int(rng.integers(1, 8))
-        w = rng.uniform(0.2, 1.0, j)
-        matters = rng.random((j, h)) < 0.3
+        w = rng.uniform(0.3, 1.0, j)
+        used = np.where(rng.random((j, h)) < 0.2, rng.uniform(0.0, 1.0, (j, h)), rng.uniform(0.0, 1e-4, (j, h)))
         dropped = float(rng.uniform(0.0, 0.05))
-        eps = allocate_risk(0.2, w, matters, dropped, 0.1)
-        assert eps.max() < 0.5  # no cap binds at this budget
-        assert np.sum(w[:, None] * eps) + dropped == pytest.approx(0.2, abs=1e-12)
-        # among the constraints that matter, the share grows linearly in the lead time; elsewhere it is the floor
+        eps = allocate_risk(budget, w, used, dropped, floor_share, kappa)
         share = w[:, None] * eps
-        floor = 0.1 * (0.2 - dropped) / (j * h)
-        np.testing.assert_allclose(share[~matters], floor, rtol=1e-12)
-        if matters.any():
-            t = np.arange(1, h + 1)[None].repeat(j, 0)[matters]
-            np.testing.assert_allclose((share[matters] - floor) / t, (share[matters] - floor)[0] / t[0], rtol=1e-9)
-    # nothing matters: spread evenly
-    np.testing.assert_allclose(allocate_risk(0.2, np.ones(2), np.zeros((2, 4), bool), 0.0, 0.1), 0.2 / 8)
+        assert eps.max() <= 0.5
+        if np.all(eps < 0.5 - 1e-12):
+            assert share.sum() + dropped == pytest.approx(budget, abs=1e-12)
+        floor = floor_share * (budget - dropped) / (j * h)
+        v = np.minimum(kappa * w[:, None] * used, 0.5 * w[:, None])
+        lam = share.max()
+        # water-filling: every share is max(floor, min(v, lambda)) with one lambda
+        np.testing.assert_allclose(share, np.maximum(floor, np.minimum(v, lam)), rtol=1e-9, atol=1e-15)
+        assert np.all(share >= floor * (1 - 1e-12))
+    # nothing used at the linearization path: everything spread evenly
+    np.testing.assert_allclose(allocate_risk(0.2, np.ones(2), np.zeros((2, 4)), 0.0, 0.1, 10.0), 0.2 / 8)
 
 
 def test_light_modes_are_dropped_lightest_first_within_the_allowance() -> None:
@@ -50,33 +51,32 @@ def test_light_modes_are_dropped_lightest_first_within_the_allowance() -> None:
                                                         [True, False, False]]
 
 
-def test_a_standing_pedestrian_gets_the_closed_form_tightened_offset() -> None:
-    sigma, budget, floor, h = 0.2, 0.2, 0.1, 20
-    p = planner(risk_budget=budget, floor_share=floor, matter_band=100.0)  # every constraint matters
-    ped = np.array([3.0, 0.4])
-    out = p.plan(observe(peds=[ped], forecast=static_forecast([ped], sigma)))
-    t = np.arange(1, h + 1)
-    eps = budget * (floor / h + (1 - floor) * t / t.sum())  # one pedestrian: J = 1
+def test_a_pedestrian_standing_at_the_robot_gets_the_closed_form_tightened_offset() -> None:
+    # the robot at rest next to its goal, a pedestrian 0.5 m away (inside the 0.65 m mean clearance): every step's
+    # constraint is violated at the linearization path, all are active and share the budget equally: eps = Delta/H
+    sigma, budget, h = 0.2, 0.2, 20
+    p = planner(risk_budget=budget)
+    ped = np.array([0.5, 0.0])
+    out = p.plan(observe(goal=(0.0, 0.01), peds=[ped], forecast=static_forecast([ped], sigma)))
     r = R_ROBOT + R_PED + MARGIN
     n = p._qp["normals"][0]  # (H, 2): slot 0's normals
     tightened = p._qp["offsets"][0] - n @ ped  # isotropic: n^T Sigma n = sigma^2 for every unit n
-    np.testing.assert_allclose(tightened, r + sigma * norm.ppf(1 - eps), atol=1e-9)
+    np.testing.assert_allclose(tightened, r + sigma * norm.ppf(1 - budget / h), atol=1e-9)
     assert out.stats["risk_spent"] == pytest.approx(budget, abs=1e-12)
     assert out.stats["constraints_matter"] == h
 
 
-def test_the_robot_passes_a_standing_pedestrian_at_the_expected_clearance() -> None:
-    sigma, budget, floor, h = 0.2, 0.2, 0.1, 20
-    p = planner(risk_budget=budget, floor_share=floor, matter_band=100.0)
+def test_the_robot_passes_a_standing_pedestrian_between_the_one_and_all_active_clearances() -> None:
+    sigma, budget, h = 0.2, 0.2, 20
+    p = planner(risk_budget=budget)
     ped = np.array([4.0, 0.2])
     runs = list(drive(p, 120, lambda pos, vel, t: observe(pos, vel, peds=[ped], time=t,
                                                            forecast=static_forecast([ped], sigma))))
     executed = np.array([pos for pos, _, _ in runs])
     closest = float(np.min(np.linalg.norm(executed - ped, axis=1)))
-    # passing, the binding constraint is the plan's first step: eps_1 = budget (floor/H + (1-floor) 1/sum t)
-    eps1 = budget * (floor / h + (1 - floor) / (h * (h + 1) / 2))
-    expected = R_ROBOT + R_PED + MARGIN + sigma * norm.ppf(1 - eps1)
-    assert expected - 0.02 <= closest <= expected + 0.1
+    # the binding constraints share lambda in [Delta / H (all H active), Delta (one active)]
+    r = R_ROBOT + R_PED + MARGIN
+    assert r + sigma * norm.ppf(1 - budget) - 0.02 <= closest <= r + sigma * norm.ppf(1 - budget / h) + 0.05
     assert executed[-1, 0] > 7.0  # and gets past it
 
 
@@ -151,3 +151,31 @@ def test_a_robot_between_two_standing_pedestrians_gets_through_at_the_mean_clear
     assert dist >= R_ROBOT + R_PED - 1e-9  # never in contact
     assert max(out.stats["escape_level"] for _, _, out in runs) >= 1
     _ = GaussianForecast  # the Gaussian type is the K = 1 case above
+
+
+def test_braking_positions_are_the_closed_form_stopping_curve() -> None:
+    from socnav.planners.mpc import braking_positions
+
+    pos = braking_positions(np.array([1.0, 2.0]), np.array([0.6, 0.8]), 1.0, 0.2, 10)  # speed 1: stops at 1 s
+    t = np.minimum(0.2 * np.arange(1, 11), 1.0)
+    np.testing.assert_allclose(pos, [1.0, 2.0] + (t - 0.5 * t * t)[:, None] * np.array([0.6, 0.8]), atol=1e-12)
+    np.testing.assert_allclose(pos[4:], [[1.3, 2.4]] * 6, atol=1e-12)  # stopped after 0.5 m
+
+
+def test_with_passive_safety_braking_satisfies_every_pedestrian_half_space() -> None:
+    # a pedestrian 3 m ahead walking at the robot (moving at 0.8 m/s toward it) at 1 m/s: without passive safety
+    # braking violates the predicted clearance (only fleeing satisfies it); with it, braking is always allowed
+    from socnav.planners.mpc import braking_positions
+
+    ped, steps, dt = np.array([3.0, 0.0]), 20, 0.2
+    t = dt * np.arange(1, steps + 1)
+    mean = (ped + t[:, None] * np.array([-1.0, 0.0]))[None]
+    fc = GaussianForecast(mean=mean, cov=np.broadcast_to(0.01 * np.eye(2), (1, steps, 2, 2)).copy(), dt=dt)
+    obs = observe(velocity=(0.8, 0.0), peds=[ped], ped_velocities=[(-1.0, 0.0)], forecast=fc)
+    stop = braking_positions(np.zeros(2), np.array([0.8, 0.0]), 1.0, dt, steps)
+    for passive, ok in ((False, False), (True, True)):
+        p = planner(passive_safety=passive)
+        p.plan(obs)
+        n, b = p._qp["normals"][0], p._qp["offsets"][0]  # slot 0: the pedestrian
+        coming = t <= 3.0 + 1e-9  # the steps the pedestrian walks toward the robot's position (it reaches x = 0)
+        assert bool(np.all((np.einsum("hi,hi->h", n, stop) >= b)[coming])) == ok

@@ -33,8 +33,9 @@ already too close.
 
 Risk allocation (`MPCConfig.risk_allocation = "joint"`, the default): one budget Delta bounds the probability that
 the plan violates any pedestrian half-space, over all pedestrians, mixture modes and steps, by Boole's inequality;
-each constraint (j, t) gets its own eps_jt, z_jt = Phi^-1(1 - eps_jt) (see `allocate_risk`: a floor share spread
-evenly, the rest over the constraints that matter, in proportion to lead time). Forecasts may be Gaussian or
+each constraint (j, t) gets its own eps_jt, z_jt = Phi^-1(1 - eps_jt) (see `allocate_risk`: one pass of iterative
+risk allocation, Ono & Williams 2008: a constraint inactive at the linearization path keeps `headroom` times the
+risk it uses there, the active ones share the rest equally, water-filling). Forecasts may be Gaussian or
 Gaussian mixtures (mairl.types.as_mixture; a Gaussian is K = 1): every mode of weight >= `mode_threshold` (and
 lighter ones beyond the allowance `drop_share` Delta) is a slot of its own with conditional risk eps / w (its
 share of the risk); the dropped modes' weight is charged to the budget once per pedestrian. Slots go to the
@@ -42,7 +43,10 @@ pedestrian-modes nearest to the linearization path (`max_pedestrians` of them); 
 the constraint set. "per_step" is the behaviour before: eps = `risk` for every pedestrian and step (no union
 bound). Deadlock escape (`_escape`): without `deadlock_progress` along the route in `deadlock_window`, Delta is
 doubled per level (up to `escape_levels`; the mean clearance r, the walls and the slack penalty stay), and from
-level 2 the route is re-planned around standing pedestrians.
+level 2 the route is re-planned around standing pedestrians. Passive safety (`passive_safety`, default on): every
+half-space of a pedestrian predicted to walk at the robot is capped so that braking at max_accel from the current
+velocity satisfies it, so the robot may always stop instead of fleeing backward from it (intersection_sne seed 0,
+mairl crowd and forecasts: without it the robot backed off 14 m and timed out).
 
 Walls: the W wall segments nearest to the linearization path. For any unit normal n the half-space
 n^T p_t >= max(n^T a, n^T b) + r_robot + wall half-thickness + margin keeps the whole segment [a, b] that far away.
@@ -97,7 +101,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.special import ndtri
+from scipy.special import ndtr, ndtri
 
 from mairl.types import GaussianForecast, GaussianMixtureForecast, as_mixture
 from socnav.episode import Observation, PlanOutput
@@ -150,10 +154,10 @@ class MPCConfig:
     risk_budget: float = 0.2
     """Delta: bound on the probability that the plan violates any pedestrian half-space (joint allocation)."""
     floor_share: float = 0.1
-    """Share of Delta spread evenly over every pedestrian constraint in use; the rest goes to those that matter."""
-    matter_band: float = 1.0
-    """A constraint matters when, at the linearization point, its mean clearance excess is below this plus
-    3 sigma [m]."""
+    """f = floor_share B / (J H): the least share of every pedestrian constraint in use (see `allocate_risk`)."""
+    headroom: float = 10.0
+    """kappa of `allocate_risk`: an inactive constraint keeps this many times the risk it uses at the linearization
+    path."""
     mode_threshold: float = 0.05
     """Mixture modes lighter than this may be dropped (their weight is then charged to the budget once)."""
     drop_share: float = 0.5
@@ -167,6 +171,13 @@ class MPCConfig:
     the route is re-planned around standing pedestrians."""
     escape_factor: float = 2.0
     """Budget factor per escape level."""
+    passive_safety: bool = True
+    """Cap the half-spaces of pedestrians predicted to walk at the robot (faster than `approach_speed` toward its
+    current position, per step) so that braking at max_accel from the current velocity satisfies them: the robot
+    may always stop instead of fleeing backward from them (passive safety: if contact happens, the robot is stopped
+    or braking); standing or receding pedestrians and walls are unchanged."""
+    approach_speed: float = 0.3
+    """A pedestrian whose predicted velocity toward the robot exceeds this [m/s] is walking at it."""
     interaction_iterations: int = 0
     """Interaction-aware MPC: after the first solve, this many times: the forecast means conditioned on the plan
     (`react`), re-linearized about the plan, solved again (0: off, the shipped `mpc`; `mpc_ia` uses 2)."""
@@ -360,6 +371,15 @@ def react(mean: np.ndarray, robot_path: np.ndarray, clearance: np.ndarray, dt: f
     return out
 
 
+def braking_positions(position: np.ndarray, velocity: np.ndarray, a_max: float, dt: float, horizon: int
+                      ) -> np.ndarray:
+    """Positions (H, 2) [m] at dt, ..., H dt of braking at a_max along the current velocity until stopped."""
+    speed = float(np.hypot(*velocity))
+    direction = velocity / speed if speed > _TINY else np.zeros(2)
+    t = np.minimum(dt * np.arange(1, horizon + 1), speed / max(a_max, _TINY))
+    return position + (speed * t - 0.5 * a_max * t * t)[:, None] * direction
+
+
 def drop_light_modes(weights: np.ndarray, threshold: float, allowance: float) -> np.ndarray:
     """Which (pedestrian, mode) pairs to keep, weights (N, M) -> keep (N, M) bool.
 
@@ -380,35 +400,49 @@ def drop_light_modes(weights: np.ndarray, threshold: float, allowance: float) ->
     return keep
 
 
-def allocate_risk(budget: float, weight: np.ndarray, matters: np.ndarray, dropped: float,
-                  floor_share: float) -> np.ndarray:
+def allocate_risk(budget: float, weight: np.ndarray, used: np.ndarray, dropped: float, floor_share: float,
+                  headroom: float) -> np.ndarray:
     """Risk allocation of a joint chance constraint over pedestrian-mode slots and steps (Boole's inequality).
 
     budget: Delta, the bound on P(any pedestrian half-space of the plan is violated); weight (J,): the mode weight
-    w_j of each slot in use (1 for a Gaussian); matters (J, H) bool: the constraints near enough to bind;
-    dropped: the total weight of the modes left out (a pedestrian follows a left-out mode with that probability,
-    once per trajectory, so it is charged once). With the event 'pedestrian k in mode m' a latent variable,
+    w_j of each slot (1 for a Gaussian); used (J, H): rho_jt, the probability that constraint (j, t) is violated at
+    the linearization point (Phi(-(n^T (p_bar - mu) - r) / sigma)); dropped: the total weight of the modes left out
+    (a pedestrian follows a left-out mode with that probability, once per trajectory, so it is charged once). With
+    the event 'pedestrian k in mode m' a latent variable,
 
-        P(any violation) <= dropped + sum_{j,t} w_j P(violation of (j, t) | mode j) = dropped + sum_{j,t} a_jt,
+        P(any violation) <= dropped + sum_{j,t} w_j P(violation of (j, t) | mode j) = dropped + sum_{j,t} a_jt.
 
-    and the shares a_jt of B = Delta - dropped are: floor_share B spread evenly over all J H constraints, and the
-    rest over the constraints that matter in proportion to the lead time t (a later step's plan is revised, at
-    every control period, before it is reached; its wide covariance gets the larger share); if none matters, all
-    of B is spread evenly. The conditional risk of a slot's constraint is eps_jt = a_jt / w_j (a light mode gets
-    a looser constraint), capped at 0.5 (z >= 0: the mean stays `clearance` away); a capped share is not
-    redistributed, so sum w eps + dropped = Delta exactly when no cap binds and < Delta otherwise.
+    The shares a_jt of B = Delta - dropped, with f = floor_share B / (J H) and v_jt = min(headroom w_j rho_jt,
+    w_j / 2): a_jt = max(f, min(v_jt, lambda)), lambda solving sum a = B (water-filling: the constraints active at
+    the linearization path, v >= lambda, share the budget equally; the inactive keep `headroom` times their use, so
+    their tightened half-space stays clear of the path). If even lambda = max v leaves budget over, every
+    constraint gets max(f, v) plus an equal part of the rest. The conditional risk of a slot's constraint is
+    eps_jt = a_jt / w_j (a light mode gets a looser constraint), capped at 0.5 (z >= 0: the mean stays r away); a
+    capped share is not redistributed, so sum w eps + dropped = Delta exactly when no cap binds.
     -> eps (J, H).
     """
-    j, h = matters.shape
+    j, h = used.shape
     if j == 0:
         return np.zeros((0, h))
     spend = max(budget - dropped, 0.0)
-    lead = np.arange(1, h + 1, dtype=float)[None, :] * matters  # (J, H)
-    if lead.sum() > 0.0:
-        share = spend * (floor_share / (j * h) + (1.0 - floor_share) * lead / lead.sum())
+    n = j * h
+    floor = floor_share * spend / n
+    w = np.maximum(weight, _TINY)[:, None]
+    v = np.minimum(headroom * w * np.clip(used, 0.0, 1.0), 0.5 * w).ravel()  # (N,)
+    base = np.maximum(v, floor)
+    if base.sum() <= spend:
+        share = base + (spend - base.sum()) / n
     else:
-        share = np.full((j, h), spend / (j * h))
-    return np.minimum(share / np.maximum(weight, _TINY)[:, None], 0.5)
+        order = np.sort(v)
+        # lambda between order[k-1] and order[k]: the k smallest keep max(f, v), the other n - k get lambda
+        prefix = np.concatenate([[0.0], np.cumsum(np.maximum(order, floor))])  # (N+1,)
+        k = np.arange(n)
+        lam = (spend - prefix[k]) / (n - k)  # (N,)
+        lo = np.concatenate([[-np.inf], order[:-1]])
+        valid = (lam >= lo - 1e-15) & (lam <= order + 1e-15)
+        lam_star = float(lam[np.argmax(valid)]) if valid.any() else spend / n
+        share = np.maximum(floor, np.minimum(v, max(lam_star, floor)))
+    return np.minimum(share.reshape(j, h) / w, 0.5)
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -992,8 +1026,10 @@ class MPCPlanner:
             sd = np.sqrt(np.maximum(np.einsum("khi,khij,khj->kh", n, sig, n), 0.0))  # (J, H)
             if joint:
                 excess = np.einsum("khi,khi->kh", n, path[None] - mu) - clearance[:, None]  # (J, H)
-                matters = excess < cfg.matter_band + 3.0 * sd
-                eps = allocate_risk(budget, w, matters, dropped, cfg.floor_share)
+                used = np.where(sd > _TINY, ndtr(-excess / np.maximum(sd, _TINY)), (excess < 0.0).astype(float))
+                eps = allocate_risk(budget, w, used, dropped, cfg.floor_share, cfg.headroom)
+                share = w[:, None] * eps
+                matters = share >= share.max() * (1.0 - 1e-9)  # the active constraints (at lambda)
                 risk.update({"risk_budget": budget, "dropped_mass": dropped,
                              "risk_spent": float(np.sum(w[:, None] * eps) + dropped),
                              "constraints_matter": float(matters.sum())})
@@ -1003,6 +1039,15 @@ class MPCPlanner:
                                       (kp.size, h))
             z = -ndtri(eps)  # Phi^-1(1 - eps)
             b = np.einsum("khi,khi->kh", n, mu) + clearance[:, None] + z * sd
+            if cfg.passive_safety:  # braking to a stop satisfies the half-spaces of pedestrians walking at the robot
+                stop = braking_positions(position, np.asarray(obs.robot.velocity, dtype=float), self.max_accel,
+                                         cfg.dt, h)  # (H, 2)
+                steps = np.concatenate([pos[kp][:, None], mu], axis=1)  # (J, H+1, 2)
+                ped_v = np.diff(steps, axis=1) / cfg.dt  # (J, H, 2): predicted velocities
+                to_robot = position - steps[:, :-1]
+                to_robot = to_robot / np.maximum(np.linalg.norm(to_robot, axis=-1, keepdims=True), _TINY)
+                coming = np.einsum("khi,khi->kh", ped_v, to_robot) > cfg.approach_speed  # (J, H)
+                b = np.where(coming, np.minimum(b, np.einsum("khi,hi->kh", n, stop) - 1e-6), b)
             normals[: kp.size], offsets[: kp.size] = n, b
             n_peds = int(kp.size)
             risk["pedestrians_constrained"] = float(constrained.size)
