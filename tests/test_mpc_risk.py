@@ -162,7 +162,7 @@ def test_braking_positions_are_the_closed_form_stopping_curve() -> None:
     np.testing.assert_allclose(pos[4:], [[1.3, 2.4]] * 6, atol=1e-12)  # stopped after 0.5 m
 
 
-def test_with_passive_safety_braking_satisfies_every_pedestrian_half_space() -> None:
+def test_with_passive_safety_braking_satisfies_every_walking_pedestrian_half_space() -> None:
     # a pedestrian 3 m ahead walking at the robot (moving at 0.8 m/s toward it) at 1 m/s: without passive safety
     # braking violates the predicted clearance (only fleeing satisfies it); with it, braking is always allowed
     from socnav.planners.mpc import braking_positions
@@ -177,5 +177,4 @@ def test_with_passive_safety_braking_satisfies_every_pedestrian_half_space() -> 
         p = planner(passive_safety=passive)
         p.plan(obs)
         n, b = p._qp["normals"][0], p._qp["offsets"][0]  # slot 0: the pedestrian
-        coming = t <= 3.0 + 1e-9  # the steps the pedestrian walks toward the robot's position (it reaches x = 0)
-        assert bool(np.all((np.einsum("hi,hi->h", n, stop) >= b)[coming])) == ok
+        assert bool(np.all(np.einsum("hi,hi->h", n, stop) >= b)) == ok

@@ -44,9 +44,9 @@ the constraint set. "per_step" is the behaviour before: eps = `risk` for every p
 bound). Deadlock escape (`_escape`): without `deadlock_progress` along the route in `deadlock_window`, Delta is
 doubled per level (up to `escape_levels`; the mean clearance r, the walls and the slack penalty stay), and from
 level 2 the route is re-planned around standing pedestrians. Passive safety (`passive_safety`, default on): every
-half-space of a pedestrian predicted to walk at the robot is capped so that braking at max_accel from the current
-velocity satisfies it, so the robot may always stop instead of fleeing backward from it (intersection_sne seed 0,
-mairl crowd and forecasts: without it the robot backed off 14 m and timed out).
+half-space of a walking pedestrian is capped so that braking at max_accel from the current velocity satisfies it,
+so the robot may always stop and let it pass instead of fleeing backward (intersection_sne seed 0, mairl crowd
+and forecasts: without it the robot backed off 14 m and timed out); standing pedestrians keep the full one.
 
 Walls: the W wall segments nearest to the linearization path. For any unit normal n the half-space
 n^T p_t >= max(n^T a, n^T b) + r_robot + wall half-thickness + margin keeps the whole segment [a, b] that far away.
@@ -172,12 +172,12 @@ class MPCConfig:
     escape_factor: float = 2.0
     """Budget factor per escape level."""
     passive_safety: bool = True
-    """Cap the half-spaces of pedestrians predicted to walk at the robot (faster than `approach_speed` toward its
-    current position, per step) so that braking at max_accel from the current velocity satisfies them: the robot
-    may always stop instead of fleeing backward from them (passive safety: if contact happens, the robot is stopped
-    or braking); standing or receding pedestrians and walls are unchanged."""
-    approach_speed: float = 0.3
-    """A pedestrian whose predicted velocity toward the robot exceeds this [m/s] is walking at it."""
+    """Cap the half-spaces of walking pedestrians (predicted faster than `walking_speed` at that step) so that
+    braking at max_accel from the current velocity satisfies them: the robot may always stop and let them pass
+    instead of fleeing backward from them (passive safety: if contact happens, the robot is stopped or braking);
+    standing pedestrians (the robot must not creep into them) and walls are unchanged."""
+    walking_speed: float = 0.3
+    """A pedestrian predicted faster than this [m/s] at a step is walking there."""
     interaction_iterations: int = 0
     """Interaction-aware MPC: after the first solve, this many times: the forecast means conditioned on the plan
     (`react`), re-linearized about the plan, solved again (0: off, the shipped `mpc`; `mpc_ia` uses 2)."""
@@ -1039,15 +1039,12 @@ class MPCPlanner:
                                       (kp.size, h))
             z = -ndtri(eps)  # Phi^-1(1 - eps)
             b = np.einsum("khi,khi->kh", n, mu) + clearance[:, None] + z * sd
-            if cfg.passive_safety:  # braking to a stop satisfies the half-spaces of pedestrians walking at the robot
+            if cfg.passive_safety:  # braking to a stop satisfies the half-spaces of walking pedestrians
                 stop = braking_positions(position, np.asarray(obs.robot.velocity, dtype=float), self.max_accel,
                                          cfg.dt, h)  # (H, 2)
                 steps = np.concatenate([pos[kp][:, None], mu], axis=1)  # (J, H+1, 2)
-                ped_v = np.diff(steps, axis=1) / cfg.dt  # (J, H, 2): predicted velocities
-                to_robot = position - steps[:, :-1]
-                to_robot = to_robot / np.maximum(np.linalg.norm(to_robot, axis=-1, keepdims=True), _TINY)
-                coming = np.einsum("khi,khi->kh", ped_v, to_robot) > cfg.approach_speed  # (J, H)
-                b = np.where(coming, np.minimum(b, np.einsum("khi,hi->kh", n, stop) - 1e-6), b)
+                walking = np.linalg.norm(np.diff(steps, axis=1), axis=-1) / cfg.dt > cfg.walking_speed  # (J, H)
+                b = np.where(walking, np.minimum(b, np.einsum("khi,hi->kh", n, stop) - 1e-6), b)
             normals[: kp.size], offsets[: kp.size] = n, b
             n_peds = int(kp.size)
             risk["pedestrians_constrained"] = float(constrained.size)
