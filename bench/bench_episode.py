@@ -8,9 +8,10 @@ forecasts among the `mairl` crowd, as the ratio of simulated to wall-clock time,
 Each episode runs as `socnav run` runs it (socnav.rollout.run_episode, no counterfactual rerun) and ends at the
 goal or at the scenario's 60 s limit. Simulated time = the episode's last time stamp; wall time = the whole
 run_episode call (pedestrian spawning, forecasts, plans, the crowd, physics). The forecaster is wrapped to time its
-`forecast` calls; plan, crowd and physics times come from the episode's own logs. The planner, forecaster and crowd
-are built once (as a batch worker would) before the first episode. Target: ratio >= 5 (pooled: total simulated time
-over total wall time).
+`forecast` calls; plan, crowd and physics times come from the episode's own logs (wall times); the CPU columns are
+the process CPU time of the episode (what one dedicated core would take, without waiting for other processes).
+The planner, forecaster and crowd are built once (as a batch worker would) before the first episode. Target:
+ratio >= 5 (pooled: total simulated time over total wall time).
 """
 
 from __future__ import annotations
@@ -80,17 +81,18 @@ def main(argv: list[str] | None = None) -> int:
     predictor = None if inner is None else TimedForecaster(inner)
     crowd = make_crowd(args.crowd)
     build = time.perf_counter() - t0
-    lines = ["| scenario | seed | outcome | simulated [s] | wall [s] | ratio | forecast [s] | plan [s] | crowd [s] | "
-             "physics [s] | plan median [ms] | plan p95 [ms] | max pedestrians |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    sim_total, wall_total, ratios, plan_ticks = 0.0, 0.0, [], []
+    lines = ["| scenario | seed | outcome | simulated [s] | wall [s] | ratio | CPU [s] | CPU ratio | forecast [s] | "
+             "plan [s] | crowd [s] | physics [s] | plan median [ms] | plan p95 [ms] | max pedestrians |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    sim_total, wall_total, cpu_total, ratios, plan_ticks = 0.0, 0.0, 0.0, [], []
     for name in args.scenarios.split(","):
         scenario = load_scenario(REPO / "scenarios" / f"{name}.toml")
         for seed in seeds:
-            c0 = time.perf_counter()
+            c0, p0 = time.perf_counter(), time.process_time()
             ep = run_episode(scenario, planner, crowd, seed, predictor, planner_name=args.planner,
                              crowd_name=args.crowd, predictor_name=args.predictor)
-            wall = time.perf_counter() - c0
+            wall, cpu = time.perf_counter() - c0, time.process_time() - p0
+            cpu_total += cpu
             sim = float(ep.time[-1])
             pt = np.asarray(ep.plans.time_s)
             plan_ticks.append(pt)
@@ -98,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
             ratios.append(sim / wall)
             fc = 0.0 if predictor is None else predictor.seconds
             lines.append(
-                f"| {name} | {seed} | {ep.outcome} | {sim:.1f} | {wall:.1f} | {sim / wall:.2f} | {fc:.1f} | "
+                f"| {name} | {seed} | {ep.outcome} | {sim:.1f} | {wall:.1f} | {sim / wall:.2f} | {cpu:.1f} | "
+                f"{sim / cpu:.2f} | {fc:.1f} | "
                 f"{pt.sum():.1f} | {np.sum(ep.crowd_time_s):.1f} | {np.sum(ep.physics_time_s):.1f} | "
                 f"{1e3 * np.median(pt):.2f} | {1e3 * np.percentile(pt, 95):.2f} | "
                 f"{int(ep.ped_active.sum(axis=1).max())} |")
@@ -108,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     allp = np.concatenate(plan_ticks)
     summary = [
         f"Pooled: {sim_total:.1f} s simulated in {wall_total:.1f} s wall: ratio {pooled:.2f} (median episode "
-        f"{np.median(ratios):.2f}); target >= 5: {'met' if pooled >= 5 else 'MISSED'}. Plan time per tick over all "
+        f"{np.median(ratios):.2f}); target >= 5: {'met' if pooled >= 5 else 'MISSED'}; by process CPU time (one "
+        f"core without waiting for the other sessions): {sim_total / cpu_total:.2f}. Plan time per tick over all "
         f"episodes: median {1e3 * np.median(allp):.2f} ms, p95 {1e3 * np.percentile(allp, 95):.2f} ms.",
         f"Build (planner, forecaster, crowd; once): {build:.1f} s. Load average (1 min) before / after: "
         f"{load_before:.2f} / {load_after:.2f} on {os.cpu_count()} cores (niceness {os.nice(0)}; other processes "

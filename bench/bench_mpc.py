@@ -116,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--interaction-iterations", type=int, default=0,
                     help="MPCConfig.interaction_iterations (2: the mpc_ia planner)")
     ap.add_argument("--risk-allocation", default="joint", choices=("joint", "per_step"))
+    ap.add_argument("--cvxpy", action="store_true", help="solve PIQP through cvxpy (MPCConfig.direct=False)")
     args = ap.parse_args(argv)
     if args.pin and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
@@ -123,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
     import piqp
 
     config = MPCConfig(horizon=20, dt=0.2, max_pedestrians=args.pedestrians,
-                       interaction_iterations=args.interaction_iterations, risk_allocation=args.risk_allocation)
+                       interaction_iterations=args.interaction_iterations, risk_allocation=args.risk_allocation,
+                       direct=not args.cvxpy)
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     MPCPlanner(config)
@@ -177,9 +179,10 @@ def main(argv: list[str] | None = None) -> int:
         f"horizon {config.horizon} at dt {config.dt} s, {config.max_walls} wall slots (2 corridor walls), "
         f"{config.polygon_faces}-gon speed and acceleration limits, risk allocation {config.risk_allocation}, "
         f"interaction iterations {config.interaction_iterations}, solver {config.solvers[0]} "
+        f"({'through cvxpy' if args.cvxpy else 'called directly'}) "
         f"(fallback {', '.join(config.solvers[1:])}); the robot crosses the crowd and back over {args.ticks} "
         f"control ticks of {CONTROL_DT} s (seed {args.seed}). Tick = time of `plan()`: input checks, the constraint "
-        "data in numpy, the parameter assignment, the cvxpy solve and the output.",
+        "data in numpy, the QP data, the solve and the output.",
         "",
         *lines,
         "",
