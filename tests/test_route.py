@@ -120,3 +120,11 @@ def test_the_mpc_gets_round_the_blind_corner() -> None:
     s = load_scenario(REPO / "scenarios" / "francis" / "blind_corner.toml")
     ep = run_episode(s, make_planner("mpc"), make_crowd("social_force"), 0)
     assert ep.outcome == "success"
+
+
+def test_an_mpc_episode_with_an_enclosed_goal_ends_with_the_route_error() -> None:
+    box = (Wall(name="box", points=((2.0, -2.0), (6.0, -2.0), (6.0, 2.0), (2.0, 2.0))),)
+    s = Scenario(name="enclosed", duration=5.0, world=WorldSpec(bounds=(-5.0, 8.0, -4.0, 4.0), walls=box),
+                 robot=RobotSpec(start=(-3.0, 0.0), goal=(4.0, 0.0)), crowd=CrowdSpec(model="cv"))
+    ep = run_episode(s, make_planner("mpc"), make_crowd("cv"), 0)
+    assert ep.failure == "planner_raised" and "NoRouteError" in ep.error and "no free path" in ep.error
