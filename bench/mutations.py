@@ -38,9 +38,9 @@ class Mutation:
 
 MUTATIONS = (
     Mutation("pedestrian radius dropped from the collision constraint (shape kept)", MPC,
-             "robot_r + radius[pick] + cfg.safety_margin", "robot_r + 0.0 * radius[pick] + cfg.safety_margin"),
+             "robot_r + radius[kp] + cfg.safety_margin", "robot_r + 0.0 * radius[kp] + cfg.safety_margin"),
     Mutation("pedestrian radius dropped from the collision constraint (literally)", MPC,
-             "robot_r + radius[pick] + cfg.safety_margin", "robot_r + cfg.safety_margin"),
+             "robot_r + radius[kp] + cfg.safety_margin", "robot_r + cfg.safety_margin"),
     Mutation("w_tracking 1 -> 0.3", MPC, "w_tracking: float = 1.0", "w_tracking: float = 0.3"),
     Mutation("safety_margin 0.1 -> 0", MPC, "safety_margin: float = 0.1", "safety_margin: float = 0.0"),
 )
