@@ -196,9 +196,16 @@ def test_the_forecast_type_is_mairls_one_type() -> None:
     assert type(fc) is GaussianForecast and fc.mean.shape == ep.forecasts.mean.shape[1:]
 
 
-def test_an_episode_written_before_the_one_forecast_type_loads_and_matches_a_rerun() -> None:
+def test_an_episode_written_before_the_one_forecast_type_loads_and_matches_a_rerun(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import socnav.rollout
+
     old = load_episode(OLD_EPISODE)
     assert old.forecasts is not None and old.forecasts.mean.shape == (10, 3, 4, 2) and old.predictor == "cv"
+    # The file predates flows entering at their preferred speed (issue 14): re-run with its at-rest spawns.
+    expand = socnav.rollout.expand_pedestrians
+    monkeypatch.setattr(socnav.rollout, "expand_pedestrians",
+                        lambda *a, **k: dataclasses.replace(expand(*a, **k), start_velocity=None))
     new = rerun_old_episode()
     for timing in ("crowd_time_s", "physics_time_s"):  # wall clock: never reproducible
         new = dataclasses.replace(new, **{timing: getattr(old, timing)})

@@ -100,8 +100,8 @@ def test_dwa_picks_the_admissible_candidate_of_largest_hand_computed_score() -> 
 
 def test_dwa_stops_before_a_standing_pedestrian_on_its_line() -> None:
     ped = PedestrianSpec(start=(5.0, 0.0), goal=(5.0, 0.0), stay_until=1e9)
-    s = dataclasses.replace(SCENARIO, pedestrians=(ped,), duration=20.0, crowd=CrowdSpec(model="cv"))
-    ep = run_episode(s, make_planner("dwa"), make_crowd("cv"), 0)
+    s = dataclasses.replace(SCENARIO, pedestrians=(ped,), duration=20.0, crowd=CrowdSpec(model="straight_line"))
+    ep = run_episode(s, make_planner("dwa"), make_crowd("straight_line"), 0)
     present = ep.ped_active[:, 0]
     gap = np.linalg.norm(ep.robot_states[present, :2] - ep.ped_states[present, 0, :2], axis=1) - 0.55
     assert gap.min() > 0.0  # never touches, goes around or waits
@@ -173,8 +173,8 @@ def test_orca_is_mirror_symmetric() -> None:
 
 def test_orca_passes_a_standing_pedestrian_without_contact() -> None:
     ped = PedestrianSpec(start=(5.0, 0.1), goal=(5.0, 0.1), stay_until=1e9)
-    s = dataclasses.replace(SCENARIO, pedestrians=(ped,), duration=20.0, crowd=CrowdSpec(model="cv"))
-    ep = run_episode(s, make_planner("orca"), make_crowd("cv"), 0)
+    s = dataclasses.replace(SCENARIO, pedestrians=(ped,), duration=20.0, crowd=CrowdSpec(model="straight_line"))
+    ep = run_episode(s, make_planner("orca"), make_crowd("straight_line"), 0)
     assert ep.outcome == "success"
     present = ep.ped_active[:, 0]
     gap = np.linalg.norm(ep.robot_states[present, :2] - ep.ped_states[present, 0, :2], axis=1) - 0.55

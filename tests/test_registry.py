@@ -52,9 +52,12 @@ def test_a_plugin_crowd_drives_the_pedestrians_of_an_episode_and_of_a_batch(tmp_
     d = write_short_scenarios(tmp_path / "s", duration=2.0)
     scenario = load_scenario(d / "crossing_short.toml")
     ep = run_episode(scenario, PLANNERS.make("goal_seek"), make_crowd("crowd_plugins:Still"), 0)
-    present = ep.ped_active[1:]  # (T, N): after the first tick
-    assert present.any()
-    assert np.allclose(ep.ped_states[1:, :, 2:][present], 0.0)  # they stand where they spawned
+    # Flow pedestrians enter moving; the plug-in commands zero velocity, so each one only slows down, to a stand.
+    speed = np.linalg.norm(ep.ped_states[:, :, 2:4], axis=-1)  # (T+1, N)
+    both = ep.ped_active[1:] & ep.ped_active[:-1]  # (T, N): present at consecutive instants
+    assert both.any()
+    assert np.all(speed[1:][both] <= speed[:-1][both] + 1e-9)
+    assert np.any(speed[1:][both] < 1e-9)
     out = tmp_path / "out"
     assert main(["run", str(d / "crossing_short.toml"), "--crowd", "crowd_plugins:Still", "--seeds", "0",
                  "--no-counterfactual", "--no-progress", "--out", str(out)]) == 0

@@ -104,12 +104,13 @@ def turn_scenario() -> Scenario:
              Wall(name="south", points=((-10.0, -1.0), (1.0, -1.0), (1.0, -10.0)), closed=False),
              Wall(name="east", points=((5.0, 1.0), (5.0, -10.0)), closed=False))
     return Scenario(name="turn", duration=30.0, world=WorldSpec(bounds=(-11.0, 6.0, -11.0, 2.0), walls=walls),
-                    robot=RobotSpec(start=tuple(TURN_START), goal=tuple(TURN_GOAL)), crowd=CrowdSpec(model="cv"))
+                    robot=RobotSpec(start=tuple(TURN_START), goal=tuple(TURN_GOAL)),
+                    crowd=CrowdSpec(model="straight_line"))
 
 
 def test_the_mpc_turns_out_of_the_narrow_street_without_touching_a_wall() -> None:
     s = turn_scenario()
-    ep = run_episode(s, make_planner("mpc"), make_crowd("cv"), 0)
+    ep = run_episode(s, make_planner("mpc"), make_crowd("straight_line"), 0)
     assert ep.outcome == "success"
     walls, _ = s.world.wall_segments()
     gap = segment_distances(ep.robot_states[:, :2], walls).min() - s.robot.radius - s.physics.wall_radius
@@ -125,6 +126,6 @@ def test_the_mpc_gets_round_the_blind_corner() -> None:
 def test_an_mpc_episode_with_an_enclosed_goal_ends_with_the_route_error() -> None:
     box = (Wall(name="box", points=((2.0, -2.0), (6.0, -2.0), (6.0, 2.0), (2.0, 2.0))),)
     s = Scenario(name="enclosed", duration=5.0, world=WorldSpec(bounds=(-5.0, 8.0, -4.0, 4.0), walls=box),
-                 robot=RobotSpec(start=(-3.0, 0.0), goal=(4.0, 0.0)), crowd=CrowdSpec(model="cv"))
-    ep = run_episode(s, make_planner("mpc"), make_crowd("cv"), 0)
+                 robot=RobotSpec(start=(-3.0, 0.0), goal=(4.0, 0.0)), crowd=CrowdSpec(model="straight_line"))
+    ep = run_episode(s, make_planner("mpc"), make_crowd("straight_line"), 0)
     assert ep.failure == "planner_raised" and "NoRouteError" in ep.error and "no free path" in ep.error
