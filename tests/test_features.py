@@ -139,7 +139,7 @@ def test_pair_weights_switch_avoidance_off_one_way():
 
 
 def test_unknown_and_duplicate_features_are_errors():
-    with pytest.raises(ValueError, match="registered: effort, goal, proximity, speed"):
+    with pytest.raises(ValueError, match="registered: effort, goal, .*proximity, speed"):
         get_feature("comfort")
     with pytest.raises(ValueError, match="already registered"):
         register_feature(get_feature("goal"))

@@ -8,6 +8,7 @@ A new feature is a module in this package that builds a :class:`Feature` and reg
 every game sees it. See the base module's docstring for shapes.
 """
 
+from mairl.features import goal_direction  # noqa: F401  (registers the goal_direction feature)
 from mairl.features.base import (
     DISTANCE_EPS,
     FEATURES,
