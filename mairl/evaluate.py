@@ -15,6 +15,15 @@ averages are over agent-windows, not per window first — that is how the refere
   50/90/95% ellipse, ``d^2 <= chi2_2.ppf(p) = -2 log(1 - p)``; a calibrated forecast scores p.
 - ``n_windows``, ``n_agent_windows``: counts.
 
+Gaussian-mixture forecasts (:class:`mairl.types.GaussianMixtureForecast`, K modes; a Gaussian is K = 1 and is
+scored exactly as above, bit for bit): ADE/FDE of the mixture mean; best-of-20 from 20 mixture samples (a mode
+drawn by its weight, then a trajectory of that mode); NLL of the mixture density -log sum_k w_k N(x; mu_k, S_k);
+coverage of the highest-density region (HDR): the truth is inside the level-p region when the mixture mass of
+{x : p(x) > p(truth)} is at most p. That mass is estimated per (agent-window, step) from ``HDR_SAMPLES``
+samples of the step's marginal mixture (the fraction whose density exceeds the truth's) and stored as the
+equivalent chi-square statistic -2 log(1 - mass), so the coverage rule is the same for both types (for a
+Gaussian the HDR is the Mahalanobis ellipse and the statistic is d^2 itself).
+
 The scene ``"mean"`` averages each metric over the scenes (unweighted); its counts are totals.
 """
 
@@ -29,8 +38,9 @@ import numpy as np
 
 from mairl.data.protocols import SceneSplit
 from mairl.data.windows import Window
-from mairl.predictors import Predictor, get_predictor
-from mairl.types import GaussianForecast
+from mairl.goals import TrackHistory
+from mairl.predictors import Predictor, SceneContext, ScenePredictor, get_predictor
+from mairl.types import GaussianForecast, GaussianMixtureForecast
 
 __all__ = [
     "COVERAGE_LEVELS",
@@ -45,7 +55,9 @@ __all__ = [
     "error_mahalanobis2",
     "error_nll",
     "gaussian_nll",
+    "hdr_statistic",
     "mahalanobis2",
+    "mixture_density_nll",
     "metric_units",
     "min_ade_fde",
     "score_forecast",
@@ -60,6 +72,10 @@ MEAN_SCENE = "mean"
 """Name of the pseudo-scene that averages the scenes."""
 
 LOG_2PI = float(np.log(2.0 * np.pi))
+
+HDR_SAMPLES = 400
+"""Samples per (agent-window, step) that estimate a mixture's highest-density-region mass (binomial standard
+error <= 0.025 per point; coverage averages thousands of points)."""
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -124,6 +140,38 @@ def coverage(m2: np.ndarray, level: float) -> float:
     return float(np.mean(m2 <= -2.0 * np.log1p(-level))) if m2.size else float("nan")
 
 
+def mixture_density_nll(forecast: GaussianMixtureForecast, points: np.ndarray) -> np.ndarray:
+    """(S, N, H) negative log-density [nats] of points (S, N, H, 2) [m] under each agent's and step's marginal
+    mixture sum_k w_k N(mean_k, cov_k) (zero-weight modes contribute nothing)."""
+    e = points[:, :, None] - forecast.mean[None]  # (S, N, K, H, 2)
+    comp = error_nll(e, forecast.cov[None])  # (S, N, K, H)
+    with np.errstate(divide="ignore"):
+        logw = np.log(forecast.weights)[None, :, :, None]  # (1, N, K, 1)
+    lc = np.where(np.isfinite(logw), logw - comp, -np.inf)
+    top = np.max(lc, axis=2)  # (S, N, H)
+    return -(top + np.log(np.sum(np.exp(lc - top[:, :, None]), axis=2)))
+
+
+def hdr_statistic(forecast: GaussianMixtureForecast, truth: np.ndarray, rng: np.random.Generator,
+                  n_samples: int = HDR_SAMPLES) -> np.ndarray:
+    """(N, H) chi-square equivalent -2 log(1 - m) of the estimated HDR mass m of the truth (N, H, 2) [m]: m is the
+    fraction of ``n_samples`` draws from each step's marginal mixture whose density exceeds the truth's (module
+    docstring); m = 1 is mapped to +inf (outside every region)."""
+    n, k, h = forecast.mean.shape[:3]
+    u = rng.random((n_samples, n, h))
+    cdf = np.cumsum(forecast.weights, axis=1)  # (N, K)
+    mode = np.minimum((u[..., None] > cdf[None, :, None, :]).sum(axis=-1), k - 1)  # (S, N, H)
+    ni, hi = np.arange(n)[None, :, None], np.arange(h)[None, None, :]
+    chol = np.linalg.cholesky(forecast.cov + 1e-12 * np.eye(2))  # (N, K, H, 2, 2)
+    z = rng.standard_normal((n_samples, n, h, 2))
+    pts = forecast.mean[ni, mode, hi] + np.einsum("snhij,snhj->snhi", chol[ni, mode, hi], z)  # (S, N, H, 2)
+    nll_pts = mixture_density_nll(forecast, pts)  # (S, N, H)
+    nll_truth = mixture_density_nll(forecast, truth[None])[0]  # (N, H)
+    mass = np.mean(nll_pts < nll_truth[None], axis=0)
+    with np.errstate(divide="ignore"):
+        return -2.0 * np.log1p(-mass)
+
+
 # --------------------------------------------------------------------------------------------------------------
 # Scores of many forecasts
 
@@ -180,9 +228,18 @@ class ForecastScores:
 
 
 def score_forecast(
-    forecast: GaussianForecast, truth: np.ndarray, rng: np.random.Generator, k: int = 20
+    forecast: GaussianForecast | GaussianMixtureForecast, truth: np.ndarray, rng: np.random.Generator, k: int = 20
 ) -> ForecastScores:
-    """Score one forecast against the truth (N, H, 2) [m]; ``k`` samples are drawn from ``rng``."""
+    """Score one forecast against the truth (N, H, 2) [m]; ``k`` samples are drawn from ``rng``.
+
+    A mixture with one mode is scored as its Gaussian (identical numbers and random draws); one with more modes
+    as the module docstring says.
+    """
+    if isinstance(forecast, GaussianMixtureForecast):
+        if forecast.n_modes == 1:
+            forecast = forecast.top_mode()
+        else:
+            return _score_mixture(forecast, truth, rng, k)
     if forecast.mean.shape != truth.shape:
         raise ValueError(f"forecast mean {forecast.mean.shape} and truth {truth.shape} differ in shape")
     min_a, min_f = min_ade_fde(forecast.sample(k, rng), truth)
@@ -198,6 +255,36 @@ def score_forecast(
     )
 
 
+def _score_mixture(forecast: GaussianMixtureForecast, truth: np.ndarray, rng: np.random.Generator,
+                   k: int) -> ForecastScores:
+    mean = forecast.mixture_mean()
+    if mean.shape != truth.shape:
+        raise ValueError(f"forecast mean {mean.shape} and truth {truth.shape} differ in shape")
+    min_a, min_f = min_ade_fde(forecast.sample(k, rng), truth)
+    return ForecastScores(
+        window=np.zeros(truth.shape[0], dtype=np.int64),
+        error=displacement_error(mean, truth),
+        min_ade=min_a,
+        min_fde=min_f,
+        mahalanobis2=hdr_statistic(forecast, truth, rng),
+        nll=mixture_density_nll(forecast, truth[None])[0],
+        k=k,
+        n_windows=1,
+    )
+
+
+def scene_contexts(windows: Sequence[Window]) -> list[SceneContext]:
+    """Each window's :class:`SceneContext`: its recording and that recording's rows (the union of the windows'
+    rows) at frames up to the window's last observed frame."""
+    history = TrackHistory.from_windows(windows)
+    by_source = {str(src): history.of_source(src) for src in set(history.source.tolist())}
+    out = []
+    for w in windows:
+        last = int(w.frame[w.n_obs - 1])
+        out.append(SceneContext(w.source, last, by_source[w.source].until(last)))
+    return out
+
+
 def score_windows(
     predictor: Predictor,
     windows: Sequence[Window],
@@ -208,11 +295,16 @@ def score_windows(
 ) -> ForecastScores:
     """Predict every window from its observation only and score it against its future.
 
-    ``progress`` (if given) is called with 1 after each window.
+    ``progress`` (if given) is called with 1 after each window. A :class:`ScenePredictor` is given each
+    window's :class:`SceneContext` (:func:`scene_contexts`: nothing after the window's last observed frame).
     """
     parts = []
-    for w in windows:
-        forecast = predictor.predict(w.observation, w.n_pred, rng)
+    contexts = scene_contexts(windows) if isinstance(predictor, ScenePredictor) else None
+    for i, w in enumerate(windows):
+        if contexts is not None:
+            forecast = predictor.predict_in_scene(w.observation, w.n_pred, rng, contexts[i])
+        else:
+            forecast = predictor.predict(w.observation, w.n_pred, rng)
         parts.append(score_forecast(forecast, w.future, rng, k))
         if progress is not None:
             progress(1)

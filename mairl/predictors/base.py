@@ -8,14 +8,18 @@ GaussianForecast, Window) are in :mod:`mairl.types`.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from mairl.types import GaussianForecast, Observation, Window
+from mairl.goals import TrackHistory
+from mairl.types import GaussianForecast, GaussianMixtureForecast, Observation, Window
 
 __all__ = [
     "Predictor",
+    "SceneContext",
+    "ScenePredictor",
     "UnknownPredictorError",
     "get_predictor",
     "predictor_names",
@@ -37,7 +41,38 @@ class Predictor(Protocol):
 
     def fit(self, train: Sequence[Window]) -> Predictor: ...
 
-    def predict(self, observation: Observation, horizon: int, rng: np.random.Generator) -> GaussianForecast: ...
+    def predict(self, observation: Observation, horizon: int, rng: np.random.Generator
+                ) -> GaussianForecast | GaussianMixtureForecast: ...
+
+
+@dataclass(frozen=True, eq=False)
+class SceneContext:
+    """What a predictor may know about a window besides its observation: the recording it comes from and the
+    rows of that recording's tracks up to the window's last observed frame (never later).
+
+    source: the recording (its coordinate frame is :func:`mairl.goals.frame_key` of it).
+    frame: the frame id of the window's last observed step.
+    history: rows of ``source`` at frames <= ``frame`` (:meth:`mairl.goals.TrackHistory.until`).
+    """
+
+    source: str
+    frame: int
+    history: TrackHistory
+
+    def __post_init__(self) -> None:
+        if self.history.n_rows and int(self.history.frame.max()) > self.frame:
+            raise ValueError(f"SceneContext: history holds frame {int(self.history.frame.max())} after the last "
+                             f"observed frame {self.frame}")
+
+
+@runtime_checkable
+class ScenePredictor(Protocol):
+    """A predictor that can also use a :class:`SceneContext` (e.g. to build scene goals from earlier tracks)."""
+
+    name: str
+
+    def predict_in_scene(self, observation: Observation, horizon: int, rng: np.random.Generator,
+                         context: SceneContext | None) -> GaussianForecast | GaussianMixtureForecast: ...
 
 
 PredictorFactory = Callable[[], Predictor]

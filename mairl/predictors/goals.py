@@ -1,0 +1,318 @@
+"""``mairl_goals`` (:class:`GoalMixturePredictor`): the joint game played toward scene goals, one game per goal
+hypothesis, combined by the goal posterior into a Gaussian-mixture forecast (issue 15).
+
+Inputs (nothing from a window's future):
+
+- the observed past of the scene (:class:`mairl.types.Observation`): start state from the fitted track filter
+  (as ``mairl``), posterior over goals from the observed headings (:class:`mairl.goals.GoalPosterior`);
+- a :class:`mairl.predictors.base.SceneContext` when the caller has one (``predict_in_scene``): the recording
+  and the rows of its tracks up to the window's last observed frame. Goals are the training goal set of the
+  recording's coordinate frame (:func:`mairl.goals.training_goal_sets`) or, where the training data has no track
+  in that frame, goals from the same file's tracks that ended before that frame (:func:`mairl.goals.online_goal_set`).
+  Without a context (``predict``) only the keep-going hypothesis exists: a K = 1 forecast.
+
+Modes: the keep-going hypothesis (goal straight ahead) and the most probable goals, at most ``max_modes`` in all,
+their posterior probabilities renormalized over the kept modes. Mode k is the joint game (features
+:data:`mairl.features.goal_direction.GOAL_DIRECTION_FEATURES`) in which every agent of a group heads for its k-th
+most probable hypothesis; one game solve per hypothesis and group. A goal closer than the agent can walk in the
+horizon is moved out along its bearing (track ends are where people leave the scene, not where they stop).
+Each mode's covariance is the fitted ``cv`` error covariance (along/across the last velocity, per lead time)
+times a scale chosen with the posterior's kappa and beta.
+
+Fitting (training windows only): the track filter; ``cv``'s error model; the goal sets; the game weights by the
+demonstrated-action likelihood with each training window's true endpoint as goal (endpoint-trained weights,
+:func:`mairl.irl.fit_mairl`; the gradient norm of the exact likelihood at the result is recorded in
+``fit_report``); then (kappa, beta, covariance scale) by the mixture's negative log-likelihood on a second subsample
+of training windows. The most-likely forecast scored as ADE/FDE is the mixture mean (:meth:`~mairl.types.
+GaussianMixtureForecast.mixture_mean`): it minimises the expected squared error, and between two plausible goals it
+hedges instead of committing to a wrong one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import ClassVar
+
+import numpy as np
+
+from mairl.estimate import TrackFilter
+from mairl.features.goal_direction import GOAL_DIRECTION_FEATURES
+from mairl.goals import (
+    GoalPosterior,
+    GoalSet,
+    frame_key,
+    online_goal_set,
+    training_goal_sets,
+)
+from mairl.grouping import group_neighbours
+from mairl.irl import Demonstration, IRLConfig, action_log_likelihood, fit_mairl
+from mairl.predictors.base import SceneContext
+from mairl.predictors.cv import ConstantVelocity
+from mairl.predictors.game import GamePredictorConfig, _demo_arrays, companion_pair_weights, infer_start
+from mairl.solver import Game, GameSolverConfig, solve_game
+from mairl.types import GaussianMixtureForecast, Observation, Window
+
+__all__ = ["GoalMixtureConfig", "GoalMixturePredictor", "likelihood_gradient_norm", "mode_goals"]
+
+
+@dataclass(frozen=True)
+class GoalMixtureConfig:
+    """Settings of ``mairl_goals``."""
+
+    n_goals: int = 12
+    """k-means goals per coordinate frame (and per online goal set)."""
+    max_modes: int = 5
+    """Modes K of the mixture, keep-going included."""
+    kappas: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0)
+    """Grid of the posterior's von Mises concentration, chosen on training windows."""
+    betas: tuple[float, ...] = (0.1, 0.2, 0.35, 0.5, 0.7)
+    """Grid of the keep-going probability, chosen on training windows."""
+    cov_scales: tuple[float, ...] = (0.15, 0.25, 0.4, 0.6, 1.0)
+    """Grid of the factor on ``cv``'s error covariance of each mode, chosen on training windows."""
+    reach_margin: float = 2.0
+    """A goal nearer than (preferred speed x horizon + this) [m] is moved out to that distance along its bearing."""
+    game: GamePredictorConfig = field(default_factory=GamePredictorConfig)
+    """Start state, companions, radius, proximity rate and grouping (as ``mairl``)."""
+    solver: GameSolverConfig = field(default_factory=lambda: GameSolverConfig(tol=1e-2, max_iterations=30))
+    """Game solver settings for prediction."""
+    fit_windows: int = 60
+    """Training windows (a seeded subsample) whose futures are the demonstrations of the weights."""
+    select_windows: int = 100
+    """Training windows (another seeded subsample) on which kappa, beta and the covariance scale are chosen."""
+    irl: IRLConfig = field(default_factory=lambda: IRLConfig(
+        objective="likelihood", max_iterations=30, exact_sweeps=0, warm_start_sweeps=4, num_samples=16,
+        block_iterations=8, solver=GameSolverConfig(tol=1e-4, max_iterations=60)))
+    """Inverse RL settings of the weights (one shared weight vector, run to convergence)."""
+    seed: int = 0
+    """Seed of the subsamples and of k-means."""
+
+
+def mode_goals(pos: np.ndarray, vel: np.ndarray, vpref: np.ndarray, goals: GoalSet, horizon: int, dt: float,
+               margin: float) -> np.ndarray:
+    """(N, 1 + G, 2) goal of every hypothesis: [keep going, goal 0, ...], from present positions pos (N, 2) [m]
+    and heading velocities vel (N, 2) [m/s].
+
+    Keep going: a point straight ahead at the reach distance (with ``goal_direction`` the desired velocity is
+    then the present heading at the preferred speed); standing agents: their position. Goals nearer than the
+    reach distance vpref H dt + margin are moved out to it along their bearing.
+    """
+    reach = vpref * horizon * dt + margin  # (N,)
+    speed = np.linalg.norm(vel, axis=-1)
+    ahead = np.where(speed[:, None] > 1e-9, vel / np.maximum(speed, 1e-9)[:, None], 0.0)
+    keep = pos + ahead * reach[:, None]  # (N, 2)
+    d = goals.centers[None] - pos[:, None]  # (N, G, 2)
+    dist = np.linalg.norm(d, axis=-1)  # (N, G)
+    far = np.maximum(dist, reach[:, None]) / np.maximum(dist, 1e-9)
+    return np.concatenate([keep[:, None], pos[:, None] + d * far[..., None]], axis=1)
+
+
+def likelihood_gradient_norm(demos: Sequence[Demonstration], weights: np.ndarray, solver: GameSolverConfig,
+                             step: float = 1e-3) -> tuple[float, np.ndarray]:
+    """Norm and (F,) gradient of the exact mean negative log-likelihood per demonstrated action with respect to
+    the log-weights, by central differences (every game re-solved at every evaluation)."""
+    n_actions = sum(d.game.horizon * d.game.num_agents for d in demos)
+
+    def nll(w):
+        total = 0.0
+        for d in demos:
+            theta = np.tile(w, (d.game.num_agents, 1))
+            sol = solve_game(d.game, d.x0, theta, solver)
+            total += float(action_log_likelihood(sol, d).sum())
+        return -total / n_actions
+
+    grad = np.zeros(weights.shape[0])
+    for f in range(weights.shape[0]):
+        hi, lo = weights.copy(), weights.copy()
+        hi[f] *= np.exp(step)
+        lo[f] *= np.exp(-step)
+        grad[f] = (nll(hi) - nll(lo)) / (2 * step)
+    return float(np.linalg.norm(grad)), grad
+
+
+@dataclass(frozen=True, eq=False)
+class GoalMixturePredictor:
+    """The scene-goal mixture predictor; see the module docstring.
+
+    Fields set by ``fit``: track (state estimate), cv (covariance model), weights (F,) of
+    GOAL_DIRECTION_FEATURES, goal_sets (frame key -> goals), posterior, cov_scale, fit_report (dict).
+    """
+
+    config: GoalMixtureConfig = field(default_factory=GoalMixtureConfig)
+    track: TrackFilter | None = None
+    cv: ConstantVelocity | None = None
+    weights: np.ndarray | None = None
+    goal_sets: dict | None = None
+    posterior: GoalPosterior | None = None
+    cov_scale: float = 1.0
+    fit_report: dict | None = None
+    name: ClassVar[str] = "mairl_goals"
+
+    @property
+    def fitted(self) -> bool:
+        return self.weights is not None and self.posterior is not None
+
+    # -- goals of a scene -------------------------------------------------------------------------------------
+    def scene_goals(self, context: SceneContext | None) -> GoalSet:
+        """The goal set for a window: the training goals of its coordinate frame, else online goals from the
+        context's tracks that ended before its last observed frame, else none."""
+        if context is None:
+            return GoalSet.empty()
+        key = frame_key(context.source)
+        if self.goal_sets and key in self.goal_sets and self.goal_sets[key].n_goals:
+            return self.goal_sets[key]
+        return online_goal_set(context.history, context.source, context.frame, self.config.n_goals,
+                               self.config.seed)
+
+    # -- the modes --------------------------------------------------------------------------------------------
+    def _hypotheses(self, obs: Observation, horizon: int, goals: GoalSet):
+        """x0 (N, 4), vpref (N,), hypothesis goals (N, 1 + G, 2)."""
+        x0, _, vpref = infer_start(obs, horizon, self.config.game, self.track)
+        g = mode_goals(x0[:, :2], x0[:, 2:], vpref, goals, horizon, obs.dt, self.config.reach_margin)
+        return x0, vpref, g
+
+    def _mode_means(self, obs: Observation, horizon: int, x0: np.ndarray, vpref: np.ndarray, goals: np.ndarray,
+                    weights: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+        """(N, M, H, 2) mean positions of the games toward goals (N, M, 2): game m sends every agent to its goal
+        m. active (N, M) bool: a group's game m is solved only if one of its agents has an active mode m (else the
+        mode repeats mode 0)."""
+        cfg = self.config.game
+        n, m = goals.shape[:2]
+        out = np.empty((n, m, horizon, 2))
+        pair = companion_pair_weights(x0, cfg)
+        groups = [g.members for g in group_neighbours(obs.position, cfg.group_radius, cfg.max_game_size,
+                                                      split=cfg.group_split)]
+        for idx in groups:
+            theta = np.tile(weights, (len(idx), 1))
+            for k in range(m):
+                if k > 0 and active is not None and not active[idx, k].any():
+                    out[idx, k] = out[idx, 0]
+                    continue
+                game = Game.create(obs.dt, horizon, goals[idx, k], vpref[idx], cfg.radius,
+                                   pair_weights=pair[np.ix_(idx, idx)], features=GOAL_DIRECTION_FEATURES,
+                                   terminal_goal_scale=1.0, proximity_rate=cfg.proximity_rate)
+                sol = solve_game(game, x0[idx].reshape(-1), theta, self.config.solver)
+                out[idx, k] = sol.agent_states[1:, :, :2].transpose(1, 0, 2)
+        return out
+
+    def _select(self, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Top-K hypotheses of probabilities (N, 1 + G): indices (N, K) and renormalized weights (N, K)."""
+        k = min(self.config.max_modes, probs.shape[1])
+        order = np.argsort(-probs, axis=1, kind="stable")[:, :k]
+        w = np.take_along_axis(probs, order, axis=1)
+        return order, w / w.sum(axis=1, keepdims=True)
+
+    def predict_in_scene(self, observation: Observation, horizon: int, rng: np.random.Generator,
+                         context: SceneContext | None) -> GaussianMixtureForecast:
+        """The mixture forecast of every agent (deterministic; rng unused)."""
+        del rng
+        if not self.fitted:
+            raise RuntimeError(f"{self.name}.predict: call fit(train_windows) first")
+        observation.require_finite()
+        assert self.posterior is not None and self.cv is not None and self.weights is not None
+        goals = self.scene_goals(context)
+        x0, vpref, hyp = self._hypotheses(observation, horizon, goals)
+        probs = self.posterior.weights(observation.xy, observation.dt, goals)  # (N, 1 + G)
+        order, w = self._select(probs)
+        chosen = np.take_along_axis(hyp, order[..., None], axis=1)  # (N, K, 2)
+        mean = self._mode_means(observation, horizon, x0, vpref, chosen, self.weights, active=w > 0)
+        cov = self.cov_scale * self.cv.predict(observation, horizon, np.random.default_rng(0)).cov  # (N, H, 2, 2)
+        k = w.shape[1]
+        return GaussianMixtureForecast(w, mean, np.repeat(cov[:, None], k, axis=1), observation.dt)
+
+    def predict(self, observation: Observation, horizon: int, rng: np.random.Generator
+                ) -> GaussianMixtureForecast:
+        """Without scene context: the keep-going hypothesis only (K = 1)."""
+        return self.predict_in_scene(observation, horizon, rng, None)
+
+    # -- fitting ----------------------------------------------------------------------------------------------
+    def _endpoint_demos(self, w: Window) -> list[Demonstration]:
+        """The window's future as demonstrations of the goal-directed game, each agent's goal its true endpoint
+        moved out as in prediction (:func:`mode_goals`)."""
+        obs = w.observation
+        cfg = self.config.game
+        x0, _, vpref = infer_start(obs, w.n_pred, cfg, self.track)
+        states, controls = _demo_arrays(x0, w.future, w.dt)
+        end = GoalSet(w.future[:, -1], np.ones(w.n_agents) / w.n_agents)
+        hyp = mode_goals(x0[:, :2], x0[:, 2:], vpref, end, w.n_pred, w.dt, self.config.reach_margin)
+        goal = hyp[np.arange(w.n_agents), 1 + np.arange(w.n_agents)]  # (N, 2) each agent's own endpoint
+        pair = companion_pair_weights(x0, cfg)
+        demos = []
+        for g in group_neighbours(obs.position, cfg.group_radius, cfg.max_game_size, split=cfg.group_split):
+            idx = g.members
+            game = Game.create(w.dt, w.n_pred, goal[idx], vpref[idx], cfg.radius, pair_weights=pair[np.ix_(idx, idx)],
+                               features=GOAL_DIRECTION_FEATURES, terminal_goal_scale=1.0,
+                               proximity_rate=cfg.proximity_rate)
+            demos.append(Demonstration(game, states[:, idx], controls[:, idx], np.zeros(len(idx), int)))
+        return demos
+
+    def fit(self, train: Sequence[Window]) -> GoalMixturePredictor:
+        """Fit on training windows only (module docstring)."""
+        if not train:
+            raise ValueError(f"{self.name}.fit: no training windows")
+        cfg = self.config
+        rng = np.random.default_rng(cfg.seed)
+        gcfg = cfg.game
+        track = TrackFilter.fit(train, gain=gcfg.track_gain) if gcfg.fit_track else TrackFilter()
+        model = replace(self, track=track, cv=ConstantVelocity().fit(train),
+                        goal_sets=training_goal_sets(train, cfg.n_goals, cfg.seed))
+        pick = np.sort(rng.choice(len(train), size=min(cfg.fit_windows, len(train)), replace=False))
+        demos = [d for i in pick for d in model._endpoint_demos(train[int(i)])]
+        res = fit_mairl(demos, num_roles=1, config=cfg.irl)
+        weights = res.weights[0]
+        gnorm, grad = likelihood_gradient_norm(demos, weights, cfg.irl.solver)
+        model = replace(model, weights=weights, posterior=GoalPosterior())
+        sel = np.sort(rng.choice(len(train), size=min(cfg.select_windows, len(train)), replace=False))
+        posterior, scale, nll = model._select_posterior([train[int(i)] for i in sel])
+        report = {"weights": dict(zip(GOAL_DIRECTION_FEATURES, weights.tolist(), strict=True)),
+                  "irl_converged": bool(res.converged), "irl_sweeps": int(res.iterations),
+                  "irl_mean_nll": float(res.objective[-1]), "gradient_norm": gnorm, "gradient": grad.tolist(),
+                  "n_demonstrations": len(demos), "kappa": posterior.kappa, "beta": posterior.beta,
+                  "cov_scale": scale, "selection_nll": nll, "n_selection_windows": int(sel.size),
+                  "goal_sets": {k: int(v.n_goals) for k, v in (model.goal_sets or {}).items()}}
+        return replace(model, posterior=posterior, cov_scale=scale, fit_report=report)
+
+    def _select_posterior(self, windows: Sequence[Window]) -> tuple[GoalPosterior, float, float]:
+        """(posterior, covariance scale, mean NLL) minimising the mixture NLL on ``windows`` over the grids.
+
+        Each window's goals are the training goal set of its frame (as in prediction); the games toward every
+        hypothesis are solved once, so the grid costs closed-form scores only."""
+        cfg = self.config
+        cache = []
+        for w in windows:
+            obs = w.observation
+            goals = (self.goal_sets or {}).get(frame_key(w.source), GoalSet.empty())
+            x0, vpref, hyp = self._hypotheses(obs, w.n_pred, goals)
+            means = self._mode_means(obs, w.n_pred, x0, vpref, hyp, self.weights)  # (N, 1 + G, H, 2)
+            cov = self.cv.predict(obs, w.n_pred, np.random.default_rng(0)).cov  # (N, H, 2, 2)
+            cache.append((obs, goals, means, cov, w.future))
+        best = (np.inf, None, None)
+        for kappa in cfg.kappas:
+            for beta in cfg.betas:
+                post = GoalPosterior(kappa=kappa, beta=beta)
+                parts = []
+                for obs, goals, means, cov, future in cache:
+                    order, wts = self._select(post.weights(obs.xy, obs.dt, goals))
+                    mu = np.take_along_axis(means, order[..., None, None], axis=1)  # (N, K, H, 2)
+                    parts.append((wts, mu, cov, future))
+                for scale in cfg.cov_scales:
+                    nll = float(np.mean(np.concatenate([mixture_nll(wts, mu, scale * cov, future).ravel()
+                                                        for wts, mu, cov, future in parts])))
+                    if nll < best[0]:
+                        best = (nll, post, scale)
+        return best[1], float(best[2]), float(best[0])
+
+
+def mixture_nll(weights: np.ndarray, mean: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(N, H) negative log-density [nats] of truth (N, H, 2) under per-step mixtures: weights (N, K), means
+    (N, K, H, 2), one covariance per agent and step cov (N, H, 2, 2) shared by the modes."""
+    e = truth[:, None] - mean  # (N, K, H, 2)
+    a, b, c = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]  # (N, H)
+    det = a * c - b * b
+    m2 = (c[:, None] * e[..., 0] ** 2 - 2 * b[:, None] * e[..., 0] * e[..., 1] + a[:, None] * e[..., 1] ** 2) \
+        / det[:, None]  # (N, K, H)
+    with np.errstate(divide="ignore"):
+        logw = np.log(weights)[..., None]  # (N, K, 1)
+    log_comp = logw - 0.5 * m2 - 0.5 * np.log(det)[:, None] - np.log(2 * np.pi)
+    top = log_comp.max(axis=1)
+    return -(top + np.log(np.exp(log_comp - top[:, None]).sum(axis=1)))
