@@ -64,11 +64,11 @@ class GoalMixtureConfig:
     """k-means goals per coordinate frame (and per online goal set)."""
     max_modes: int = 5
     """Modes K of the mixture, keep-going included."""
-    kappas: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0)
+    kappas: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
     """Grid of the posterior's von Mises concentration, chosen on training windows."""
-    betas: tuple[float, ...] = (0.1, 0.2, 0.35, 0.5, 0.7)
+    betas: tuple[float, ...] = (0.1, 0.2, 0.35, 0.5, 0.7, 0.85)
     """Grid of the keep-going probability, chosen on training windows."""
-    cov_scales: tuple[float, ...] = (0.15, 0.25, 0.4, 0.6, 1.0)
+    cov_scales: tuple[float, ...] = (0.15, 0.25, 0.4, 0.6, 1.0, 1.5)
     """Grid of the factor on ``cv``'s error covariance of each mode, chosen on training windows."""
     reach_margin: float = 2.0
     """A goal nearer than (preferred speed x horizon + this) [m] is moved out to that distance along its bearing."""

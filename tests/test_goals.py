@@ -1,0 +1,121 @@
+"""Scene goals, the goal posterior and the mixture predictor's causality (issue 15 items 1-3)."""
+
+import numpy as np
+import pytest
+
+from mairl.data import load_standard_file, make_windows
+from mairl.estimate import TrackFilter
+from mairl.evaluate import scene_contexts
+from mairl.goals import GoalPosterior, GoalSet, TrackHistory, fit_goal_set, frame_key, track_end_points
+from mairl.predictors import ConstantVelocity, GoalMixturePredictor
+
+
+def test_frames_shared_by_the_ucy_files_and_separate_otherwise():
+    assert {frame_key(f"crowds_zara0{i}_train.txt") for i in (1, 2, 3)} == {"zara"}
+    assert {frame_key(f) for f in ("students001.txt", "a/students003_val.txt", "uni_examples_train.txt")} == {
+        "students"}
+    assert frame_key("biwi_eth.txt") == "biwi_eth" and frame_key("biwi_hotel_train.txt") == "biwi_hotel"
+    assert frame_key("speedway_20240325-145445.csv") == "speedway_20240325-145445"
+
+
+def test_kmeans_recovers_two_exit_regions_and_their_shares():
+    rng = np.random.default_rng(0)
+    pts = np.concatenate([rng.normal([10.0, 0.0], 0.2, (30, 2)), rng.normal([-10.0, 5.0], 0.2, (10, 2))])
+    goals = fit_goal_set(pts, 2, np.random.default_rng(1))
+    order = np.argsort(-goals.centers[:, 0])
+    np.testing.assert_allclose(goals.centers[order], [[10.0, 0.0], [-10.0, 5.0]], atol=0.15)
+    np.testing.assert_allclose(goals.prior[order], [0.75, 0.25])
+
+
+def test_posterior_prefers_the_goal_ahead_and_standing_agents_keep_still():
+    goals = GoalSet(np.array([[20.0, 0.0], [0.0, 20.0], [-20.0, 0.0]]), np.full(3, 1 / 3))
+    t = np.arange(8) * 0.4
+    walker = np.stack([1.2 * t, 0.0 * t], axis=-1)  # east at 1.2 m/s
+    stander = np.zeros((8, 2))
+    post = GoalPosterior(kappa=4.0, beta=0.3)
+    w = post.weights(np.stack([walker, stander]), 0.4, goals)
+    np.testing.assert_allclose(w.sum(axis=1), 1.0)
+    assert w[0, 0] == pytest.approx(0.3) and w[0, 1] > w[0, 2] > w[0, 3]
+    # the von Mises ratio: cos = 1 toward the goal ahead, -x / sqrt(x^2 + 400) toward (0, 20) from (x, 0)
+    x = walker[1:, 0]
+    assert w[0, 1] / w[0, 2] == pytest.approx(np.exp(4.0 * (1.0 + np.mean(x / np.sqrt(x**2 + 400.0)))))
+    np.testing.assert_array_equal(w[1], [1.0, 0.0, 0.0, 0.0])
+
+
+def _scene(tmp_path):
+    """Walkers crossing a 20 m square from the four sides, one starting every 2 steps, each for 40 steps."""
+    rng = np.random.default_rng(3)
+    lines = []
+    for a in range(30):
+        start = 2 * a
+        side = a % 4
+        p0 = np.array([[-10.0, rng.uniform(-3, 3)], [10.0, rng.uniform(-3, 3)], [rng.uniform(-3, 3), -10.0],
+                       [rng.uniform(-3, 3), 10.0]][side])
+        v = -np.sign(p0) * (np.abs(p0) > 5) * 0.5  # 0.5 m per step toward the other side
+        for s in range(40):
+            p = p0 + s * v + rng.normal(0, 0.02, 2)
+            lines.append((10 * (start + s), a, p[0], p[1]))
+    lines.sort()
+    path = tmp_path / "crossing.txt"
+    path.write_text("".join(f"{f}\t{a}\t{x:.4f}\t{y:.4f}\n" for f, a, x, y in lines))
+    return make_windows(load_standard_file(path))
+
+
+def _model(windows):
+    return GoalMixturePredictor(track=TrackFilter(), cv=ConstantVelocity().fit(windows),
+                                weights=np.array([1.0, 0.1, 5.0, 0.01]), goal_sets={},
+                                posterior=GoalPosterior(kappa=4.0, beta=0.3), cov_scale=0.5)
+
+
+def test_online_goals_and_forecasts_do_not_depend_on_data_after_the_last_observed_frame(tmp_path):
+    windows = list(_scene(tmp_path))
+    model = _model(windows)
+    i = len(windows) - 15  # late enough that many tracks have ended
+    w = windows[i]
+    last = int(w.frame[w.n_obs - 1])
+    ctx = scene_contexts(windows)[i]
+    assert ctx.history.n_rows and int(ctx.history.frame.max()) == last
+    goals = model.scene_goals(ctx)
+    assert goals.n_goals >= 4  # exits on every side from the tracks that ended before the window's present
+    # perturb every position of every window after the last observed frame (the window's own future included)
+    rng = np.random.default_rng(9)
+    perturbed = []
+    for v in windows:
+        xy = v.xy.copy()
+        late = v.frame > last
+        xy[:, late] += rng.normal(0, 5.0, xy[:, late].shape)
+        perturbed.append(type(v)(xy, v.agent, v.frame, v.dt, v.n_obs, v.source))
+    ctx2 = scene_contexts(perturbed)[i]
+    goals2 = model.scene_goals(ctx2)
+    np.testing.assert_array_equal(goals.centers, goals2.centers)
+    f1 = model.predict_in_scene(w.observation, w.n_pred, np.random.default_rng(0), ctx)
+    f2 = model.predict_in_scene(perturbed[i].observation, w.n_pred, np.random.default_rng(0), ctx2)
+    assert f1.n_modes > 1
+    for a, b in ((f1.weights, f2.weights), (f1.mean, f2.mean), (f1.cov, f2.cov)):
+        np.testing.assert_array_equal(a, b)
+    # and the perturbation does reach the goals when the window's present is later
+    assert not np.array_equal(model.scene_goals(scene_contexts(perturbed)[-1]).centers,
+                              model.scene_goals(scene_contexts(windows)[-1]).centers)
+
+
+def test_track_ends_use_only_tracks_that_ended_before_the_frame(tmp_path):
+    history = TrackHistory.from_windows(_scene(tmp_path))
+    frame = 300
+    ended = track_end_points(history.until(frame), ended_before=frame)
+    all_ended = track_end_points(history, ended_before=frame)
+    np.testing.assert_array_equal(np.sort(ended, axis=0), np.sort(all_ended, axis=0))  # same tracks, same rows
+    assert ended.shape[0] < track_end_points(history).shape[0]
+
+
+def test_mixture_modes_head_for_their_goals(tmp_path):
+    windows = list(_scene(tmp_path))
+    model = _model(windows)
+    i = len(windows) - 15
+    w = windows[i]
+    f = model.predict_in_scene(w.observation, w.n_pred, np.random.default_rng(0), scene_contexts(windows)[i])
+    np.testing.assert_allclose(f.weights.sum(axis=1), 1.0)
+    # every agent's most probable mode ends closer to its true endpoint than its least probable one
+    top = f.mean[np.arange(f.n_agents), np.argmax(f.weights, axis=1), -1]
+    low = f.mean[np.arange(f.n_agents), np.argmin(f.weights, axis=1), -1]
+    assert np.mean(np.linalg.norm(top - w.future[:, -1], axis=-1)) < np.mean(
+        np.linalg.norm(low - w.future[:, -1], axis=-1))
