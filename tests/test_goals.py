@@ -32,10 +32,12 @@ def test_posterior_prefers_the_goal_ahead_and_standing_agents_keep_still():
     t = np.arange(8) * 0.4
     walker = np.stack([1.2 * t, 0.0 * t], axis=-1)  # east at 1.2 m/s
     stander = np.zeros((8, 2))
-    post = GoalPosterior(kappa=4.0, beta=0.3)
+    post = GoalPosterior(kappa=4.0, keep_bias=0.5)
     w = post.weights(np.stack([walker, stander]), 0.4, goals)
     np.testing.assert_allclose(w.sum(axis=1), 1.0)
-    assert w[0, 0] == pytest.approx(0.3) and w[0, 1] > w[0, 2] > w[0, 3]
+    assert w[0, 1] > w[0, 2] > w[0, 3]
+    # keep going is a goal straight ahead with prior odds e^keep_bias against one of prior share 1 (here 1/3)
+    assert w[0, 0] / w[0, 1] == pytest.approx(3.0 * np.exp(0.5))
     # the von Mises ratio: cos = 1 toward the goal ahead, -x / sqrt(x^2 + 400) toward (0, 20) from (x, 0)
     x = walker[1:, 0]
     assert w[0, 1] / w[0, 2] == pytest.approx(np.exp(4.0 * (1.0 + np.mean(x / np.sqrt(x**2 + 400.0)))))
@@ -64,7 +66,7 @@ def _scene(tmp_path):
 def _model(windows):
     return GoalMixturePredictor(track=TrackFilter(), cv=ConstantVelocity().fit(windows),
                                 weights=np.array([1.0, 0.1, 5.0, 0.01]), goal_sets={},
-                                posterior=GoalPosterior(kappa=4.0, beta=0.3), cov_scale=0.5)
+                                posterior=GoalPosterior(kappa=4.0), cov_scale=0.5)
 
 
 def test_online_goals_and_forecasts_do_not_depend_on_data_after_the_last_observed_frame(tmp_path):

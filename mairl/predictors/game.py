@@ -209,10 +209,12 @@ class GamePredictor:
         return self.weights is not None and self.cov_scale is not None
 
     # -- the games of one scene ---------------------------------------------------------------------------
-    def _games(self, obs: Observation, horizon: int, weights: np.ndarray):
-        """[(agent indices, Game, x0 (n,), theta (k, F))] covering every agent once."""
+    def _games(self, obs: Observation, horizon: int, weights: np.ndarray, goals: np.ndarray | None = None):
+        """[(agent indices, Game, x0 (n,), theta (k, F))] covering every agent once; ``goals`` (N, 2) [m]
+        replaces the inferred goals (None: infer them from the past)."""
         cfg = self.config
-        x0, goals, vpref = infer_start(obs, horizon, cfg, self.track)
+        x0, inferred, vpref = infer_start(obs, horizon, cfg, self.track)
+        goals = inferred if goals is None else np.asarray(goals, dtype=float)
         out = []
         if self.joint:
             adapt = cfg.adapt and self.population is not None and obs.n_steps >= 4
@@ -282,12 +284,12 @@ class GamePredictor:
         return adapt_weights(self.past_demonstrations(obs), self.population, start,
                              replace(self.config.irl, solver=self.config.solver), self.config.adapt_iterations)
 
-    def _raw_forecast(self, obs: Observation, horizon: int, weights: np.ndarray):
-        """Mean (N, H, 2) and unscaled covariance (N, H, 2, 2) of the games' policies."""
+    def _raw_forecast(self, obs: Observation, horizon: int, weights: np.ndarray, goals: np.ndarray | None = None):
+        """Mean (N, H, 2) and unscaled covariance (N, H, 2, 2) of the games' policies (goals: see _games)."""
         n = obs.n_agents
         mean = np.empty((n, horizon, 2))
         cov = np.empty((n, horizon, 2, 2))
-        for idx, game, x0, theta in self._games(obs, horizon, weights):
+        for idx, game, x0, theta in self._games(obs, horizon, weights, goals):
             sol = solve_game(game, x0, theta, self.config.solver)
             mom = propagate_moments(sol.policy(), x0)
             k = len(idx)
@@ -413,6 +415,37 @@ class GamePredictor:
             raise RuntimeError(f"{self.name}.predict: call fit(train_windows) first")
         observation.require_finite()
         mean, cov = self._raw_forecast(observation, horizon, self.weights)
+        cov = self._scaled_cov(observation, cov, horizon) + 1e-4 * np.eye(2)
+        return GaussianForecast(mean=mean, cov=cov, dt=observation.dt)
+
+    def goal_hypothesis(self, observation: Observation, horizon: int, bearing_goals: np.ndarray) -> np.ndarray:
+        """(N, 2) goals [m] of a goal hypothesis in this game's convention: at the distance of the inferred goal
+        (kappa |v| H dt from the present position, the constant-velocity schedule the weights were fitted with),
+        in the direction of bearing_goals (N, 2) [m]; agents without a direction (at their bearing goal, or
+        standing) keep the inferred goal."""
+        x0, inferred, _ = infer_start(observation, horizon, self.config, self.track)
+        pos = x0[:, :2]
+        reach = np.linalg.norm(inferred - pos, axis=-1)  # (N,)
+        d = np.asarray(bearing_goals, dtype=float) - pos
+        dist = np.linalg.norm(d, axis=-1)
+        ok = (dist > 1e-6) & (reach > 1e-6)
+        out = inferred.copy()
+        out[ok] = pos[ok] + d[ok] * (reach[ok] / dist[ok])[:, None]
+        return out
+
+    def predict_toward(self, observation: Observation, horizon: int, rng: np.random.Generator,
+                       goals: np.ndarray) -> GaussianForecast:
+        """The forecast with every agent's goal set to goals (N, 2) [m] instead of the inferred one (one goal
+        hypothesis of a mixture; :meth:`goal_hypothesis` places a scene goal in this game's convention)."""
+        del rng
+        if not self.fitted:
+            raise RuntimeError(f"{self.name}.predict: call fit(train_windows) first")
+        observation.require_finite()
+        goals = np.asarray(goals, dtype=float)
+        if goals.shape != (observation.n_agents, 2) or not np.all(np.isfinite(goals)):
+            raise ValueError(f"{self.name}.predict_toward: goals must be finite with shape "
+                             f"({observation.n_agents}, 2), got {goals.shape}")
+        mean, cov = self._raw_forecast(observation, horizon, self.weights, goals)
         cov = self._scaled_cov(observation, cov, horizon) + 1e-4 * np.eye(2)
         return GaussianForecast(mean=mean, cov=cov, dt=observation.dt)
 

@@ -17,19 +17,21 @@ their posterior probabilities renormalized over the kept modes. Mode k is the jo
 most probable hypothesis; one game solve per hypothesis and group. A goal closer than the agent can walk in the
 horizon is moved out along its bearing (track ends are where people leave the scene, not where they stop).
 Each mode's covariance is the fitted ``cv`` error covariance (along/across the last velocity, per lead time)
-times a scale chosen with the posterior's kappa and beta.
+times a scale fitted with the posterior's parameters.
 
 Fitting (training windows only): the track filter; ``cv``'s error model; the goal sets; the game weights by the
 demonstrated-action likelihood with each training window's true endpoint as goal (endpoint-trained weights,
 :func:`mairl.irl.fit_mairl`; the gradient norm of the exact likelihood at the result is recorded in
-``fit_report``); then (kappa, beta, covariance scale) by the mixture's negative log-likelihood on a second subsample
-of training windows. The most-likely forecast scored as ADE/FDE is the mixture mean (:meth:`~mairl.types.
-GaussianMixtureForecast.mixture_mean`): it minimises the expected squared error, and between two plausible goals it
-hedges instead of committing to a wrong one.
+``fit_report``); then the posterior's parameters and the covariance scale by the mixture's negative
+log-likelihood of the futures of a second subsample of training windows. The most-likely forecast scored as
+ADE/FDE is the mixture mean (:meth:`~mairl.types.GaussianMixtureForecast.mixture_mean`): it minimises the expected
+squared error, and between two plausible goals it hedges instead of committing to a wrong one (on the development
+split the top mode is the keep-going mode for almost every agent and scores no better than it).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import ClassVar
@@ -64,12 +66,6 @@ class GoalMixtureConfig:
     """k-means goals per coordinate frame (and per online goal set)."""
     max_modes: int = 5
     """Modes K of the mixture, keep-going included."""
-    kappas: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
-    """Grid of the posterior's von Mises concentration, chosen on training windows."""
-    betas: tuple[float, ...] = (0.1, 0.2, 0.35, 0.5, 0.7, 0.85)
-    """Grid of the keep-going probability, chosen on training windows."""
-    cov_scales: tuple[float, ...] = (0.15, 0.25, 0.4, 0.6, 1.0, 1.5)
-    """Grid of the factor on ``cv``'s error covariance of each mode, chosen on training windows."""
     reach_margin: float = 2.0
     """A goal nearer than (preferred speed x horizon + this) [m] is moved out to that distance along its bearing."""
     game: GamePredictorConfig = field(default_factory=GamePredictorConfig)
@@ -78,8 +74,8 @@ class GoalMixtureConfig:
     """Game solver settings for prediction."""
     fit_windows: int = 60
     """Training windows (a seeded subsample) whose futures are the demonstrations of the weights."""
-    select_windows: int = 100
-    """Training windows (another seeded subsample) on which kappa, beta and the covariance scale are chosen."""
+    select_windows: int = 200
+    """Training windows (another seeded subsample) on which the posterior and the covariance scale are fitted."""
     irl: IRLConfig = field(default_factory=lambda: IRLConfig(
         objective="likelihood", max_iterations=30, exact_sweeps=0, warm_start_sweeps=4, num_samples=16,
         block_iterations=8, solver=GameSolverConfig(tol=1e-4, max_iterations=60)))
@@ -267,40 +263,73 @@ class GoalMixturePredictor:
         report = {"weights": dict(zip(GOAL_DIRECTION_FEATURES, weights.tolist(), strict=True)),
                   "irl_converged": bool(res.converged), "irl_sweeps": int(res.iterations),
                   "irl_mean_nll": float(res.objective[-1]), "gradient_norm": gnorm, "gradient": grad.tolist(),
-                  "n_demonstrations": len(demos), "kappa": posterior.kappa, "beta": posterior.beta,
+                  "n_demonstrations": len(demos), "posterior": dataclasses.asdict(posterior),
                   "cov_scale": scale, "selection_nll": nll, "n_selection_windows": int(sel.size),
                   "goal_sets": {k: int(v.n_goals) for k, v in (model.goal_sets or {}).items()}}
         return replace(model, posterior=posterior, cov_scale=scale, fit_report=report)
 
     def _select_posterior(self, windows: Sequence[Window]) -> tuple[GoalPosterior, float, float]:
-        """(posterior, covariance scale, mean NLL) minimising the mixture NLL on ``windows`` over the grids.
+        """(posterior, covariance scale, mean NLL): the posterior's parameters and the log covariance scale that
+        minimise the mixture NLL of the windows' futures (L-BFGS-B, all hypotheses as modes).
 
         Each window's goals are the training goal set of its frame (as in prediction); the games toward every
-        hypothesis are solved once, so the grid costs closed-form scores only."""
-        cfg = self.config
-        cache = []
+        hypothesis are solved once, so the optimisation costs closed-form scores only."""
+        from scipy.optimize import minimize
+
+        g_max = 1 + max((g.n_goals for g in (self.goal_sets or {}).values()), default=0)
+        terms, valid, moving, m2, logdet = [], [], [], [], []
         for w in windows:
             obs = w.observation
             goals = (self.goal_sets or {}).get(frame_key(w.source), GoalSet.empty())
+            goals = goals.without_tracks([f"{w.source}|{a}" for a in w.agent])  # no evidence from their own tracks
             x0, vpref, hyp = self._hypotheses(obs, w.n_pred, goals)
             means = self._mode_means(obs, w.n_pred, x0, vpref, hyp, self.weights)  # (N, 1 + G, H, 2)
             cov = self.cv.predict(obs, w.n_pred, np.random.default_rng(0)).cov  # (N, H, 2, 2)
-            cache.append((obs, goals, means, cov, w.future))
-        best = (np.inf, None, None)
-        for kappa in cfg.kappas:
-            for beta in cfg.betas:
-                post = GoalPosterior(kappa=kappa, beta=beta)
-                parts = []
-                for obs, goals, means, cov, future in cache:
-                    order, wts = self._select(post.weights(obs.xy, obs.dt, goals))
-                    mu = np.take_along_axis(means, order[..., None, None], axis=1)  # (N, K, H, 2)
-                    parts.append((wts, mu, cov, future))
-                for scale in cfg.cov_scales:
-                    nll = float(np.mean(np.concatenate([mixture_nll(wts, mu, scale * cov, future).ravel()
-                                                        for wts, mu, cov, future in parts])))
-                    if nll < best[0]:
-                        best = (nll, post, scale)
-        return best[1], float(best[2]), float(best[0])
+            n, g1 = means.shape[:2]
+            t = np.zeros((6, n, g_max - 1))
+            if goals.n_goals:
+                t[:, :, :goals.n_goals] = GoalPosterior().terms(obs.xy, obs.dt, goals)
+            ok = np.zeros((n, g_max), bool)
+            ok[:, :g1] = True
+            e = w.future[:, None] - means  # (N, M, H, 2)
+            inv = np.linalg.inv(cov)[:, None]  # (N, 1, H, 2, 2)
+            d2 = np.zeros((n, g_max, w.n_pred))
+            d2[:, :g1] = np.einsum("nmhi,nmhij,nmhj->nmh", e, inv, e)
+            terms.append(t)
+            valid.append(ok)
+            moving.append(np.linalg.norm(obs.xy[:, -1] - obs.xy[:, -2], axis=-1) / obs.dt > GoalPosterior().v_min)
+            m2.append(d2)
+            logdet.append(np.log(np.linalg.det(cov)))
+        terms_a = np.concatenate(terms, axis=1)  # (4, A, G)
+        valid_a, moving_a = np.concatenate(valid), np.concatenate(moving)  # (A, M), (A,)
+        m2_a, logdet_a = np.concatenate(m2), np.concatenate(logdet)  # (A, M, H), (A, H)
+        standing = np.zeros_like(valid_a)
+        standing[:, 0] = True
+
+        def nll(params):
+            kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local, log_scale = params
+            s_goal = (kappa * terms_a[0] + kappa_last * terms_a[1] + prior_power * terms_a[2]
+                      + dist_power * terms_a[3] + turn * terms_a[4] + local * terms_a[5])
+            s = np.concatenate([np.full((s_goal.shape[0], 1), kappa + kappa_last + keep_bias), s_goal], axis=1)
+            s = np.where(valid_a & (moving_a[:, None] | standing), s, -np.inf)
+            logw = s - s.max(axis=1, keepdims=True)
+            logw -= np.log(np.exp(logw).sum(axis=1, keepdims=True))  # (A, M)
+            comp = logw[..., None] - 0.5 * m2_a * np.exp(-log_scale) - log_scale - 0.5 * logdet_a[:, None] \
+                - np.log(2 * np.pi)  # (A, M, H)
+            top = comp.max(axis=1)
+            return float(-np.mean(top + np.log(np.exp(comp - top[:, None]).sum(axis=1))))
+
+        bounds = [(0.0, 50.0), (0.0, 50.0), (-3.0, 3.0), (-3.0, 3.0), (-10.0, 10.0), (-20.0, 20.0), (0.0, 5.0),
+                  (-4.0, 2.0)]
+        # the objective has several local minima (keep going vs a goal straight ahead trade off): a few starts
+        starts = ([2.0, 2.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0], [2.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+                  [0.0, 2.0, 0.0, 1.0, 4.0, 0.0, 1.5, 0.0])
+        res = min((minimize(nll, np.array(x0), method="L-BFGS-B", bounds=bounds, options={"maxiter": 300})
+                   for x0 in starts), key=lambda r: r.fun)
+        kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local, log_scale = (float(v) for v in res.x)
+        post = GoalPosterior(kappa=kappa, kappa_last=kappa_last, prior_power=prior_power, dist_power=dist_power,
+                             keep_bias=keep_bias, turn_weight=turn, local_power=local)
+        return post, float(np.exp(log_scale)), float(res.fun)
 
 
 def mixture_nll(weights: np.ndarray, mean: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> np.ndarray:
