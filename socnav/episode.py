@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from mairl.types import GaussianForecast
+from mairl.types import GaussianForecast, GaussianMixtureForecast
 
 ROBOT = -1
 """Contact participant code of the robot (pedestrians are 0..N-1)."""
@@ -124,7 +124,7 @@ class Observation:
     goal: np.ndarray
     pedestrians: WorldState
     walls: np.ndarray
-    forecast: GaussianForecast | None = None
+    forecast: GaussianForecast | GaussianMixtureForecast | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,15 +187,27 @@ class PlanLog:
 @dataclass(frozen=True, eq=False)
 class ForecastLog:
     """The forecasts the planner saw, stacked over ticks: mean (T, N, H, 2) [m], cov (T, N, H, 2, 2) [m^2], step
-    dt [s]; :meth:`at` gives tick k's GaussianForecast back."""
+    dt [s]; :meth:`at` gives tick k's forecast back. Gaussian-mixture forecasts (K modes) are logged with their
+    mixture mean and moment-matched covariance in ``mean``/``cov`` and their modes in ``mode_weights``
+    (T, N, K), ``mode_mean`` (T, N, K, H, 2) and ``mode_cov`` (T, N, K, H, 2, 2) (None for Gaussians)."""
 
     mean: np.ndarray
     cov: np.ndarray
     dt: float
+    mode_weights: np.ndarray | None = None
+    mode_mean: np.ndarray | None = None
+    mode_cov: np.ndarray | None = None
 
-    def at(self, tick: int) -> GaussianForecast:
+    def at(self, tick: int) -> GaussianForecast | GaussianMixtureForecast:
         """The forecast the planner saw at `tick` (views of the logged arrays)."""
+        if self.mode_weights is not None and self.mode_mean is not None and self.mode_cov is not None:
+            return GaussianMixtureForecast(self.mode_weights[tick], self.mode_mean[tick], self.mode_cov[tick], self.dt)
         return GaussianForecast(mean=self.mean[tick], cov=self.cov[tick], dt=self.dt)
+
+    def mixture(self, tick: int) -> GaussianMixtureForecast:
+        """Tick `tick`'s forecast as a mixture (a logged Gaussian is K = 1)."""
+        f = self.at(tick)
+        return f if isinstance(f, GaussianMixtureForecast) else GaussianMixtureForecast.from_gaussian(f)
 
 
 @dataclass(frozen=True, eq=False)
@@ -276,12 +288,20 @@ def _first_bad(value: Any) -> int | None:
     return int(bad[0]) if bad.size else None
 
 
-def validate_forecast(forecast: GaussianForecast, active: np.ndarray) -> None:
+def validate_forecast(forecast: GaussianForecast | GaussianMixtureForecast, active: np.ndarray) -> None:
     """Raise ValueError naming the field when `forecast` has the wrong shape or a NaN/inf for a present pedestrian.
 
     active (N,) bool: which pedestrians are present (rows of absent ones are not checked). Expected shapes:
-    mean (N, H, 2), cov (N, H, 2, 2), dt > 0.
+    mean (N, H, 2), cov (N, H, 2, 2), dt > 0; a mixture is checked mode by mode (its constructor checked the
+    weights).
     """
+    if isinstance(forecast, GaussianMixtureForecast):
+        n = int(np.asarray(active).shape[0])
+        if forecast.n_agents != n:
+            raise ValueError(f"forecast.mean: expected {n} agents, got a mixture of {forecast.n_agents}")
+        for k in range(forecast.n_modes):
+            validate_forecast(GaussianForecast(forecast.mean[:, k], forecast.cov[:, k], forecast.dt), active)
+        return
     n = int(np.asarray(active).shape[0])
     mean, cov = np.asarray(forecast.mean), np.asarray(forecast.cov)
     if mean.ndim != 3 or mean.shape[0] != n or mean.shape[2] != 2:

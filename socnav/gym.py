@@ -136,9 +136,10 @@ def encode_observation(obs: Observation, k: int, heading: float, forecast_horizo
     if forecast_horizon:
         mean, cov = np.zeros((k, forecast_horizon, 2)), np.zeros((k, forecast_horizon, 2, 2))
         if obs.forecast is not None and n:
-            h = min(forecast_horizon, obs.forecast.mean.shape[1])
-            mean[:n, :h] = np.asarray(obs.forecast.mean)[pick, :h]
-            cov[:n, :h] = np.asarray(obs.forecast.cov)[pick, :h]
+            fc = obs.forecast.moment_matched() if hasattr(obs.forecast, "moment_matched") else obs.forecast
+            h = min(forecast_horizon, fc.mean.shape[1])
+            mean[:n, :h] = np.asarray(fc.mean)[pick, :h]
+            cov[:n, :h] = np.asarray(fc.cov)[pick, :h]
         out["forecast"] = {"mean": mean, "cov": cov}
     return out
 

@@ -32,7 +32,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from mairl.types import GaussianForecast
+from mairl.types import GaussianForecast, GaussianMixtureForecast
 from socnav.crowds import CrowdModel
 from socnav.episode import (
     Episode,
@@ -58,7 +58,7 @@ class Forecaster(Protocol):
 
     def reset(self, scenario: Scenario, seed: int) -> None: ...
 
-    def forecast(self, observation: Observation) -> GaussianForecast:
+    def forecast(self, observation: Observation) -> GaussianForecast | GaussianMixtureForecast:
         """Gaussian futures of all N pedestrians (inactive rows are ignored by planners)."""
         ...
 
@@ -214,9 +214,18 @@ def _plan_log(plans: list[PlanOutput], time_s: np.ndarray) -> PlanLog:
                    status=np.array([p.status for p in plans], dtype=str), path=path, time_s=time_s, stats=stats)
 
 
-def _forecast_log(forecasts: list[GaussianForecast], n: int) -> ForecastLog | None:
+def _forecast_log(forecasts: list[GaussianForecast | GaussianMixtureForecast], n: int) -> ForecastLog | None:
     if not forecasts:
         return None
+    if any(isinstance(f, GaussianMixtureForecast) for f in forecasts):  # log the modes and their moments
+        mix = [f if isinstance(f, GaussianMixtureForecast) else GaussianMixtureForecast.from_gaussian(f)
+               for f in forecasts]
+        if len({m.n_modes for m in mix}) == 1:
+            moments = [m.moment_matched() for m in mix]
+            return ForecastLog(mean=np.stack([g.mean for g in moments]), cov=np.stack([g.cov for g in moments]),
+                               dt=float(mix[0].dt), mode_weights=np.stack([m.weights for m in mix]),
+                               mode_mean=np.stack([m.mean for m in mix]), mode_cov=np.stack([m.cov for m in mix]))
+        forecasts = [m.moment_matched() for m in mix]  # varying mode counts: the moments only
     return ForecastLog(mean=np.stack([f.mean for f in forecasts]), cov=np.stack([f.cov for f in forecasts]),
                        dt=float(forecasts[0].dt))
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mairl.predictors.cv import ConstantVelocity
-from mairl.types import GaussianForecast
+from mairl.types import GaussianForecast, GaussianMixtureForecast, as_mixture
 from socnav.crowds import make_crowd
 from socnav.episode import Observation, RobotState, WorldState
 from socnav.metrics import compute_metrics
@@ -50,6 +50,10 @@ def walkers(ticks: int, dt: float = 0.1, spawn_late: int = 3) -> list[Observatio
 
 
 def assert_gaussian(fc, n: int, h: int) -> None:
+    if isinstance(fc, GaussianMixtureForecast):  # each mode is a Gaussian
+        for k in range(fc.n_modes):
+            assert_gaussian(GaussianForecast(fc.mean[:, k], fc.cov[:, k], fc.dt), n, h)
+        return
     assert fc.mean.shape == (n, h, 2) and fc.cov.shape == (n, h, 2, 2) and fc.dt > 0
     assert np.all(np.isfinite(fc.mean)) and np.all(np.isfinite(fc.cov))
     assert np.allclose(fc.cov, np.swapaxes(fc.cov, -1, -2))
@@ -135,7 +139,8 @@ def test_the_mairl_adapter_resamples_histories_at_the_predictors_step_and_maps_t
     assert last.xy[2] == pytest.approx(np.array([2.0, 6.0]) + np.array([0.0, -1.2]) * (t - 0.5)[:, None])
     assert_gaussian(out, 3, 12)
     tau = 0.4 * np.arange(1, 13)
-    assert out.mean[2] == pytest.approx(obs[-1].pedestrians.position[2] + np.array([0.0, -1.2]) * tau[:, None])
+    mean = as_mixture(out).mixture_mean()  # the adapter emits mixtures; no pedestrian has left: K = 1 in effect
+    assert mean[2] == pytest.approx(obs[-1].pedestrians.position[2] + np.array([0.0, -1.2]) * tau[:, None])
 
 
 def test_unusable_mairl_predictors_fail_with_a_message_that_says_what_to_do() -> None:
@@ -177,7 +182,7 @@ def test_every_registered_predictor_gives_finite_gaussians_for_the_present_pedes
 
         def forecast(self, observation):
             out = fresh.forecast(observation)
-            kinds.add(type(out))
+            kinds.add(GaussianForecast if isinstance(out, GaussianMixtureForecast) else type(out))  # or its mixture
             return out
 
     again = run_episode(s, Parked(), make_crowd("cv"), seed=1, predictor=Spy())

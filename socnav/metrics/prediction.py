@@ -13,13 +13,19 @@ t_k + tau lies within the episode (pedestrians leave at their goals: their futur
 - NLL = mean over scorable (k, i, h) of 0.5 e^T S^-1 e + 0.5 log det(2 pi S), e = x - mu, S = Sigma + floor I [nats].
 - coverage@p = share of scorable (k, i, h) with e^T S^-1 e <= chi2_2(p) = -2 ln(1 - p) (0.5 for a calibrated
   forecast at p = 0.5, and so on) [1].
+
+Gaussian-mixture forecasts (a ForecastLog with modes): ADE/FDE of the logged mixture mean; NLL of the mixture
+density -log sum_k w_k N(x; mu_k, S_k), S_k = Sigma_k + floor I; coverage of the mixture's highest-density region
+(mairl.evaluate.hdr_statistic: the HDR mass of the truth estimated from ``HDR_SAMPLES`` samples, seed 0, as its
+chi-square equivalent). Rows whose weight sits on one mode are scored exactly as that Gaussian.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from mairl.evaluate import coverage, error_mahalanobis2, error_nll
+from mairl.evaluate import coverage, error_mahalanobis2, error_nll, hdr_statistic, mixture_density_nll
+from mairl.types import GaussianMixtureForecast
 from socnav.episode import Episode
 
 PREDICTION_HORIZONS_S: tuple[float, ...] = (1.0, 2.0, 4.0)
@@ -29,6 +35,12 @@ COVERAGE_LEVELS: tuple[float, ...] = (0.5, 0.9, 0.95)
 """Probability levels of the coverage entries of the registry."""
 
 _EPS = 1e-9
+
+HDR_SAMPLES = 200
+"""Samples per (forecast, pedestrian, step) of the mixture HDR coverage."""
+
+_CHUNK = 256
+"""(forecast, pedestrian) rows scored at once (bounds the HDR samples' memory)."""
 
 
 def truth_at(ep: Episode, lead: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -94,9 +106,40 @@ def score_forecasts(ep: Episode, cov_floor: float) -> tuple[np.ndarray, np.ndarr
     lead = fc.dt * np.arange(1, fc.mean.shape[2] + 1)  # (H,)
     x, ok = truth_at(ep, lead)  # (K, H, N, 2), (K, H, N)
     ok = np.swapaxes(ok, 1, 2)  # (K, N, H)
+    if fc.mode_weights is not None and fc.mode_mean is not None and fc.mode_cov is not None:
+        return _score_mixtures(fc, np.swapaxes(x, 1, 2), ok, cov_floor)
     e = np.swapaxes(x, 1, 2)[ok] - fc.mean[ok]  # (M, 2)
     s = fc.cov[ok] + cov_floor * np.eye(2)  # (M, 2, 2)
     return error_mahalanobis2(e, s), error_nll(e, s)
+
+
+def _score_mixtures(fc, truth: np.ndarray, ok: np.ndarray, cov_floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """(chi-square statistics, NLLs) of the scorable (k, i, h) under logged mixtures; truth (K, N, H, 2)."""
+    k, n, m = fc.mode_weights.shape
+    h = fc.mode_mean.shape[3]
+    w = fc.mode_weights.reshape(k * n, m)
+    mean = fc.mode_mean.reshape(k * n, m, h, 2)
+    cov = fc.mode_cov.reshape(k * n, m, h, 2, 2) + cov_floor * np.eye(2)
+    x = truth.reshape(k * n, h, 2)
+    rows = np.flatnonzero(ok.reshape(k * n, h).any(axis=1))
+    m2 = np.full((k * n, h), np.nan)
+    nll = np.full((k * n, h), np.nan)
+    single = w.max(axis=1) >= 1.0 - 1e-12  # one mode carries all the weight: exactly that Gaussian
+    top = np.argmax(w, axis=1)
+    one = rows[single[rows]]
+    if one.size:
+        e = x[one] - mean[one, top[one]]
+        m2[one] = error_mahalanobis2(e, cov[one, top[one]])
+        nll[one] = error_nll(e, cov[one, top[one]])
+    many = rows[~single[rows]]
+    rng = np.random.default_rng(0)
+    for start in range(0, many.size, _CHUNK):
+        r = many[start:start + _CHUNK]
+        f = GaussianMixtureForecast(w[r], mean[r], cov[r], fc.dt)
+        m2[r] = hdr_statistic(f, x[r], rng, HDR_SAMPLES)
+        nll[r] = mixture_density_nll(f, x[r][None])[0]
+    sel = ok.reshape(k * n, h)
+    return m2[sel], nll[sel]
 
 
 def nll_of(nll: np.ndarray) -> float:
