@@ -26,20 +26,26 @@ import numpy as np
 
 from mairl import __version__
 from mairl.data.protocols import SceneSplit
-from mairl.evaluate import MEAN_SCENE, Evaluation, evaluate, metric_units
+from mairl.evaluate import MEAN_SCENE, Evaluation, evaluate, metric_units, scene_contexts
+from mairl.predictors import ScenePredictor
 from mairl.report import jsonable
 from mairl.report import write_report as write_experiment_report
+from mairl.types import as_mixture
 
 __all__ = ["evaluate_with_progress", "write_report"]
 
 DEFINITIONS = {
-    "ade": "mean over agent-windows and predicted steps of the L2 error of the forecast mean",
+    "ade": "mean over agent-windows and predicted steps of the L2 error of the forecast mean (of a mixture: the "
+    "mixture mean)",
     "fde": "mean over agent-windows of the L2 error of the forecast mean at the last step",
     "min_ade_K": "per agent-window, the smallest ADE over K trajectory samples; averaged over agent-windows",
     "min_fde_K": "per agent-window, the smallest FDE over K trajectory samples; averaged over agent-windows",
     "nll": "Gaussian negative log-likelihood of the true position under each step's marginal, "
-    "0.5 d^2 + 0.5 log det(cov) + log(2 pi), nats, positions in metres; averaged over agent-windows and steps",
-    "coverage_P": "fraction of (agent-window, step) pairs with squared Mahalanobis distance <= chi2_2.ppf(P)",
+    "0.5 d^2 + 0.5 log det(cov) + log(2 pi), nats, positions in metres; averaged over agent-windows and steps "
+    "(of a mixture: -log sum_k w_k N(x; mu_k, S_k))",
+    "coverage_P": "fraction of (agent-window, step) pairs with squared Mahalanobis distance <= chi2_2.ppf(P) (of a "
+    "mixture: inside its highest-density region of mass P, the truth's HDR mass estimated from 400 samples of the "
+    "step's marginal)",
     "n_windows": "test windows (20 steps, >= 2 agents present at all 20)",
     "n_agent_windows": "(agent, window) pairs scored",
     "mean": "scene 'mean' = unweighted average of the scenes' metrics; its counts are totals",
@@ -225,8 +231,13 @@ def _plot_qualitative(evaluation: Evaluation, path: Path, n_panels: int = 4) -> 
             ax.plot(fut[:, 0], fut[:, 1], "-", color="k", lw=1.4, alpha=0.3)
             ax.plot(*obs[-1], "o", color="k", ms=3)
         for pi, p in enumerate(evaluation.predictors):
-            forecast = evaluation.fitted[p, scene.name].predict(w.observation, w.n_pred, rng)
-            mean = np.concatenate([w.xy[:, w.n_obs - 1 : w.n_obs], forecast.mean], axis=1)  # (N, H + 1, 2)
+            model = evaluation.fitted[p, scene.name]
+            if isinstance(model, ScenePredictor):  # its scene context: the test file up to the window's present
+                forecast = model.predict_in_scene(w.observation, w.n_pred, rng, scene_contexts(scene.test.windows)[wi])
+            else:
+                forecast = model.predict(w.observation, w.n_pred, rng)
+            fmean = as_mixture(forecast).mixture_mean()  # (N, H, 2); a Gaussian's own mean
+            mean = np.concatenate([w.xy[:, w.n_obs - 1 : w.n_obs], fmean], axis=1)  # (N, H + 1, 2)
             for a in range(w.n_agents):
                 ax.plot(mean[a, :, 0], mean[a, :, 1], "--", color=colors[pi % len(colors)], lw=1.2,
                         label=p if a == 0 else None)

@@ -65,7 +65,7 @@ def _scene(tmp_path):
 
 def _model(windows):
     return GoalMixturePredictor(track=TrackFilter(), cv=ConstantVelocity().fit(windows),
-                                weights=np.array([1.0, 0.1, 5.0, 0.01]), goal_sets={},
+                                weights=np.array([1.0, 0.1, 5.0]), goal_sets={},
                                 posterior=GoalPosterior(kappa=4.0), cov_scale=0.5)
 
 
@@ -121,3 +121,21 @@ def test_mixture_modes_head_for_their_goals(tmp_path):
     low = f.mean[np.arange(f.n_agents), np.argmin(f.weights, axis=1), -1]
     assert np.mean(np.linalg.norm(top - w.future[:, -1], axis=-1)) < np.mean(
         np.linalg.norm(low - w.future[:, -1], axis=-1))
+
+
+def test_batched_decoupled_solve_equals_the_one_agent_game_solver():
+    from mairl.predictors.goals import DECOUPLED_FEATURES, solve_decoupled_games
+    from mairl.solver import Game, GameSolverConfig, solve_game
+
+    rng = np.random.default_rng(0)
+    b = 12
+    x0 = np.concatenate([rng.normal(size=(b, 2)), rng.normal(size=(b, 2))], axis=1)
+    goals = rng.normal(size=(b, 2)) * 10
+    vpref = rng.uniform(0.5, 1.5, b)
+    theta = np.array([1.0, 0.1, 13.0])
+    states, ok = solve_decoupled_games(0.4, 12, x0, goals, vpref, theta, tol=1e-7, max_iterations=60)
+    assert ok.all()
+    for i in range(0, b, 3):
+        game = Game.create(0.4, 12, goals[i:i + 1], vpref[i:i + 1], 0.25, features=DECOUPLED_FEATURES)
+        sol = solve_game(game, x0[i], theta[None], GameSolverConfig(tol=1e-9, max_iterations=200))
+        np.testing.assert_allclose(states[i], sol.agent_states[:, 0], atol=1e-5)

@@ -12,12 +12,14 @@ Inputs (nothing from a window's future):
   Without a context (``predict``) only the keep-going hypothesis exists: a K = 1 forecast.
 
 Modes: the keep-going hypothesis (goal straight ahead) and the most probable goals, at most ``max_modes`` in all,
-their posterior probabilities renormalized over the kept modes. Mode k is the joint game (features
-:data:`mairl.features.goal_direction.GOAL_DIRECTION_FEATURES`) in which every agent of a group heads for its k-th
-most probable hypothesis; one game solve per hypothesis and group. A goal closer than the agent can walk in the
-horizon is moved out along its bearing (track ends are where people leave the scene, not where they stop).
-Each mode's covariance is the fitted ``cv`` error covariance (along/across the last velocity, per lead time)
-times a scale fitted with the posterior's parameters.
+their posterior probabilities renormalized over the kept modes. Mode k of an agent is the goal-directed game toward
+its k-th most probable hypothesis (features :data:`mairl.features.goal_direction.GOAL_DIRECTION_FEATURES`): by
+default the agents' games are decoupled (no proximity term; the endpoint-trained proximity weight on the ETH/UCY
+development split is 4e-4) and every (agent, hypothesis) pair of the scene is solved in one batched iterative-LQ
+solve (:func:`solve_decoupled_games`); ``interaction=True`` plays the joint game with proximity per group and
+hypothesis instead. A goal closer than the agent can walk in the horizon is moved out along its bearing (track
+ends are where people leave the scene, not where they stop). Each mode's covariance is the fitted ``cv`` error
+covariance (along/across the last velocity, per lead time) times a scale fitted with the posterior's parameters.
 
 Fitting (training windows only): the track filter; ``cv``'s error model; the goal sets; the game weights by the
 demonstrated-action likelihood with each training window's true endpoint as goal (endpoint-trained weights,
@@ -55,7 +57,11 @@ from mairl.predictors.game import GamePredictorConfig, _demo_arrays, companion_p
 from mairl.solver import Game, GameSolverConfig, solve_game
 from mairl.types import GaussianMixtureForecast, Observation, Window
 
-__all__ = ["GoalMixtureConfig", "GoalMixturePredictor", "likelihood_gradient_norm", "mode_goals"]
+__all__ = ["DECOUPLED_FEATURES", "GoalMixtureConfig", "GoalMixturePredictor", "likelihood_gradient_norm", "mode_goals",
+           "solve_decoupled_games"]
+
+DECOUPLED_FEATURES: tuple[str, ...] = ("goal_direction", "speed", "effort")
+"""Features of the decoupled goal games (``interaction=False``): the goal-direction game without proximity."""
 
 
 @dataclass(frozen=True)
@@ -68,6 +74,12 @@ class GoalMixtureConfig:
     """Modes K of the mixture, keep-going included."""
     reach_margin: float = 2.0
     """A goal nearer than (preferred speed x horizon + this) [m] is moved out to that distance along its bearing."""
+    interaction: bool = False
+    """False: the agents' goal games are decoupled (features :data:`DECOUPLED_FEATURES`, no proximity), every
+    (agent, hypothesis) solved in one batch (:func:`solve_decoupled_games`); True: the joint game with proximity
+    (:data:`GOAL_DIRECTION_FEATURES`) per group and hypothesis. With proximity the endpoint-trained weight of
+    proximity is 4e-4 on the development split (against 1.0 for goal_direction and 13 for effort): interaction
+    does not move these forecasts, and the joint solves cost 6x more."""
     game: GamePredictorConfig = field(default_factory=GamePredictorConfig)
     """Start state, companions, radius, proximity rate and grouping (as ``mairl``)."""
     solver: GameSolverConfig = field(default_factory=lambda: GameSolverConfig(tol=1e-2, max_iterations=30))
@@ -101,6 +113,115 @@ def mode_goals(pos: np.ndarray, vel: np.ndarray, vpref: np.ndarray, goals: GoalS
     dist = np.linalg.norm(d, axis=-1)  # (N, G)
     far = np.maximum(dist, reach[:, None]) / np.maximum(dist, 1e-9)
     return np.concatenate([keep[:, None], pos[:, None] + d * far[..., None]], axis=1)
+
+
+def solve_decoupled_games(dt: float, horizon: int, x0: np.ndarray, goals: np.ndarray, vpref: np.ndarray,
+                          theta: np.ndarray, features: tuple[str, ...] = DECOUPLED_FEATURES, tol: float = 1e-3,
+                          max_iterations: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """Batched Gauss-Newton iterative LQ solve of B independent one-agent games (every (agent, goal hypothesis)
+    pair of a scene at once): double integrator, stage cost theta . phi over ``features`` (agent-local features
+    only: goal_direction, speed, effort), no terminal scaling.
+
+    x0 (B, 4) start states, goals (B, 2) [m], vpref (B,) [m/s], theta (F,) weights in the order of ``features``.
+    Each iteration quadratizes every problem at its nominal trajectory (the features' PSD Gauss-Newton Hessians),
+    solves the B Riccati recursions at once and takes the largest step of 1, 1/2, 1/4, ... that lowers each
+    problem's cost (per problem). Returns the states (B, T+1, 4) and a (B,) converged mask (the largest state
+    change of the last step below ``tol``). For one agent a feedback-Nash game is an optimal control problem, so
+    this equals :func:`mairl.solver.solve_game` of each one-agent game (tested).
+    """
+    from mairl.dynamics import DoubleIntegrator
+    from mairl.features import FeatureParams, get_feature
+
+    a1, b1 = DoubleIntegrator(dt).agent_matrices()  # (4, 4), (4, 2)
+    n_b, t_h = x0.shape[0], horizon
+    # one agent per problem, the problems on a leading batch axis: inputs (..., B, 1, k), constants (B, 1, ...)
+    check = FeatureParams.create(goals, vpref, 0.25)
+    params = FeatureParams(goals=check.goals[:, None], v_pref=check.v_pref[:, None], radii=check.radii[:, None],
+                           pair_weights=np.zeros((n_b, 1, 1)))
+    feats = [(get_feature(f), float(w)) for f, w in zip(features, theta, strict=True)]
+    if any(f.kind == "state" and f.name not in ("goal_direction", "speed") for f, _ in feats):
+        raise ValueError(f"solve_decoupled_games: agent-local features only, got {features}")
+
+    def rollout(u):
+        x = np.empty((t_h + 1, n_b, 4))
+        x[0] = x0
+        for t in range(t_h):
+            x[t + 1] = x[t] @ a1.T + u[t] @ b1.T
+        return x
+
+    def cost(x, u):
+        total = np.zeros(n_b)
+        for f, w in feats:
+            if w == 0.0:
+                continue
+            v = f(x[:, :, None] if f.kind == "state" else None, u[:, :, None] if f.kind == "control" else None,
+                  params, derivatives=False).value  # (T or T+1, B, 1)
+            total += w * v[..., 0].sum(axis=0)
+        return total
+
+    u = np.zeros((t_h, n_b, 2))
+    x = rollout(u)
+    c = cost(x, u)
+    converged = np.zeros(n_b, bool)
+    for _ in range(max_iterations):
+        qx = np.zeros((t_h + 1, n_b, 4))
+        qxx = np.zeros((t_h + 1, n_b, 4, 4))
+        ru = np.zeros((t_h, n_b, 2))
+        ruu = np.zeros((t_h, n_b, 2, 2))
+        for f, w in feats:
+            if w == 0.0:
+                continue
+            if f.kind == "state":
+                terms = f(x[:, :, None], None, params)
+                qx += w * terms.grad_x[:, :, 0, 0]
+                qxx += w * terms.hess_local[:, :, 0]
+            else:
+                terms = f(None, u[:, :, None], params)
+                ru += w * terms.grad_u[:, :, 0, 0]
+                ruu += w * terms.hess_u[:, :, 0, 0]
+        # 1. backward Riccati recursion in deviations (dx, du), every problem at once
+        vx, vxx = qx[-1], qxx[-1]
+        gain = np.empty((t_h, n_b, 2, 4))
+        ff = np.empty((t_h, n_b, 2))
+        for t in range(t_h - 1, -1, -1):
+            vb = vxx @ b1  # (B, 4, 2)
+            quu = ruu[t] + b1.T @ vb  # (B, 2, 2)
+            qux = np.swapaxes(vb, -1, -2) @ a1  # (B, 2, 4)
+            qu = ru[t] + vx @ b1  # (B, 2)
+            qxt = qx[t] + vx @ a1
+            qxxt = qxx[t] + a1.T @ vxx @ a1
+            inv = np.linalg.inv(quu)
+            gain[t] = -inv @ qux
+            ff[t] = -np.einsum("bij,bj->bi", inv, qu)
+            vx = qxt + np.einsum("bji,bj->bi", gain[t], qu)
+            vxx = qxxt + np.swapaxes(qux, -1, -2) @ gain[t]
+            vxx = 0.5 * (vxx + np.swapaxes(vxx, -1, -2))
+        # 2. forward pass with a per-problem backtracking step
+        step = np.ones(n_b)
+        best_x, best_u, best_c = x, u, c
+        accepted = np.zeros(n_b, bool)
+        for _ in range(6):
+            xn = np.empty_like(x)
+            un = np.empty_like(u)
+            xn[0] = x0
+            for t in range(t_h):
+                un[t] = u[t] + step[:, None] * ff[t] + np.einsum("bij,bj->bi", gain[t], xn[t] - x[t])
+                xn[t + 1] = xn[t] @ a1.T + un[t] @ b1.T
+            cn = cost(xn, un)
+            better = (cn < best_c - 1e-12) & ~accepted
+            best_x = np.where(better[None, :, None], xn, best_x)
+            best_u = np.where(better[None, :, None], un, best_u)
+            best_c = np.where(better, cn, best_c)
+            accepted |= better
+            if accepted.all():
+                break
+            step = np.where(accepted, step, 0.5 * step)
+        change = np.max(np.abs(best_x - x), axis=(0, 2))  # (B,)
+        x, u, c = best_x, best_u, best_c
+        converged = change < tol
+        if converged.all():
+            break
+    return x.transpose(1, 0, 2), converged
 
 
 def likelihood_gradient_norm(demos: Sequence[Demonstration], weights: np.ndarray, solver: GameSolverConfig,
@@ -148,6 +269,11 @@ class GoalMixturePredictor:
     def fitted(self) -> bool:
         return self.weights is not None and self.posterior is not None
 
+    @property
+    def features(self) -> tuple[str, ...]:
+        """The features of the goal games (see ``GoalMixtureConfig.interaction``)."""
+        return GOAL_DIRECTION_FEATURES if self.config.interaction else DECOUPLED_FEATURES
+
     # -- goals of a scene -------------------------------------------------------------------------------------
     def scene_goals(self, context: SceneContext | None) -> GoalSet:
         """The goal set for a window: the training goals of its coordinate frame, else online goals from the
@@ -175,6 +301,18 @@ class GoalMixturePredictor:
         cfg = self.config.game
         n, m = goals.shape[:2]
         out = np.empty((n, m, horizon, 2))
+        if not self.config.interaction:
+            use = np.ones((n, m), bool) if active is None else active.copy()
+            use[:, 0] = True
+            ai, ki = np.nonzero(use)
+            states, _ = solve_decoupled_games(obs.dt, horizon, x0[ai], goals[ai, ki], vpref[ai], weights,
+                                              self.features, tol=self.config.solver.tol * 0.1,
+                                              max_iterations=self.config.solver.max_iterations)
+            out[:] = 0.0
+            out[ai, ki] = states[:, 1:, :2]
+            rest = ~use
+            out[rest] = np.broadcast_to(out[:, :1], out.shape)[rest]
+            return out
         pair = companion_pair_weights(x0, cfg)
         groups = [g.members for g in group_neighbours(obs.position, cfg.group_radius, cfg.max_game_size,
                                                       split=cfg.group_split)]
@@ -237,7 +375,7 @@ class GoalMixturePredictor:
         for g in group_neighbours(obs.position, cfg.group_radius, cfg.max_game_size, split=cfg.group_split):
             idx = g.members
             game = Game.create(w.dt, w.n_pred, goal[idx], vpref[idx], cfg.radius, pair_weights=pair[np.ix_(idx, idx)],
-                               features=GOAL_DIRECTION_FEATURES, terminal_goal_scale=1.0,
+                               features=self.features, terminal_goal_scale=1.0,
                                proximity_rate=cfg.proximity_rate)
             demos.append(Demonstration(game, states[:, idx], controls[:, idx], np.zeros(len(idx), int)))
         return demos
@@ -260,7 +398,7 @@ class GoalMixturePredictor:
         model = replace(model, weights=weights, posterior=GoalPosterior())
         sel = np.sort(rng.choice(len(train), size=min(cfg.select_windows, len(train)), replace=False))
         posterior, scale, nll = model._select_posterior([train[int(i)] for i in sel])
-        report = {"weights": dict(zip(GOAL_DIRECTION_FEATURES, weights.tolist(), strict=True)),
+        report = {"weights": dict(zip(self.features, weights.tolist(), strict=True)),
                   "irl_converged": bool(res.converged), "irl_sweeps": int(res.iterations),
                   "irl_mean_nll": float(res.objective[-1]), "gradient_norm": gnorm, "gradient": grad.tolist(),
                   "n_demonstrations": len(demos), "posterior": dataclasses.asdict(posterior),
