@@ -82,8 +82,14 @@ def metrics_document(evaluation: Evaluation, *, dataset: str, command: str) -> d
         p: {s: {m: _round(v) for m, v in row.items()} for s, row in per_scene.items()}
         for p, per_scene in evaluation.results().items()
     }
+    fits = {p: {s: evaluation.fitted[p, s].fit_report for s in evaluation.scene_names
+                if getattr(evaluation.fitted.get((p, s)), "fit_report", None)}
+            for p in evaluation.predictors}
+    fits = {p: v for p, v in fits.items() if v}
+    extra = {"fits": fits} if fits else {}  # what the fits learned (weights, gradient norm), where a model says
     return jsonable(
         {
+            **extra,
             "command": command,
             "dataset": dataset,
             "mairl_version": __version__,

@@ -139,3 +139,28 @@ def test_batched_decoupled_solve_equals_the_one_agent_game_solver():
         game = Game.create(0.4, 12, goals[i:i + 1], vpref[i:i + 1], 0.25, features=DECOUPLED_FEATURES)
         sol = solve_game(game, x0[i], theta[None], GameSolverConfig(tol=1e-9, max_iterations=200))
         np.testing.assert_allclose(states[i], sol.agent_states[:, 0], atol=1e-5)
+
+
+def test_fit_on_training_windows_reports_a_converged_likelihood_and_a_fitted_posterior(tmp_path):
+    from dataclasses import replace
+
+    from mairl.data.protocols import SceneSplit
+    from mairl.data.windows import WindowSet
+    from mairl.evaluate import evaluate
+    from mairl.evaluate_report import metrics_document
+    from mairl.predictors import GoalMixtureConfig
+
+    windows = _scene(tmp_path)
+    half = len(windows) // 2
+    cfg = GoalMixtureConfig(n_goals=4, fit_windows=4, select_windows=8)
+    cfg = replace(cfg, irl=replace(cfg.irl, warm_start_sweeps=2))
+    split = SceneSplit("crossing", WindowSet(windows.windows[:half], windows.summaries),
+                       WindowSet(windows.windows[half:], windows.summaries), "synthetic: first half fits")
+    ev = evaluate({"mairl_goals": GoalMixturePredictor(cfg)}, [split])
+    report = ev.fitted["mairl_goals", "crossing"].fit_report
+    assert report["irl_converged"] and report["gradient_norm"] < 1e-2
+    assert report["goal_sets"] == {"crossing": 4}
+    doc = metrics_document(ev, dataset="synthetic", command="test")
+    assert doc["fits"]["mairl_goals"]["crossing"]["gradient_norm"] == pytest.approx(report["gradient_norm"])
+    res = ev.results()["mairl_goals"]["crossing"]
+    assert 0.0 <= res["coverage_90"] <= 1.0 and np.isfinite(res["nll"])
