@@ -11,7 +11,7 @@ from mairl.data import Window
 from mairl.dynamics import DoubleIntegrator, constant_velocity_rollout
 from mairl.predictors import Predictor, UnknownPredictorError, get_predictor, predictor_names, register_predictor
 from mairl.predictors.cv import ConstantVelocity, constant_velocity_mean
-from mairl.types import GaussianForecast, Observation
+from mairl.types import GaussianForecast, GaussianMixtureForecast, Observation
 
 DT = 0.4
 N_OBS, N_PRED = 8, 12
@@ -81,6 +81,9 @@ def test_predictor_conformance_shapes_finite_psd(fitted_predictors, name):
     model = fitted_predictors[name]
     w = crowd_window(np.random.default_rng(42), n_agents=4)
     f = model.predict(w.observation, N_PRED, np.random.default_rng(0))
+    if isinstance(f, GaussianMixtureForecast):  # a mixture (mairl_goals): its weights, then its moments
+        assert f.weights.shape[0] == 4 and np.allclose(f.weights.sum(axis=1), 1.0)
+        f = f.moment_matched()
     assert isinstance(f, GaussianForecast)
     assert f.mean.shape == (4, N_PRED, 2) and f.cov.shape == (4, N_PRED, 2, 2)
     assert np.all(np.isfinite(f.mean)) and np.all(np.isfinite(f.cov))
