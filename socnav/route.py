@@ -217,6 +217,16 @@ class RouteFollower:
         self.replans += 1
         return True
 
+    def next_waypoint(self, position: np.ndarray, goal: np.ndarray, walls: np.ndarray) -> np.ndarray:
+        """The point (2,) [m] to head for: the first remaining route waypoint, or the goal itself when there are no
+        walls or no route (a planner without a route falls back to heading straight for its goal)."""
+        if not walls.shape[0]:
+            return goal
+        try:
+            return self.waypoints(position, goal, walls)[0]
+        except NoRouteError:
+            return goal
+
     def waypoints(self, position: np.ndarray, goal: np.ndarray, walls: np.ndarray) -> np.ndarray:
         """The remaining route from `position` (2,): waypoints (M, 2) [m] ending with the goal. NoRouteError when
         the goal cannot be reached at all."""

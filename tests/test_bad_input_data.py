@@ -504,8 +504,12 @@ def test_socnav_forecasters_accept_placeholder_nan_of_an_absent_pedestrian(forec
     fc.reset(None, 0)  # type: ignore[arg-type]
     for o in socnav_observations(12, bad_tick=11, bad_ped=2, active_bad=False):
         out = fc.forecast(o)
+    from mairl.types import as_mixture
+
+    out = as_mixture(out)  # the mairl forecasters emit goal mixtures; cv a Gaussian (K = 1)
     assert np.all(np.isfinite(out.mean[:2])) and np.all(np.isfinite(out.cov[:2]))
-    assert out.mean[0, 0] == pytest.approx([1.1 + 0.4, 0.0], abs=1e-6)  # pedestrian 0 walks on at 1 m/s in +x
+    # Pedestrian 0 walks on at 1 m/s in +x (no one has left yet, so no goal pulls it elsewhere).
+    assert out.mixture_mean()[0, 0] == pytest.approx([1.1 + 0.4, 0.0], abs=1e-6)
 
 
 # ---- 4. coincident agents: the game separates them (or says it could not) --------------------------------------

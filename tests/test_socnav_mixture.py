@@ -87,13 +87,13 @@ def test_a_pedestrian_who_left_becomes_a_goal_mode_of_the_others() -> None:
 def _episode_with(predictor_name: str, setup: ForecastSetup):
     s = dataclasses.replace(load_scenario(REPO / "scenarios" / "crossing_low.toml"), duration=4.0)
     fc = make_forecaster(predictor_name, setup)
-    return run_episode(s, Parked(), make_crowd("cv"), seed=1, predictor=fc, predictor_name=predictor_name)
+    return run_episode(s, Parked(), make_crowd("straight_line"), seed=1, predictor=fc, predictor_name=predictor_name)
 
 
 def test_the_episode_logs_mixture_modes_and_round_trips_them(tmp_path) -> None:
     t = 0.4 * np.arange(1, 13)
     cv = ConstantVelocity(times=t, var_along=0.05 * t**2, var_across=0.02 * t**2, var_static=0.03 * t**2)
-    ep = _episode_with("mairl:cv", ForecastSetup(predictor=cv, crowd="cv"))
+    ep = _episode_with("mairl:cv", ForecastSetup(predictor=cv, crowd="straight_line"))
     log = ep.forecasts
     assert log.mode_weights is not None and log.mode_mean.shape[:3] == (*log.mean.shape[:2], 5)
     f = log.at(3)
@@ -108,7 +108,7 @@ def test_the_episode_logs_mixture_modes_and_round_trips_them(tmp_path) -> None:
 def test_mixture_scores_of_one_weighted_mode_equal_the_gaussian_scores_and_two_modes_differ() -> None:
     t = 0.4 * np.arange(1, 13)
     cv = ConstantVelocity(times=t, var_along=0.05 * t**2, var_across=0.02 * t**2, var_static=0.03 * t**2)
-    ep = _episode_with("mairl:cv", ForecastSetup(predictor=cv, crowd="cv"))
+    ep = _episode_with("mairl:cv", ForecastSetup(predictor=cv, crowd="straight_line"))
     log = ep.forecasts
     gauss = dataclasses.replace(ep, forecasts=ForecastLog(log.mean, log.cov, log.dt))
     m2_g, nll_g = score_forecasts(gauss, 1e-4)

@@ -29,7 +29,7 @@ import numpy as np
 
 from mairl.types import as_mixture
 from socnav.episode import Observation, PlanOutput
-from socnav.route import NoRouteError, RouteFollower
+from socnav.route import RouteFollower
 from socnav.scenario import Scenario
 
 
@@ -153,10 +153,7 @@ class DWAPlanner:
             return goal
         if self._route is None:
             self._route = RouteFollower(float(obs.robot.radius) + self.wall_half + 0.1)
-        try:
-            return self._route.waypoints(np.asarray(obs.robot.position, dtype=float), goal, walls)[0]
-        except NoRouteError:
-            return goal
+        return self._route.next_waypoint(np.asarray(obs.robot.position, dtype=float), goal, walls)
 
     def scores(self, obs: Observation, cand: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray,
                                                                                        np.ndarray]:

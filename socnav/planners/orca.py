@@ -19,7 +19,7 @@ import numpy as np
 
 from socnav.episode import Observation, PlanOutput
 from socnav.orca import solve_orca
-from socnav.route import NoRouteError, RouteFollower
+from socnav.route import RouteFollower
 from socnav.scenario import Scenario
 
 
@@ -52,14 +52,9 @@ class ORCAPlanner:
 
     def _target(self, obs: Observation, walls: np.ndarray) -> np.ndarray:
         goal = np.asarray(obs.goal, dtype=float)
-        if not walls.shape[0]:
-            return goal
         if self._route is None:
             self._route = RouteFollower(float(obs.robot.radius) + self.wall_half + 0.1)
-        try:
-            return self._route.waypoints(np.asarray(obs.robot.position, dtype=float), goal, walls)[0]
-        except NoRouteError:
-            return goal
+        return self._route.next_waypoint(np.asarray(obs.robot.position, dtype=float), goal, walls)
 
     def plan(self, observation: Observation) -> PlanOutput:
         cfg = self.config
