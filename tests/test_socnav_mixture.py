@@ -126,3 +126,10 @@ def test_mixture_scores_of_one_weighted_mode_equal_the_gaussian_scores_and_two_m
     nll_two = compute_nll(two)
     assert np.isfinite(nll_two) and nll_two != pytest.approx(compute_nll(gauss))
     assert 0.0 <= compute_coverage(two, 0.9) <= 1.0
+
+
+def test_the_shipped_mairl_forecaster_is_one_gaussian_and_mairl_mixture_has_goal_modes():
+    # K = 1 is the closed-loop default (the 5-mode mixture pinned the MPC in measured episodes, see
+    # socnav.predictors); the mixture stays available by name.
+    assert make_forecaster("mairl").max_modes == 1 and make_forecaster("maxent").max_modes == 1
+    assert make_forecaster("mairl_mixture").max_modes == 5

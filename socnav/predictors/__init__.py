@@ -1,4 +1,5 @@
-"""Predictor plug-ins for planners: Forecasters by name (`none`, `cv`, `robot_free`, `mairl`, `maxent`, `mairl:NAME`).
+"""Predictor plug-ins for planners: Forecasters by name (`none`, `cv`, `robot_free`, `mairl`, `maxent`, `mairl_mixture`,
+`mairl:NAME`).
 
 A Forecaster (socnav.rollout.Forecaster) is reset once per episode and asked every tick for Gaussian futures of all
 N pedestrians (mairl.types.GaussianForecast: mean (N, H, 2), cov (N, H, 2, 2), step dt). Rows of absent pedestrians hold
@@ -13,8 +14,12 @@ privileged diagnostic `robot_free`.
   exact for a non-reactive, deterministic crowd (cv, replay) until a contact with the robot, but a reactive or
   noisy crowd (mairl, social_force) departs from it as soon as it sees the robot, and a planner trusting its zero
   covariance then does worse than with cv forecasts. The name `oracle` is an error that says so.
-- `mairl`, `maxent`, `mairl:NAME`: an adapter around a mairl predictor (MairlForecaster), fed the per-pedestrian
-  position histories resampled at the predictor's step.
+- `mairl`, `maxent`: an adapter around a mairl predictor (MairlForecaster), fed the per-pedestrian position
+  histories resampled at the predictor's step; one Gaussian per pedestrian (K = 1).
+- `mairl_mixture`, `mairl:NAME`: the same adapter emitting goal mixtures (K = 5: keep going plus the most probable
+  goals learned online from pedestrians who have left). Not the default: measured with the mpc planner among the
+  mairl crowd (intersection_wes, seeds 300-302), `mairl_mixture` timed out in 3 of 3 episodes (stalled 31-47 s of
+  60: the extra modes' constraints pin the robot), while `mairl` (K = 1) succeeded on seeds 300 and 301.
 """
 
 from __future__ import annotations
@@ -62,8 +67,9 @@ def forecaster_error(name: str) -> str:
 register_forecaster("none", lambda setup: None)
 register_forecaster("cv", ConstantVelocityForecaster)
 register_forecaster("robot_free", RobotFreeForecaster)
-register_forecaster("mairl", lambda setup: MairlForecaster("mairl", setup))
-register_forecaster("maxent", lambda setup: MairlForecaster("maxent", setup))
+register_forecaster("mairl", lambda setup: MairlForecaster("mairl", setup, max_modes=1))
+register_forecaster("maxent", lambda setup: MairlForecaster("maxent", setup, max_modes=1))
+register_forecaster("mairl_mixture", lambda setup: MairlForecaster("mairl", setup, max_modes=5))
 
 __all__ = ["FORECASTERS", "MAIRL_PREFIX", "ConstantVelocityConfig", "ConstantVelocityForecaster", "ForecastSetup",
            "MairlForecaster", "RobotFreeForecaster", "forecaster_error", "forecaster_names", "make_forecaster",
