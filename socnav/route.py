@@ -258,3 +258,21 @@ class RouteFollower:
 
 
 __all__ = ["NoRouteError", "RouteConfig", "RouteFollower", "plan_route", "route_length", "visible"]
+
+
+class RouteTarget:
+    """The point a route-following planner heads for each tick: the next waypoint of the global route through the
+    observation's walls, or the goal where there are no walls or no route. One per planner episode (it holds the
+    RouteFollower, built at the first tick from the robot's radius + `wall_half` + `margin`)."""
+
+    def __init__(self, wall_half: float, margin: float = 0.1) -> None:
+        self.wall_half, self.margin = float(wall_half), float(margin)
+        self.follower: RouteFollower | None = None
+
+    def __call__(self, obs) -> np.ndarray:
+        """obs: a planner Observation (robot, goal, walls). Returns (2,) [m]."""
+        walls = np.asarray(obs.walls, dtype=float).reshape(-1, 2, 2)
+        goal = np.asarray(obs.goal, dtype=float)
+        if self.follower is None:
+            self.follower = RouteFollower(float(obs.robot.radius) + self.wall_half + self.margin)
+        return self.follower.next_waypoint(np.asarray(obs.robot.position, dtype=float), goal, walls)

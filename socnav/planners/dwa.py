@@ -29,7 +29,7 @@ import numpy as np
 
 from mairl.types import as_mixture
 from socnav.episode import Observation, PlanOutput
-from socnav.route import RouteFollower
+from socnav.route import RouteTarget
 from socnav.scenario import Scenario
 
 
@@ -143,17 +143,13 @@ class DWAPlanner:
         self.max_speed, self.max_accel = float(r.max_speed), float(r.max_accel)
         self.preferred_speed = float(min(r.preferred_speed, r.max_speed))
         self.wall_half = float(scenario.physics.wall_radius)
-        self._route: RouteFollower | None = None
+        self._route_target = RouteTarget(self.wall_half)
 
     def target(self, obs: Observation) -> np.ndarray:
         """The point the robot heads for: the next route waypoint (walls present) or the goal."""
-        walls = np.asarray(obs.walls, dtype=float).reshape(-1, 2, 2)
-        goal = np.asarray(obs.goal, dtype=float)
-        if not (self.config.use_route and walls.shape[0]):
-            return goal
-        if self._route is None:
-            self._route = RouteFollower(float(obs.robot.radius) + self.wall_half + 0.1)
-        return self._route.next_waypoint(np.asarray(obs.robot.position, dtype=float), goal, walls)
+        if not self.config.use_route:
+            return np.asarray(obs.goal, dtype=float)
+        return self._route_target(obs)
 
     def scores(self, obs: Observation, cand: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray,
                                                                                        np.ndarray]:

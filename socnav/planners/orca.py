@@ -19,7 +19,7 @@ import numpy as np
 
 from socnav.episode import Observation, PlanOutput
 from socnav.orca import solve_orca
-from socnav.route import RouteFollower
+from socnav.route import RouteTarget
 from socnav.scenario import Scenario
 
 
@@ -48,20 +48,14 @@ class ORCAPlanner:
         self.max_speed, self.max_accel = float(r.max_speed), float(r.max_accel)
         self.preferred_speed = float(min(r.preferred_speed, r.max_speed))
         self.wall_half = float(scenario.physics.wall_radius)
-        self._route: RouteFollower | None = None
-
-    def _target(self, obs: Observation, walls: np.ndarray) -> np.ndarray:
-        goal = np.asarray(obs.goal, dtype=float)
-        if self._route is None:
-            self._route = RouteFollower(float(obs.robot.radius) + self.wall_half + 0.1)
-        return self._route.next_waypoint(np.asarray(obs.robot.position, dtype=float), goal, walls)
+        self._target = RouteTarget(self.wall_half)
 
     def plan(self, observation: Observation) -> PlanOutput:
         cfg = self.config
         rob, peds = observation.robot, observation.pedestrians
         walls = np.asarray(observation.walls, dtype=float).reshape(-1, 2, 2)
         position = np.asarray(rob.position, dtype=float)
-        target = self._target(observation, walls)
+        target = self._target(observation)
         to = target - position
         dist = float(np.hypot(*to))
         to_goal = float(np.hypot(*(np.asarray(observation.goal, dtype=float) - position)))
