@@ -428,6 +428,10 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples (default: 2000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default: 0)")
     p.add_argument("--no-figures", dest="figures", action="store_false", help="write report.md only")
+    p.add_argument("--crowd", default=None, metavar="CROWDS",
+                   help="compare only the episodes of these crowds (comma list; default: all of the run's crowds)")
+    p.add_argument("--out", default=None, metavar="OUT",
+                   help="directory for report.md and figures/ (default: DIR)")
     p.set_defaults(func=_cmd_compare, parser=p)
 
 
@@ -439,14 +443,19 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     parser = args.parser
     if args.resamples < 100:
         parser.error(f"argument --resamples: expected >= 100, got {args.resamples}")
+    crowds = None if args.crowd is None else [c.strip() for c in args.crowd.split(",") if c.strip()]
+    if crowds is not None and not crowds:
+        parser.error("argument --crowd: expected a comma list of crowd names, got an empty one")
     try:
-        comparison = load_comparison(args.run_dir, args.baseline, resamples=args.resamples, seed=args.seed)
+        comparison = load_comparison(args.run_dir, args.baseline, resamples=args.resamples, seed=args.seed,
+                                     crowds=crowds)
     except FileNotFoundError as e:
         parser.error(f"argument DIR: {e}")
     except ValueError as e:
-        parser.error(f"argument --baseline: {e}" if "baseline" in str(e) else f"argument DIR: {e}")
+        arg = "--baseline" if "baseline" in str(e) else "--crowd" if str(e).startswith("crowd '") else "DIR"
+        parser.error(f"argument {arg}: {e}")
     command = "socnav " + " ".join(shlex.quote(a) for a in getattr(args, "argv", sys.argv[1:]))
-    for path in write_report(comparison, args.run_dir, figures=args.figures, command=command):
+    for path in write_report(comparison, args.run_dir, figures=args.figures, command=command, out_dir=args.out):
         print(f"wrote {path}")
     return 0
 

@@ -199,12 +199,27 @@ def compare_rows(rows: Sequence[Mapping[str, Any]], baseline: str | None = None,
     return Comparison(methods, base, chosen, groups, level, resamples, seed, data)
 
 
+def select_crowds(rows: Sequence[Mapping[str, Any]], crowds: Sequence[str] | None) -> list[Mapping[str, Any]]:
+    """The rows whose crowd is one of `crowds` (None: all rows). ValueError naming the run's crowds when one of
+    `crowds` is not among them."""
+    if crowds is None:
+        return list(rows)
+    present = list(dict.fromkeys(str(r["crowd"]) for r in rows))
+    missing = [c for c in crowds if c not in present]
+    if missing:
+        raise ValueError(f"crowd '{missing[0]}' is not in this run (crowds: {', '.join(present) or 'none'})")
+    return [r for r in rows if str(r["crowd"]) in crowds]
+
+
 def load_comparison(run_dir: str | os.PathLike[str], baseline: str | None = None, level: float = 0.95,
-                    resamples: int = DEFAULT_RESAMPLES, seed: int = 0) -> Comparison:
+                    resamples: int = DEFAULT_RESAMPLES, seed: int = 0,
+                    crowds: Sequence[str] | None = None) -> Comparison:
+    """The comparison of DIR/episodes.csv, restricted to the episodes of `crowds` when given (select_crowds)."""
     table = Path(run_dir) / "episodes.csv"
     if not table.is_file():
         raise FileNotFoundError(f"{table}: no episode table (run `socnav run ... --out {run_dir}` first)")
-    return compare_rows(read_episode_table(table), baseline, level=level, resamples=resamples, seed=seed)
+    rows = select_crowds(read_episode_table(table), crowds)
+    return compare_rows(rows, baseline, level=level, resamples=resamples, seed=seed)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -287,17 +302,19 @@ def per_scenario_section(c: Comparison) -> list[str]:
 
 
 def write_report(c: Comparison, run_dir: str | os.PathLike[str], figures: bool = True,
-                 command: str = "") -> list[Path]:
-    """DIR/report.md and, with `figures`, DIR/figures/{metrics.png, clearance_cdf.png, worst_METHOD.png}.
+                 command: str = "", out_dir: str | os.PathLike[str] | None = None) -> list[Path]:
+    """OUT/report.md and, with `figures`, OUT/figures/{metrics.png, clearance_cdf.png, worst_METHOD.png}, where
+    OUT is `out_dir` (default: the run directory DIR, whose episode files the worst-episode figures read).
     Returns the paths written."""
     run_dir = Path(run_dir)
+    out = run_dir if out_dir is None else Path(out_dir)
     level_pct = f"{100 * c.level:g}%"
     written: list[Path] = []
     fig_lines: list[str] = []
     if figures:
         from socnav.report import save_clearance_cdf, save_metric_bars, save_worst_episodes
 
-        fig_dir = run_dir / "figures"
+        fig_dir = out / "figures"
         overall = c.groups[OVERALL]
         bars = save_metric_bars(overall, [m for m in KEY_METRICS if m in c.metrics], c.methods,
                                 fig_dir / "metrics.png", level_pct)
@@ -328,5 +345,6 @@ def write_report(c: Comparison, run_dir: str | os.PathLike[str], figures: bool =
                       *_group_section(c, g, [m for m in KEY_METRICS if m in c.metrics], level_pct), ""]
     lines += per_scenario_section(c)
     lines += fig_lines
-    report = write_atomic(run_dir / "report.md", "\n".join(lines).rstrip() + "\n")
+    out.mkdir(parents=True, exist_ok=True)
+    report = write_atomic(out / "report.md", "\n".join(lines).rstrip() + "\n")
     return [report, *written]

@@ -106,3 +106,33 @@ def test_a_gain_on_one_scenario_only_is_settled_over_seeds_but_not_over_scenario
     assert seeds.value == pytest.approx(-1.0) and scen.value == pytest.approx(-1.0)
     assert seeds.hi < 0.0  # excludes zero over seeds
     assert scen.lo == pytest.approx(-2.0) and scen.hi == pytest.approx(0.0)
+
+
+def test_the_crowd_filter_keeps_only_that_crowds_episodes_and_names_the_run_crowds_when_absent() -> None:
+    from socnav.compare import select_crowds
+
+    rows = [dict(r, crowd="mairl") for r in two_planners()] + [
+        dict(r, crowd="orca", path_length_m=r["path_length_m"] + 100.0) for r in two_planners()]
+    mairl_only = compare_rows(select_crowds(rows, ["mairl"]), baseline="careful", metrics=["path_length_m"])
+    # only the mairl rows: the common successes are seeds 0 and 1 (fast 10, 12; careful 11, 13)
+    assert mairl_only.groups["overall"].means["path_length_m"]["fast"].value == pytest.approx(11.0)
+    assert len(mairl_only.rows) == 6
+    assert len(select_crowds(rows, None)) == 12
+    with pytest.raises(ValueError, match=r"crowd 'social_force' is not in this run \(crowds: mairl, orca\)"):
+        select_crowds(rows, ["social_force"])
+
+
+def test_compare_writes_the_crowd_restricted_report_into_out(tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    scen = write_short_scenarios(tmp_path / "scenarios", duration=3.0)
+    run = tmp_path / "run"
+    assert main(["run", str(scen), "--planners", "goal_seek,social_force", "--crowd", "straight_line", "--seeds", "0:2",
+                 "--no-progress", "--out", str(run)]) == 0
+    rep = tmp_path / "rep"
+    assert main(["compare", str(run), "--crowd", "straight_line", "--out", str(rep), "--resamples", "200",
+                 "--no-figures"]) == 0
+    assert "crowd: straight_line." in (rep / "report.md").read_text()
+    assert not (run / "report.md").exists()
+    with pytest.raises(SystemExit):
+        main(["compare", str(run), "--crowd", "orca", "--no-figures"])
+    assert "argument --crowd: crowd 'orca' is not in this run (crowds: straight_line)" in capsys.readouterr().err
