@@ -424,3 +424,405 @@ def solve_game(game: Game, x0, theta, config: GameSolverConfig = GameSolverConfi
     return GameSolution(converged=converged, iterations=iterations, states=xbar, controls=ubar.reshape(T, N, d),
                         lq=lq, diagnostics=diagnostics, game=game, lin_states=lin_x,
                         lin_controls=lin_u.reshape(T, N, d))
+
+
+# -- many small games at once ---------------------------------------------------------------------------------
+
+BATCHED_FEATURES: frozenset[str] = frozenset({"goal", "speed", "effort", "proximity", "ttc"})
+"""Features :func:`solve_games` quadratizes in its batched path (games with any other feature, exact Hessians or
+a custom control feature are solved one by one with :func:`solve_game`)."""
+
+PAD_OFFSET = 1.0e4
+"""Where padding agents and padding obstacles of a batch sit [m] (far from everyone, at distinct points; their
+pair weights and masks are exactly zero, so they change no real agent's cost)."""
+
+
+@dataclass(frozen=True, eq=False)
+class GamePolicySolution:
+    """The policy of a solved game, as closed-loop users read it (:func:`solve_games`).
+
+    converged, iterations, states (T+1, n), controls (T, N, 2), lin_states (T+1, n), lin_controls (T, N, 2): as in
+    :class:`GameSolution`; P (T, N, d, n), alpha (T, N, d), Sigma (T, N, d, d): the last LQ pass (as
+    ``GameSolution.lq``); message: why the solver stopped. The per-iteration diagnostics (costs, step norms) of
+    :func:`solve_game` are not kept.
+    """
+
+    converged: bool
+    iterations: int
+    states: np.ndarray
+    controls: np.ndarray
+    P: np.ndarray
+    alpha: np.ndarray
+    Sigma: np.ndarray
+    lin_states: np.ndarray
+    lin_controls: np.ndarray
+    message: str
+    game: Game = field(repr=False)
+
+    @property
+    def agent_states(self) -> np.ndarray:
+        """(T+1, N, 4) nominal states per agent."""
+        return self.states.reshape(self.states.shape[0], -1, STATE_DIM)
+
+    def policy(self) -> GaussianPolicy:
+        """The max-ent feedback policy of the last pass: u ~ N(lin_u - P (x - lin_x) - alpha, Sigma)."""
+        A, B = self.game.matrices()
+        k = self.lin_controls + np.einsum("tidn,tn->tid", self.P, self.lin_states[:-1]) - self.alpha
+        return GaussianPolicy(K=self.P, k=k, Sigma=self.Sigma, A=A, B=B)
+
+    @staticmethod
+    def from_solution(sol: GameSolution) -> GamePolicySolution:
+        return GamePolicySolution(converged=sol.converged, iterations=sol.iterations, states=sol.states,
+                                  controls=sol.controls, P=sol.lq.P, alpha=sol.lq.alpha, Sigma=sol.lq.Sigma,
+                                  lin_states=sol.lin_states, lin_controls=sol.lin_controls,
+                                  message=sol.diagnostics.message, game=sol.game)
+
+
+def _batch_key(game: Game, config: GameSolverConfig, pad_agents: bool):
+    """Games with equal keys are solved in one batch; None: solve this game alone (solve_game)."""
+    if config.exact_hessian or not set(game.features) <= BATCHED_FEATURES or "effort" not in game.features:
+        return None
+    return (game.horizon, float(game.dynamics.dt), game.features, float(game.terminal_goal_scale),
+            float(game.params.proximity_rate), 0 if pad_agents else game.num_agents)
+
+
+@dataclass(frozen=True, eq=False)
+class _Batch:
+    """D games padded to G agents and K obstacles (time-major obstacle arrays).
+
+    goals (D, G, 2), v_pref (D, G), contact (D, G, G) r_i + r_j, pair (D, G, G) (zero on padding), theta (D, G, F)
+    (padding: effort 1, the rest 0), obstacles (T+1, D, K, 4) positions and velocities, ocontact (D, G, K),
+    omask (D, 1, K) 1 for real obstacles, tw_goal (T+1,) the goal feature's time weights."""
+
+    goals: np.ndarray
+    v_pref: np.ndarray
+    contact: np.ndarray
+    pair: np.ndarray
+    theta: np.ndarray
+    obstacles: np.ndarray | None
+    ocontact: np.ndarray | None
+    omask: np.ndarray | None
+    tw_goal: np.ndarray
+    features: tuple[str, ...]
+    rate: float
+
+    def take(self, a: np.ndarray) -> _Batch:
+        """The sub-batch of games a (indices)."""
+        obs = None if self.obstacles is None else self.obstacles[:, a]
+        return _Batch(self.goals[a], self.v_pref[a], self.contact[a], self.pair[a], self.theta[a], obs,
+                      None if obs is None else self.ocontact[a], None if obs is None else self.omask[a],
+                      self.tw_goal, self.features, self.rate)
+
+
+def _make_batch(games: list[Game], thetas: list[np.ndarray], G: int) -> _Batch:
+    D, T = len(games), games[0].horizon
+    F = len(games[0].features)
+    eff = games[0].feature_index("effort")
+    goals = np.zeros((D, G, 2))
+    v_pref = np.zeros((D, G))
+    radii = np.zeros((D, G))
+    pair = np.zeros((D, G, G))
+    theta = np.zeros((D, G, F))
+    theta[:, :, eff] = 1.0
+    K = max((0 if g.params.obstacles is None else g.params.obstacles.shape[1]) for g in games)
+    obstacles = ocontact = omask = None
+    if K:
+        obstacles = np.zeros((T + 1, D, K, 4))
+        obstacles[..., 0] = PAD_OFFSET + 10.0 * np.arange(K)
+        obstacles[..., 1] = -PAD_OFFSET
+        orad = np.zeros((D, K))
+        omask = np.zeros((D, 1, K))
+    for k, (g, th) in enumerate(zip(games, thetas, strict=True)):
+        p, m = g.params, g.num_agents
+        goals[k, :m], v_pref[k, :m], radii[k, :m] = p.goals, p.v_pref, p.radii
+        pair[k, :m, :m] = p.pair_weights
+        theta[k, :m] = th
+        if p.obstacles is not None and p.obstacles.shape[1]:
+            kk = p.obstacles.shape[1]
+            obstacles[:, k, :kk, :2] = p.obstacles
+            if p.obstacle_velocities is not None:
+                obstacles[:, k, :kk, 2:] = p.obstacle_velocities
+            else:
+                obstacles[:, k, :kk, 2:] = 0.0
+            orad[k, :kk] = p.obstacle_radii
+            omask[k, 0, :kk] = 1.0
+    if K:
+        ocontact = radii[:, :, None] + orad[:, None, :]
+    return _Batch(goals, v_pref, radii[:, :, None] + radii[:, None, :], pair, theta, obstacles, ocontact, omask,
+                  games[0].time_weights("goal"), games[0].features, float(games[0].params.proximity_rate))
+
+
+_PAIR_INDEX: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _pair_index(G: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(I, J) of the pairs i != j and the flat indices into a (G, G, 4, G, 4) Hessian of, in order: the (s_j, s_j)
+    blocks, the (s_i, s_j) blocks, the (s_j, s_i) blocks of every pair, then the (s_i, s_i) blocks (each (4, 4))."""
+    if G not in _PAIR_INDEX:
+        ii, jj = np.nonzero(~np.eye(G, dtype=bool))
+        a = np.arange(4)[:, None]
+        b = np.arange(4)[None, :]
+
+        def flat(i, k, m):  # (P,) x 3 -> (P, 4, 4)
+            return (((i[:, None, None] * G + k[:, None, None]) * 4 + a) * G + m[:, None, None]) * 4 + b
+
+        d = np.arange(G)
+        idx = np.concatenate([flat(ii, jj, jj), flat(ii, ii, jj), flat(ii, jj, ii), flat(d, d, d)]).reshape(-1)
+        _PAIR_INDEX[G] = (ii, jj, idx)
+    return _PAIR_INDEX[G]
+
+
+def _quadratize_batch(b: _Batch, xs: np.ndarray, us: np.ndarray):
+    """The quadratization of :func:`quadratize` for a batch, Gauss-Newton Hessians, time-major:
+    xs (T+1, D, G, 4), us (T, D, G, 2) -> Q (T+1, D, G, n, n), l (T+1, D, G, n), c (D, G) (R_ii = c I),
+    r (T, D, G, 2) (player i's gradient in u_i). Same terms as the features' own functions (goal, speed, effort,
+    proximity, ttc); agrees with :func:`quadratize` to rounding."""
+    from mairl.features.standard import _break_coincidence, _lateral, _proximity_kernel
+    from mairl.features.ttc import ttc_energy
+
+    T1, D, G, _ = xs.shape
+    n = 4 * G
+    col = {f: k for k, f in enumerate(b.features)}
+    th = b.theta  # (D, G, F)
+    p, v = xs[..., :2], xs[..., 2:]
+    gl = np.zeros((T1, D, G, 4))  # player i's gradient in its own state (local terms)
+    hl = np.zeros((T1, D, G, 4, 4))  # local Hessian blocks
+    pg = np.zeros((T1, D, G, G, 4)) if G > 1 else None  # pair terms: d/ds_i of i's term with j (-that in s_j)
+    ph = np.zeros((T1, D, G, G, 4, 4)) if G > 1 else None
+    if "goal" in col:
+        wg = b.tw_goal[:, None, None] * th[:, :, col["goal"]]  # (T+1, D, G)
+        gl[..., :2] += wg[..., None] * (2.0 * (p - b.goals))
+        hl[..., 0, 0] += 2.0 * wg
+        hl[..., 1, 1] += 2.0 * wg
+    if "speed" in col:
+        ws = th[:, :, col["speed"]]
+        speed = np.sqrt(np.sum(v**2, axis=-1) + DISTANCE_EPS**2)
+        e = v / speed[..., None]
+        err = speed - b.v_pref
+        gl[..., 2:] += ws[..., None] * (2.0 * err[..., None] * e)
+        hl[..., 2:, 2:] += ws[..., None, None] * (2.0 * (e[..., :, None] * e[..., None, :]))
+    if "proximity" in col:
+        wp = th[:, :, col["proximity"]]  # (D, G)
+        if G > 1:
+            dp = p[..., :, None, :] - p[..., None, :, :]  # (T+1, D, G, G, 2)
+            dist = np.sqrt(np.sum(dp**2, axis=-1) + DISTANCE_EPS**2)
+            e = _break_coincidence(dp / dist[..., None], dp, v)
+            f, df, d2f = _proximity_kernel(dist - b.contact, b.rate)
+            wpair = wp[..., None] * b.pair  # (D, G, G)
+            pg[..., :2] += (wpair * df)[..., None] * e
+            ph[..., :2, :2] += (wpair * d2f)[..., None, None] * (e[..., :, None] * e[..., None, :])
+        if b.obstacles is not None:
+            dq = p[..., :, None, :] - b.obstacles[:, :, None, :, :2]  # (T+1, D, G, K, 2)
+            qdist = np.sqrt(np.sum(dq**2, axis=-1) + DISTANCE_EPS**2)
+            qe = dq / qdist[..., None]
+            coincident = np.all(dq == 0.0, axis=-1)
+            if coincident.any():
+                qe = np.where(coincident[..., None], _lateral(v)[..., :, None, :], qe)
+            _, qdf, qd2f = _proximity_kernel(qdist - b.ocontact, b.rate)
+            qdf, qd2f = qdf * b.omask, qd2f * b.omask
+            gl[..., :2] += wp[..., None] * np.sum(qdf[..., None] * qe, axis=-2)
+            hl[..., :2, :2] += wp[..., None, None] * np.sum(qd2f[..., None, None] * (qe[..., :, None]
+                                                                                     * qe[..., None, :]), axis=-3)
+    if "ttc" in col:
+        wt = th[:, :, col["ttc"]]
+        if G > 1:
+            z = xs[..., :, None, :] - xs[..., None, :, :]  # (T+1, D, G, G, 4)
+            energy, dq, de = ttc_energy(z, b.contact)
+            wpair = wt[..., None] * b.pair
+            pg += wpair[..., None] * de
+            ph += (0.5 * wpair * energy)[..., None, None] * (dq[..., :, None] * dq[..., None, :])
+        if b.obstacles is not None:
+            zo = xs[..., :, None, :] - b.obstacles[:, :, None, :, :]  # (T+1, D, G, K, 4)
+            oe, odq, ode = ttc_energy(zo, b.ocontact)
+            m = b.omask[..., None]
+            gl += wt[..., None] * np.sum(m * ode, axis=-2)
+            hl += wt[..., None, None] * np.sum((0.5 * b.omask * oe)[..., None, None]
+                                               * (odq[..., :, None] * odq[..., None, :]), axis=-3)
+    idx = np.arange(G)
+    grad = np.zeros((T1, D, G, G, 4))
+    if pg is not None:
+        grad -= pg
+        grad[..., idx, idx, :] = gl + np.sum(pg, axis=-2)
+        ii, jj, flat = _pair_index(G)
+        off = ph[..., ii, jj, :, :]  # (T+1, D, P, 4, 4)
+        vals = np.concatenate([off, -off, -off, hl + np.sum(ph, axis=-3)], axis=2)
+    else:
+        grad[..., idx, idx, :] = gl
+        _, _, flat = _pair_index(G)
+        vals = hl
+    Q = np.zeros((T1 * D, G * n * n))
+    Q[:, flat] = vals.reshape(T1 * D, -1)
+    ce = 2.0 * th[:, :, col["effort"]]  # (D, G)
+    r = ce[..., None] * us
+    return Q.reshape(T1, D, G, n, n), grad.reshape(T1, D, G, n), ce, r
+
+
+def _rollout_batch(A1T, BcatT, x0, xbar, ubar, P, alpha, eta):
+    """Step 4 for a batch: u = u_bar - P (x - x_bar) - eta alpha. x0 (D, n), xbar (D, T+1, n), ubar (D, T, N d),
+    P (T, D, N d, n) or None (open loop: u = u_bar), alpha (T, D, N d), eta (D,) -> states, controls."""
+    D, T = ubar.shape[:2]
+    xs = np.empty_like(xbar)
+    us = np.empty_like(ubar)
+    xs[:, 0] = x0
+    x = x0
+    for t in range(T):
+        if P is None:
+            u = ubar[:, t]
+        else:
+            u = ubar[:, t] - (P[t] @ (x - xbar[:, t])[..., None])[..., 0] - eta[:, None] * alpha[t]
+        us[:, t] = u
+        x = x @ A1T + u @ BcatT
+        xs[:, t + 1] = x
+    return xs, us
+
+
+def _solve_batch(games: list[Game], x0s: list[np.ndarray], thetas: list[np.ndarray],
+                 warms: list[np.ndarray | None], config: GameSolverConfig) -> list[GamePolicySolution | None]:
+    """Solve same-key games together (the iterations of :func:`solve_game`, per game); None for a game whose LQ
+    pass failed (the caller re-solves it alone)."""
+    from mairl.lq import solve_own_control_games
+
+    D, T = len(games), games[0].horizon
+    sizes = np.array([g.num_agents for g in games])
+    G = int(sizes.max())
+    n, nd = STATE_DIM * G, CONTROL_DIM * G
+    A1, B = games[0].dynamics.joint(G)
+    A1T = np.ascontiguousarray(A1.T)
+    BcatT = np.ascontiguousarray(B.transpose(1, 0, 2).reshape(n, nd).T)
+    batch = _make_batch(games, thetas, G)
+    x0 = np.zeros((D, G, STATE_DIM))
+    x0[:, :, 0] = PAD_OFFSET + 10.0 * np.arange(G)
+    x0[:, :, 1] = PAD_OFFSET
+    ubar = np.zeros((D, T, G, CONTROL_DIM))
+    for k in range(D):
+        m = sizes[k]
+        x0[k, :m] = x0s[k].reshape(m, STATE_DIM)
+        if warms[k] is not None:
+            ubar[k, :, :m] = warms[k]
+    x0 = x0.reshape(D, n)
+    xbar, ubar = _rollout_batch(A1T, BcatT, x0, np.zeros((D, T + 1, n)), ubar.reshape(D, T, nd), None, None, None)
+    lin_x, lin_u = xbar.copy(), ubar.copy()
+    P_out = np.zeros((D, T, nd, n))
+    a_out = np.zeros((D, T, nd))
+    S_out = np.zeros((D, T, G, CONTROL_DIM, CONTROL_DIM))
+    iterations = np.zeros(D, dtype=np.int64)
+    converged = np.zeros(D, dtype=bool)
+    failed = np.zeros(D, dtype=bool)
+    active = np.ones(D, dtype=bool)
+    change_last = np.zeros(D)
+    while active.any():
+        a = np.flatnonzero(active)
+        sub = batch if a.size == D else batch.take(a)
+        xa, ua = xbar[a], ubar[a]
+        Q, l, c, r = _quadratize_batch(sub, xa.reshape(-1, T + 1, G, STATE_DIM).transpose(1, 0, 2, 3),
+                                       ua.reshape(-1, T, G, CONTROL_DIM).transpose(1, 0, 2, 3))
+        lq = solve_own_control_games(A1, B, Q, l, c, r, config.temperature, config.rationality_repair,
+                                     config.repair_shift)
+        if not lq.ok.all():
+            failed[a[~lq.ok]] = True
+            active[a[~lq.ok]] = False
+        keep = np.flatnonzero(lq.ok)
+        a = a[keep]
+        if not a.size:
+            continue
+        xa, ua = xa[keep], ua[keep]
+        Pk, ak = lq.P[:, keep], lq.alpha[:, keep]
+        P_out[a], a_out[a], S_out[a] = Pk.transpose(1, 0, 2, 3), ak.transpose(1, 0, 2), lq.Sigma[:, keep].transpose(
+            1, 0, 2, 3, 4)
+        eta = np.ones(a.size)
+        xs, us = _rollout_batch(A1T, BcatT, x0[a], xa, ua, Pk, ak, eta)
+        change = np.max(np.abs(xs - xa), axis=(1, 2))
+        conv = change < config.tol
+        budget = ~conv & (iterations[a] >= config.max_iterations)
+        stop = conv | budget
+        lin_x[a[stop]], lin_u[a[stop]] = xa[stop], ua[stop]
+        xbar[a[conv]], ubar[a[conv]] = xs[conv], us[conv]
+        converged[a[conv]] = True
+        change_last[a[conv]] = change[conv]
+        active[a[stop]] = False
+        rest = np.flatnonzero(~stop)
+        if not rest.size:
+            continue
+        for _ in range(config.max_backtracks):
+            need = rest[change[rest] > config.trust_region]
+            if not need.size:
+                break
+            eta[need] *= config.backtrack_factor
+            xs[need], us[need] = _rollout_batch(A1T, BcatT, x0[a[need]], xa[need], ua[need], Pk[:, need],
+                                                ak[:, need], eta[need])
+            change[need] = np.max(np.abs(xs[need] - xa[need]), axis=(1, 2))
+        xbar[a[rest]], ubar[a[rest]] = xs[rest], us[rest]
+        iterations[a[rest]] += 1
+    out: list[GamePolicySolution | None] = []
+    for k, g in enumerate(games):
+        if failed[k]:
+            out.append(None)
+            continue
+        m = int(sizes[k])
+        nk, dk = STATE_DIM * m, CONTROL_DIM * m
+        states = xbar[k, :, :nk].copy()
+        if converged[k]:
+            message = f"trajectory change {change_last[k]:.2e} < tol {config.tol:g}"
+        else:
+            message = "iteration budget exhausted"
+        conv_k = bool(converged[k])
+        stuck = coincident_pairs(g, thetas[k], states)
+        if stuck:
+            conv_k = False
+            message = (f"agents {', '.join(f'{i} and {j}' for i, j in stuck)} stay coincident at every step "
+                       f"(could not be separated); {message}")
+        out.append(GamePolicySolution(
+            converged=conv_k, iterations=int(iterations[k]), states=states,
+            controls=ubar[k, :, :dk].reshape(T, m, CONTROL_DIM).copy(),
+            P=P_out[k, :, :dk, :nk].reshape(T, m, CONTROL_DIM, nk).copy(),
+            alpha=a_out[k, :, :dk].reshape(T, m, CONTROL_DIM).copy(), Sigma=S_out[k, :, :m].copy(),
+            lin_states=lin_x[k, :, :nk].copy(), lin_controls=lin_u[k, :, :dk].reshape(T, m, CONTROL_DIM).copy(),
+            message=message, game=g))
+    return out
+
+
+def solve_games(games, x0s, thetas, config: GameSolverConfig = GameSolverConfig(),
+                initial_controls=None, pad_agents: bool = False) -> list[GamePolicySolution]:
+    """Solve many games, each as :func:`solve_game` would, the compatible ones together in one batch.
+
+    Games sharing horizon, step, features, terminal goal scale and proximity rate (and whose features are all in
+    :data:`BATCHED_FEATURES`, with Gauss-Newton Hessians) are padded to the batch's largest game and obstacle count
+    and iterated together: every numpy call of the quadratization, the LQ backward pass
+    (:func:`mairl.lq.solve_own_control_games`) and the forward pass serves all of them, so the per-call overhead
+    that dominates small games is paid once per batch, not once per game. Each game keeps its own iterations,
+    line search and stopping rule, so its result equals solve_game's to rounding (padding agents and obstacles
+    carry exactly zero weight). Any other game, and a game whose batched LQ pass fails, is solved by
+    :func:`solve_game` (GamePolicySolution.from_solution).
+
+    games: list of Game; x0s: per game (n,) or (N, 4); thetas: per game (N, F); initial_controls: None or per game
+    None or (T, N, 2). Returns one GamePolicySolution per game, in order.
+    """
+    D = len(games)
+    warms = [None] * D if initial_controls is None else list(initial_controls)
+    out: list[GamePolicySolution | None] = [None] * D
+    buckets: dict = {}
+    checked = []
+    for k, g in enumerate(games):
+        th, x0 = _check_theta(g, thetas[k]), _check_x0(g, x0s[k])
+        w = warms[k]
+        if w is not None:
+            w = np.asarray(w, dtype=float)
+            shape = (g.horizon, g.num_agents, CONTROL_DIM)
+            if w.shape != shape or not np.all(np.isfinite(w)):
+                raise ValueError(f"solve_games: initial_controls[{k}] must be finite with shape {shape}, "
+                                 f"got {w.shape}")
+        checked.append((th, x0, w))
+        key = _batch_key(g, config, pad_agents)
+        if key is None:
+            out[k] = GamePolicySolution.from_solution(solve_game(g, x0, th, config, w))
+        else:
+            buckets.setdefault(key, []).append(k)
+    for ks in buckets.values():
+        res = _solve_batch([games[k] for k in ks], [checked[k][1] for k in ks], [checked[k][0] for k in ks],
+                           [checked[k][2] for k in ks], config)
+        for k, sol in zip(ks, res, strict=True):
+            if sol is None:
+                th, x0, w = checked[k]
+                sol = GamePolicySolution.from_solution(solve_game(games[k], x0, th, config, w))
+            out[k] = sol
+    return out

@@ -14,6 +14,7 @@ from mairl.dynamics import constant_velocity_rollout
 from mairl.features import FeatureParams
 from mairl.grouping import NeighbourGroup, closest_approach, group_neighbours  # noqa: F401 (socnav.crowds re-exports)
 from mairl.population import WeightPopulation, load_default_crowd_population
+from mairl.solver import GamePolicySolution, solve_games
 from socnav.crowds.base import RouteFollower, unit
 from socnav.episode import RobotState, WorldState
 from socnav.scenario import Pedestrians, Scenario
@@ -228,10 +229,15 @@ class MairlCrowd:
     counterfactual run and its episode share it), is used for every episode. Without one (MairlCrowd() from code)
     the crowd loads the population of the scenario's crowd.mairl.weights (load_weight_population) at its first
     reset and keeps it for later resets of the same weights setting.
+
+    Speed: the games of a pass are solved together (mairl.solver.solve_games: one batched iteration per game size
+    and obstacle layout; each game's result equals mairl.solve_game's to rounding). batched=False solves them one
+    by one with mairl.solve_game (the reference path, kept for the equivalence tests).
     """
 
-    def __init__(self, population: WeightPopulation | None = None) -> None:
+    def __init__(self, population: WeightPopulation | None = None, batched: bool = True) -> None:
         self.population = population
+        self.batched = batched
         self._loaded: tuple[tuple[str, str], WeightPopulation] | None = None
 
     def weight_population(self, scenario: Scenario) -> WeightPopulation:
@@ -465,6 +471,7 @@ class MairlCrowd:
             self._counts["newcomer_passes"] += 1
         self.attempted[present] = True
         horizon = p.horizon
+        built = []
         for group in groups:
             members = present[group.members]
             m, size = members.shape[0], group.size
@@ -509,23 +516,31 @@ class MairlCrowd:
             params = FeatureParams.create(g, v_pref, radii, pair, obstacles, obstacle_radii,
                                           obstacle_velocities=obstacle_velocities)
             game = Game(DoubleIntegrator(p.game_dt), horizon, params, self.features, p.terminal_goal_scale)
-            sol = solve_game(game, x0, theta, self.config, initial_controls=warm)
+            built.append((group, members, game, x0, theta, warm))
+        if self.batched:
+            sols = solve_games([b[2] for b in built], [b[3] for b in built], [b[4] for b in built], self.config,
+                               [b[5] for b in built])
+        else:
+            sols = [GamePolicySolution.from_solution(solve_game(game, x0, theta, self.config, initial_controls=warm))
+                    for _, _, game, x0, theta, warm in built]
+        for (group, members, _, _, _, _), sol in zip(built, sols, strict=True):
+            m, size = members.shape[0], group.size
             self._counts["solves"] += 1
             self._counts["iterations"] += int(sol.iterations)
             self._sizes[size] += 1
             if not sol.converged:
                 self._counts["unconverged_solves"] += 1
                 self._counts["unconverged_pedestrians"] += m
-            if not (np.all(np.isfinite(sol.states)) and np.all(np.isfinite(sol.lq.P))):
+            if not (np.all(np.isfinite(sol.states)) and np.all(np.isfinite(sol.P))):
                 self._counts["failed_solves"] += 1
                 continue
             chol = None
             if self.noise_scale > 0.0:
-                chol = np.sqrt(self.noise_scale) * np.linalg.cholesky(sol.lq.Sigma)  # (T, G, 2, 2)
+                chol = np.sqrt(self.noise_scale) * np.linalg.cholesky(sol.Sigma)  # (T, G, 2, 2)
             self.plan_of[members] = len(self.plans)
             self.row_of[members] = np.arange(m)
             self.plans.append(_GamePlan(members=members, with_robot=group.with_robot, solve_tick=int(world.tick),
-                                        states=sol.agent_states, controls=sol.controls, gains=sol.lq.P, chol=chol))
+                                        states=sol.agent_states, controls=sol.controls, gains=sol.P, chol=chol))
 
     def _shifted_controls(self, plan: _GamePlan, row: int, tick: int) -> np.ndarray:
         """A member's previous mean controls (T, 2) shifted by the game steps elapsed since that solve, zero-padded
