@@ -433,3 +433,108 @@ def solve_own_control_games(A1: np.ndarray, B: np.ndarray, Q: np.ndarray, l: np.
     Sd = np.where(ok[None, :, None, None, None], Sdiag, np.eye(d))
     Sigma = temperature * _inv_spd(Sd.reshape(-1, d, d)).reshape(T, D, N, d, d)
     return OwnControlBatch(P=P, alpha=alpha, Sigma=Sigma, repaired=repaired, ok=ok)
+
+
+def component_major(num_agents: int) -> np.ndarray:
+    """The state permutation of :func:`solve_double_integrator_games`: index (n,) of the agent-major joint state
+    (p_1, v_1, ..., p_N, v_N) at each component-major position (p_1 .. p_N, v_1 .. v_N), i.e.
+    x_component_major = x_agent_major[component_major(N)]."""
+    k = np.arange(num_agents)
+    return np.concatenate([(4 * k[:, None] + np.arange(2)).reshape(-1),
+                           (4 * k[:, None] + 2 + np.arange(2)).reshape(-1)])
+
+
+def solve_double_integrator_games(dt: float, Z_T: np.ndarray, q_index: np.ndarray, q_values: np.ndarray,
+                                  l: np.ndarray, c: np.ndarray, r: np.ndarray, temperature: float = 1.0,
+                                  repair: Repair | str = Repair.EIG_CLIP, repair_shift: float = 1e-3
+                                  ) -> OwnControlBatch:
+    """:func:`solve_own_control_games` for D games of N double-integrator agents (u_i enters p_i with dt^2 / 2
+    and v_i with dt), own-control costs, in the component-major state layout x = (p_1 .. p_N, v_1 .. v_N)
+    (:func:`component_major`): A = [[I, dt I], [0, I]] and B = [dt^2 / 2 I; dt I], so every product by A or B is
+    a sum of two contiguous halves instead of a dense matrix product.
+
+    Z_T (D, N, n, n): terminal state Hessians; q_index (L,) distinct flat indices into the batch's (D, N, n, n)
+    Hessians and q_values (T, L) the values there of Q at t = 0..T-1 (the features' sparse agent-local and pair
+    blocks; every other entry is zero); l (T+1, D, N, n), c (D, N), r (T, D, N, 2) as there; all states
+    component-major. The gains P (T, D, N d, n) are returned in the same layout (columns component-major).
+
+    Per step, with Y_i = B^T Z_i A and S~_i = B^T Z_i B + R_i: the gains solve S [P; alpha] = [Y; B^T zeta + r]
+    with row-block i from player i, and the value Hessian is Z_i <- A^T Z_i A + H_i + H_i^T,
+    H_i = P^T (S~_i P / 2 - Y_i), which is F^T Z_i F + P^T R_i P for the closed loop F = A - B P (the quantity of
+    solve_lq_game, with fewer flops and exactly symmetric).
+    """
+    repair = Repair(repair)
+    T = r.shape[0]
+    D, N, n = l.shape[1:]
+    d = 2
+    nd = N * d  # = n / 2: the position half of the state
+    h, h2 = float(dt), 0.5 * float(dt) ** 2
+    idx = np.arange(N)
+    diag_flat = np.arange(nd) * (nd + 1)
+    cd = np.repeat(c, d, axis=1)  # (D, N d)
+    own = c.T[:, :, None, None] * np.eye(d)  # (N, D, d, d): R_ii = c_i I, player i's own block of S~_i
+    P = np.empty((T, D, nd, n))
+    alpha = np.empty((T, D, nd))
+    Sdiag = np.empty((T, D, N, d, d))
+    repaired = np.zeros(D, dtype=np.int64)
+    ok = np.ones(D, dtype=bool)
+    Zt, zt = Z_T, l[T]
+    for t in range(T - 1, -1, -1):
+        BtZ = h2 * Zt[:, :, :nd] + h * Zt[:, :, nd:]  # B^T Z_i (D, N, N d, n)
+        Sf = h2 * BtZ[..., :nd] + h * BtZ[..., nd:]  # B^T Z_i B (D, N, N d, N d)
+        Y = BtZ.copy()  # B^T Z_i A: velocity columns += dt position columns
+        Y[..., nd:] += h * BtZ[..., :nd]
+        S = Sf.reshape(D, N, N, d, nd)[:, idx, idx].reshape(D, nd * nd)  # row block i from player i
+        S[:, diag_flat] += cd
+        S = S.reshape(D, nd, nd)
+        S4 = S.reshape(D, N, d, N, d)
+        blocks = S4[:, idx, :, idx, :]  # (N, D, d, d)
+        a, b, cc = blocks[..., 0, 0], blocks[..., 0, 1], blocks[..., 1, 1]  # the upper b, as solve_lq_game
+        bad = ~((a > 0) & (a * cc - b * b > 0))  # (N, D)
+        if bad.any():
+            if repair is Repair.NONE:
+                ok &= ~bad.any(axis=0)
+            else:
+                r_diag = c.T.reshape(N * D)[:, None, None] * np.eye(d)
+                fixed, _ = _repair_blocks(blocks.reshape(N * D, d, d), bad.reshape(-1), r_diag, repair,
+                                          repair_shift)
+                blocks = fixed.reshape(N, D, d, d)
+                S4[:, idx, :, idx, :] = blocks
+                repaired += bad.sum(axis=0)
+        Sdiag[t] = np.swapaxes(blocks, 0, 1)
+        btz = h2 * zt[..., :nd] + h * zt[..., nd:]  # B^T zeta_i (D, N, N d)
+        rhs = np.concatenate([Y.reshape(D, N, N, d, n)[:, idx, idx].reshape(D, nd, n),
+                              (btz.reshape(D, N, N, d)[:, idx, idx].reshape(D, nd) + r[t].reshape(D, nd))[..., None]],
+                             axis=-1)
+        try:
+            sol = np.linalg.solve(S, rhs)
+        except np.linalg.LinAlgError:  # some game is singular: solve one by one to find it
+            sol = np.zeros((D, nd, n + 1))
+            for k in range(D):
+                try:
+                    sol[k] = np.linalg.solve(S[k], rhs[k])
+                except np.linalg.LinAlgError:
+                    ok[k] = False
+        Pc, ac = sol[..., :n], sol[..., n]  # (D, N d, n), (D, N d)
+        P[t], alpha[t] = Pc, ac
+        # value Hessians: A^T Z A + H + H^T, H = P^T (S~ P / 2 - Y)
+        Sf.reshape(D, N, N, d, N, d)[:, idx, idx, :, idx, :] += own  # S~_i = B^T Z_i B + R_i (own block)
+        U = 0.5 * (Sf @ Pc[:, None]) - Y  # (D, N, N d, n)
+        H = np.swapaxes(Pc, -1, -2)[:, None] @ U  # (D, N, n, n)
+        AZA = Zt.copy()
+        AZA[:, :, nd:] += h * Zt[:, :, :nd]  # velocity rows += dt position rows
+        AZA[..., nd:] += h * AZA[..., :nd]  # velocity columns += dt position columns
+        Znew = AZA + H + np.swapaxes(H, -1, -2)
+        Znew.reshape(-1)[q_index] += q_values[t]
+        # value gradients: F^T (zeta + Z beta) + l + P_i^T (c_i alpha_i - r_i), beta = -B alpha
+        w = zt - (ac[:, None, None, :] @ BtZ)[..., 0, :]  # zeta_i - Z_i B alpha (Z symmetric: (B^T Z)^T)
+        btw = (h2 * w[..., :nd] + h * w[..., nd:])[:, :, None, :]  # B^T w (D, N, 1, N d)
+        atw = w.copy()
+        atw[..., nd:] += h * w[..., :nd]  # A^T w
+        own_a = c[..., None] * ac.reshape(D, N, d) - r[t]  # (D, N, d)
+        zt = atw - (btw @ Pc[:, None])[..., 0, :] + l[t] + np.einsum("dnaj,dna->dnj", Pc.reshape(D, N, d, n), own_a)
+        Zt = Znew
+    ok &= np.all(np.isfinite(P.reshape(T, D, -1)), axis=(0, 2)) & np.all(np.isfinite(alpha), axis=(0, 2))
+    Sd = np.where(ok[None, :, None, None, None], Sdiag, np.eye(d))
+    Sigma = temperature * _inv_spd(Sd.reshape(-1, d, d)).reshape(T, D, N, d, d)
+    return OwnControlBatch(P=P, alpha=alpha, Sigma=Sigma, repaired=repaired, ok=ok)

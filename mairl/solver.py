@@ -488,30 +488,41 @@ def _batch_key(game: Game, config: GameSolverConfig, pad_agents: bool):
 
 @dataclass(frozen=True, eq=False)
 class _Batch:
-    """D games padded to G agents and K obstacles (time-major obstacle arrays).
+    """D games padded to G agents, with their interacting pairs and agent-obstacle pairs listed (only those carry
+    cost: padding agents have zero pair weights and no obstacles).
 
-    goals (D, G, 2), v_pref (D, G), contact (D, G, G) r_i + r_j, pair (D, G, G) (zero on padding), theta (D, G, F)
-    (padding: effort 1, the rest 0), obstacles (T+1, D, K, 4) positions and velocities, ocontact (D, G, K),
-    omask (D, 1, K) 1 for real obstacles, tw_goal (T+1,) the goal feature's time weights."""
+    goals (D, G, 2), v_pref (D, G), theta (D, G, F) (padding agents: effort 1, the rest 0), tw_goal (T+1,) the
+    goal feature's time weights. Pairs i < j of a game with w_ij + w_ji > 0: game pd (M,), agents pi, pj (M,),
+    contact distance pc (M,) r_i + r_j, weights wf (M,) w_ij and wr (M,) w_ji. Agent-obstacle pairs, sorted by
+    (game, agent): od, oi (M2,), the obstacle's states obs (T+1, M2, 4) (positions, velocities), contact oc (M2,).
+    """
 
     goals: np.ndarray
     v_pref: np.ndarray
-    contact: np.ndarray
-    pair: np.ndarray
     theta: np.ndarray
-    obstacles: np.ndarray | None
-    ocontact: np.ndarray | None
-    omask: np.ndarray | None
     tw_goal: np.ndarray
     features: tuple[str, ...]
     rate: float
+    pd: np.ndarray
+    pi: np.ndarray
+    pj: np.ndarray
+    pc: np.ndarray
+    wf: np.ndarray
+    wr: np.ndarray
+    od: np.ndarray
+    oi: np.ndarray
+    obs: np.ndarray
+    oc: np.ndarray
 
     def take(self, a: np.ndarray) -> _Batch:
-        """The sub-batch of games a (indices)."""
-        obs = None if self.obstacles is None else self.obstacles[:, a]
-        return _Batch(self.goals[a], self.v_pref[a], self.contact[a], self.pair[a], self.theta[a], obs,
-                      None if obs is None else self.ocontact[a], None if obs is None else self.omask[a],
-                      self.tw_goal, self.features, self.rate)
+        """The sub-batch of games a (ascending indices)."""
+        new = np.full(self.goals.shape[0], -1, dtype=np.int64)
+        new[a] = np.arange(a.size)
+        kp = new[self.pd] >= 0
+        ko = new[self.od] >= 0
+        return _Batch(self.goals[a], self.v_pref[a], self.theta[a], self.tw_goal, self.features, self.rate,
+                      new[self.pd[kp]], self.pi[kp], self.pj[kp], self.pc[kp], self.wf[kp], self.wr[kp],
+                      new[self.od[ko]], self.oi[ko], self.obs[:, ko], self.oc[ko])
 
 
 def _make_batch(games: list[Game], thetas: list[np.ndarray], G: int) -> _Batch:
@@ -520,75 +531,79 @@ def _make_batch(games: list[Game], thetas: list[np.ndarray], G: int) -> _Batch:
     eff = games[0].feature_index("effort")
     goals = np.zeros((D, G, 2))
     v_pref = np.zeros((D, G))
-    radii = np.zeros((D, G))
-    pair = np.zeros((D, G, G))
     theta = np.zeros((D, G, F))
     theta[:, :, eff] = 1.0
-    K = max((0 if g.params.obstacles is None else g.params.obstacles.shape[1]) for g in games)
-    obstacles = ocontact = omask = None
-    if K:
-        obstacles = np.zeros((T + 1, D, K, 4))
-        obstacles[..., 0] = PAD_OFFSET + 10.0 * np.arange(K)
-        obstacles[..., 1] = -PAD_OFFSET
-        orad = np.zeros((D, K))
-        omask = np.zeros((D, 1, K))
+    pairs, obst = [], []
     for k, (g, th) in enumerate(zip(games, thetas, strict=True)):
         p, m = g.params, g.num_agents
-        goals[k, :m], v_pref[k, :m], radii[k, :m] = p.goals, p.v_pref, p.radii
-        pair[k, :m, :m] = p.pair_weights
+        goals[k, :m], v_pref[k, :m] = p.goals, p.v_pref
         theta[k, :m] = th
+        w = p.pair_weights
+        ii, jj = np.nonzero(np.triu(w + w.T, 1) > 0)
+        pairs.append((np.full(ii.size, k), ii, jj, p.radii[ii] + p.radii[jj], w[ii, jj], w[jj, ii]))
         if p.obstacles is not None and p.obstacles.shape[1]:
             kk = p.obstacles.shape[1]
-            obstacles[:, k, :kk, :2] = p.obstacles
-            if p.obstacle_velocities is not None:
-                obstacles[:, k, :kk, 2:] = p.obstacle_velocities
-            else:
-                obstacles[:, k, :kk, 2:] = 0.0
-            orad[k, :kk] = p.obstacle_radii
-            omask[k, 0, :kk] = 1.0
-    if K:
-        ocontact = radii[:, :, None] + orad[:, None, :]
-    return _Batch(goals, v_pref, radii[:, :, None] + radii[:, None, :], pair, theta, obstacles, ocontact, omask,
-                  games[0].time_weights("goal"), games[0].features, float(games[0].params.proximity_rate))
+            ov = np.zeros_like(p.obstacles) if p.obstacle_velocities is None else p.obstacle_velocities
+            o4 = np.concatenate([p.obstacles, ov], axis=-1)  # (T+1, K, 4)
+            ai, ok = np.repeat(np.arange(m), kk), np.tile(np.arange(kk), m)  # sorted by agent
+            obst.append((np.full(ai.size, k), ai, o4[:, ok], p.radii[ai] + p.obstacle_radii[ok]))
+    cat = [np.concatenate(c) for c in zip(*pairs, strict=True)]
+    pd, pi, pj = (c.astype(np.int64) for c in cat[:3])
+    if obst:
+        od, oi = (np.concatenate([o[j] for o in obst]).astype(np.int64) for j in (0, 1))
+        obs, oc = np.concatenate([o[2] for o in obst], axis=1), np.concatenate([o[3] for o in obst])
+    else:
+        od = oi = np.zeros(0, dtype=np.int64)
+        obs, oc = np.zeros((T + 1, 0, 4)), np.zeros(0)
+    return _Batch(goals, v_pref, theta, games[0].time_weights("goal"), games[0].features,
+                  float(games[0].params.proximity_rate), pd, pi, pj, cat[3], cat[4], cat[5], od, oi, obs, oc)
 
 
-_PAIR_INDEX: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_PAIR_INDEX: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 
-def _pair_index(G: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(I, J) of the pairs i != j and the flat indices into a (G, G, 4, G, 4) Hessian of, in order: the (s_j, s_j)
-    blocks, the (s_i, s_j) blocks, the (s_j, s_i) blocks of every pair, then the (s_i, s_i) blocks (each (4, 4))."""
+def _layout(G: int) -> tuple[np.ndarray, np.ndarray]:
+    """The component-major state layout of mairl.lq.solve_double_integrator_games for G agents: cm (n,) the
+    agent-major index at each component-major position, and pos (n,) its inverse."""
     if G not in _PAIR_INDEX:
-        ii, jj = np.nonzero(~np.eye(G, dtype=bool))
-        a = np.arange(4)[:, None]
-        b = np.arange(4)[None, :]
+        from mairl.lq import component_major
 
-        def flat(i, k, m):  # (P,) x 3 -> (P, 4, 4)
-            return (((i[:, None, None] * G + k[:, None, None]) * 4 + a) * G + m[:, None, None]) * 4 + b
-
-        d = np.arange(G)
-        idx = np.concatenate([flat(ii, jj, jj), flat(ii, ii, jj), flat(ii, jj, ii), flat(d, d, d)]).reshape(-1)
-        _PAIR_INDEX[G] = (ii, jj, idx)
+        cm = component_major(G)
+        _PAIR_INDEX[G] = (cm, np.argsort(cm))
     return _PAIR_INDEX[G]
+
+
+def _block_index(G: int, player: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Flat indices (M, 4, 4) into one game's (G, n, n) component-major Hessians of the (4, 4) blocks of agents
+    rows x cols (agent-local order p, v) in the Hessian of player (all (M,))."""
+    n = STATE_DIM * G
+    pos = _layout(G)[1]
+    a = np.arange(4)[:, None]
+    b = np.arange(4)[None, :]
+    return (player[:, None, None] * n + pos[4 * rows[:, None, None] + a]) * n + pos[4 * cols[:, None, None] + b]
 
 
 def _quadratize_batch(b: _Batch, xs: np.ndarray, us: np.ndarray):
     """The quadratization of :func:`quadratize` for a batch, Gauss-Newton Hessians, time-major:
-    xs (T+1, D, G, 4), us (T, D, G, 2) -> Q (T+1, D, G, n, n), l (T+1, D, G, n), c (D, G) (R_ii = c I),
-    r (T, D, G, 2) (player i's gradient in u_i). Same terms as the features' own functions (goal, speed, effort,
-    proximity, ttc); agrees with :func:`quadratize` to rounding."""
-    from mairl.features.standard import _break_coincidence, _lateral, _proximity_kernel
+    xs (T+1, D, G, 4), us (T, D, G, 2) -> Q as flat indices (L,) into the batch's (D, G, n, n) Hessians with
+    values (T+1, L) there (the agent-local and pair blocks; zero elsewhere), l (T+1, D, G, n), both in the
+    component-major state layout (:func:`_layout`), c (D, G) (R_ii = c I), r (T, D, G, 2) (player i's gradient
+    in u_i). The same terms as the features' own functions (goal, speed, effort, proximity, ttc), each pair
+    computed once (its terms are exactly symmetric: E and f of s_i - s_j, gradients odd); agrees with
+    :func:`quadratize` to rounding."""
+    from mairl.features.standard import _lateral, _proximity_kernel
     from mairl.features.ttc import ttc_energy
 
     T1, D, G, _ = xs.shape
-    n = 4 * G
+    n = STATE_DIM * G
     col = {f: k for k, f in enumerate(b.features)}
     th = b.theta  # (D, G, F)
+    zero = np.zeros((D, G))
+    wp = th[:, :, col["proximity"]] if "proximity" in col else zero
+    wt = th[:, :, col["ttc"]] if "ttc" in col else zero
     p, v = xs[..., :2], xs[..., 2:]
-    gl = np.zeros((T1, D, G, 4))  # player i's gradient in its own state (local terms)
-    hl = np.zeros((T1, D, G, 4, 4))  # local Hessian blocks
-    pg = np.zeros((T1, D, G, G, 4)) if G > 1 else None  # pair terms: d/ds_i of i's term with j (-that in s_j)
-    ph = np.zeros((T1, D, G, G, 4, 4)) if G > 1 else None
+    gl = np.zeros((T1, D, G, 4))  # player i's gradient in its own state
+    hl = np.zeros((T1, D, G, 4, 4))  # player i's Hessian block (s_i, s_i)
     if "goal" in col:
         wg = b.tw_goal[:, None, None] * th[:, :, col["goal"]]  # (T+1, D, G)
         gl[..., :2] += wg[..., None] * (2.0 * (p - b.goals))
@@ -601,60 +616,86 @@ def _quadratize_batch(b: _Batch, xs: np.ndarray, us: np.ndarray):
         err = speed - b.v_pref
         gl[..., 2:] += ws[..., None] * (2.0 * err[..., None] * e)
         hl[..., 2:, 2:] += ws[..., None, None] * (2.0 * (e[..., :, None] * e[..., None, :]))
-    if "proximity" in col:
-        wp = th[:, :, col["proximity"]]  # (D, G)
-        if G > 1:
-            dp = p[..., :, None, :] - p[..., None, :, :]  # (T+1, D, G, G, 2)
-            dist = np.sqrt(np.sum(dp**2, axis=-1) + DISTANCE_EPS**2)
-            e = _break_coincidence(dp / dist[..., None], dp, v)
-            f, df, d2f = _proximity_kernel(dist - b.contact, b.rate)
-            wpair = wp[..., None] * b.pair  # (D, G, G)
-            pg[..., :2] += (wpair * df)[..., None] * e
-            ph[..., :2, :2] += (wpair * d2f)[..., None, None] * (e[..., :, None] * e[..., None, :])
-        if b.obstacles is not None:
-            dq = p[..., :, None, :] - b.obstacles[:, :, None, :, :2]  # (T+1, D, G, K, 2)
+    if b.od.size:  # agent-obstacle pairs: local terms, summed per (game, agent)
+        zo = xs[:, b.od, b.oi] - b.obs  # (T+1, M2, 4)
+        go = np.zeros(zo.shape)
+        ho = np.zeros(zo.shape + (4,))
+        if "proximity" in col:
+            dq = zo[..., :2]
             qdist = np.sqrt(np.sum(dq**2, axis=-1) + DISTANCE_EPS**2)
             qe = dq / qdist[..., None]
             coincident = np.all(dq == 0.0, axis=-1)
             if coincident.any():
-                qe = np.where(coincident[..., None], _lateral(v)[..., :, None, :], qe)
-            _, qdf, qd2f = _proximity_kernel(qdist - b.ocontact, b.rate)
-            qdf, qd2f = qdf * b.omask, qd2f * b.omask
-            gl[..., :2] += wp[..., None] * np.sum(qdf[..., None] * qe, axis=-2)
-            hl[..., :2, :2] += wp[..., None, None] * np.sum(qd2f[..., None, None] * (qe[..., :, None]
-                                                                                     * qe[..., None, :]), axis=-3)
-    if "ttc" in col:
-        wt = th[:, :, col["ttc"]]
-        if G > 1:
-            z = xs[..., :, None, :] - xs[..., None, :, :]  # (T+1, D, G, G, 4)
-            energy, dq, de = ttc_energy(z, b.contact)
-            wpair = wt[..., None] * b.pair
-            pg += wpair[..., None] * de
-            ph += (0.5 * wpair * energy)[..., None, None] * (dq[..., :, None] * dq[..., None, :])
-        if b.obstacles is not None:
-            zo = xs[..., :, None, :] - b.obstacles[:, :, None, :, :]  # (T+1, D, G, K, 4)
-            oe, odq, ode = ttc_energy(zo, b.ocontact)
-            m = b.omask[..., None]
-            gl += wt[..., None] * np.sum(m * ode, axis=-2)
-            hl += wt[..., None, None] * np.sum((0.5 * b.omask * oe)[..., None, None]
-                                               * (odq[..., :, None] * odq[..., None, :]), axis=-3)
-    idx = np.arange(G)
+                qe = np.where(coincident[..., None], _lateral(zo[..., 2:]), qe)
+            _, qdf, qd2f = _proximity_kernel(qdist - b.oc, b.rate)
+            w = wp[b.od, b.oi]  # (M2,)
+            go[..., :2] = (w * qdf)[..., None] * qe
+            ho[..., :2, :2] = (w * qd2f)[..., None, None] * (qe[..., :, None] * qe[..., None, :])
+        if "ttc" in col:
+            oe, odq, ode = ttc_energy(zo, b.oc)
+            w = wt[b.od, b.oi]
+            go += w[:, None] * ode
+            ho += (0.5 * w * oe)[..., None, None] * (odq[..., :, None] * odq[..., None, :])
+        key = b.od * G + b.oi
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        ud, ui = b.od[starts], b.oi[starts]
+        gl[:, ud, ui] += np.add.reduceat(go, starts, axis=1)
+        hl[:, ud, ui] += np.add.reduceat(ho, starts, axis=1)
     grad = np.zeros((T1, D, G, G, 4))
-    if pg is not None:
-        grad -= pg
-        grad[..., idx, idx, :] = gl + np.sum(pg, axis=-2)
-        ii, jj, flat = _pair_index(G)
-        off = ph[..., ii, jj, :, :]  # (T+1, D, P, 4, 4)
-        vals = np.concatenate([off, -off, -off, hl + np.sum(ph, axis=-3)], axis=2)
+    cm, _ = _layout(G)
+    d_all, i_all = np.divmod(np.arange(D * G), G)
+    diag_idx = d_all[:, None, None] * (G * n * n) + _block_index(G, i_all, i_all, i_all)  # (D G, 4, 4)
+    if b.pd.size:  # interacting pairs i < j: i's term with j (forward) and j's with i (reverse)
+        pd, pi, pj = b.pd, b.pi, b.pj
+        z = xs[:, pd, pi] - xs[:, pd, pj]  # (T+1, M, 4): s_i - s_j
+        gf = np.zeros(z.shape)
+        gr = np.zeros(z.shape)
+        hf = np.zeros(z.shape + (4,))
+        hr = np.zeros(z.shape + (4,))
+        if "proximity" in col:
+            dp = z[..., :2]
+            dist = np.sqrt(np.sum(dp**2, axis=-1) + DISTANCE_EPS**2)
+            e = dp / dist[..., None]
+            coincident = np.all(dp == 0.0, axis=-1)
+            if coincident.any():  # i < j: +lateral of v_i + v_j (mairl.features.standard._break_coincidence)
+                e = np.where(coincident[..., None], _lateral(xs[:, pd, pi, 2:] + xs[:, pd, pj, 2:]), e)
+            _, df, d2f = _proximity_kernel(dist - b.pc, b.rate)
+            eet = e[..., :, None] * e[..., None, :]
+            wf, wr = wp[pd, pi] * b.wf, wp[pd, pj] * b.wr
+            gf[..., :2] = (wf * df)[..., None] * e
+            gr[..., :2] = -(wr * df)[..., None] * e  # e_ji = -e_ij
+            hf[..., :2, :2] = (wf * d2f)[..., None, None] * eet
+            hr[..., :2, :2] = (wr * d2f)[..., None, None] * eet
+        if "ttc" in col:
+            energy, dq, de = ttc_energy(z, b.pc)
+            qq = dq[..., :, None] * dq[..., None, :]
+            wf, wr = wt[pd, pi] * b.wf, wt[pd, pj] * b.wr
+            gf += wf[:, None] * de
+            gr -= wr[:, None] * de  # E(s_j - s_i) = E(s_i - s_j), its gradient odd
+            hf += (0.5 * wf * energy)[..., None, None] * qq
+            hr += (0.5 * wr * energy)[..., None, None] * qq
+        # gradients: d phi_i / d s_i += g, d phi_i / d s_j -= g (and the same for j's term)
+        grad[:, pd, pi, pj] = -gf
+        grad[:, pd, pj, pi] = -gr
+        np.add.at(gl, (slice(None), pd, pi), gf)
+        np.add.at(gl, (slice(None), pd, pj), gr)
+        np.add.at(hl, (slice(None), pd, pi), hf)
+        np.add.at(hl, (slice(None), pd, pj), hr)
+        # off-diagonal blocks: player i: (s_j, s_j) +H, (s_i, s_j) -H, (s_j, s_i) -H; player j likewise
+        base = (pd * (G * n * n))[:, None, None]
+        off_idx = np.concatenate([base + _block_index(G, pi, pj, pj), base + _block_index(G, pi, pi, pj),
+                                  base + _block_index(G, pi, pj, pi), base + _block_index(G, pj, pi, pi),
+                                  base + _block_index(G, pj, pj, pi), base + _block_index(G, pj, pi, pj)])
+        off_val = np.concatenate([hf, -hf, -hf, hr, -hr, -hr], axis=1)  # (T+1, 6 M, 4, 4)
+        idx = np.concatenate([off_idx.reshape(-1), diag_idx.reshape(-1)])
+        vals = np.concatenate([off_val.reshape(T1, -1), hl.reshape(T1, -1)], axis=1)
     else:
-        grad[..., idx, idx, :] = gl
-        _, _, flat = _pair_index(G)
-        vals = hl
-    Q = np.zeros((T1 * D, G * n * n))
-    Q[:, flat] = vals.reshape(T1 * D, -1)
+        idx, vals = diag_idx.reshape(-1), hl.reshape(T1, -1)
+    g_idx = np.arange(G)
+    grad[..., g_idx, g_idx, :] = gl
     ce = 2.0 * th[:, :, col["effort"]]  # (D, G)
     r = ce[..., None] * us
-    return Q.reshape(T1, D, G, n, n), grad.reshape(T1, D, G, n), ce, r
+    return idx, vals, grad.reshape(T1, D, G, n)[..., cm], ce, r
 
 
 def _rollout_batch(A1T, BcatT, x0, xbar, ubar, P, alpha, eta):
@@ -680,16 +721,18 @@ def _solve_batch(games: list[Game], x0s: list[np.ndarray], thetas: list[np.ndarr
                  warms: list[np.ndarray | None], config: GameSolverConfig) -> list[GamePolicySolution | None]:
     """Solve same-key games together (the iterations of :func:`solve_game`, per game); None for a game whose LQ
     pass failed (the caller re-solves it alone)."""
-    from mairl.lq import solve_own_control_games
+    from mairl.lq import solve_double_integrator_games
 
     D, T = len(games), games[0].horizon
+    dt = float(games[0].dynamics.dt)
     sizes = np.array([g.num_agents for g in games])
     G = int(sizes.max())
     n, nd = STATE_DIM * G, CONTROL_DIM * G
-    A1, B = games[0].dynamics.joint(G)
+    A1, B = games[0].dynamics.joint(G)  # the forward pass (the backward pass slices instead)
     A1T = np.ascontiguousarray(A1.T)
     BcatT = np.ascontiguousarray(B.transpose(1, 0, 2).reshape(n, nd).T)
     batch = _make_batch(games, thetas, G)
+    pos = _layout(G)[1]
     x0 = np.zeros((D, G, STATE_DIM))
     x0[:, :, 0] = PAD_OFFSET + 10.0 * np.arange(G)
     x0[:, :, 1] = PAD_OFFSET
@@ -714,10 +757,13 @@ def _solve_batch(games: list[Game], x0s: list[np.ndarray], thetas: list[np.ndarr
         a = np.flatnonzero(active)
         sub = batch if a.size == D else batch.take(a)
         xa, ua = xbar[a], ubar[a]
-        Q, l, c, r = _quadratize_batch(sub, xa.reshape(-1, T + 1, G, STATE_DIM).transpose(1, 0, 2, 3),
-                                       ua.reshape(-1, T, G, CONTROL_DIM).transpose(1, 0, 2, 3))
-        lq = solve_own_control_games(A1, B, Q, l, c, r, config.temperature, config.rationality_repair,
-                                     config.repair_shift)
+        q_index, q_values, l, c, r = _quadratize_batch(
+            sub, xa.reshape(-1, T + 1, G, STATE_DIM).transpose(1, 0, 2, 3),
+            ua.reshape(-1, T, G, CONTROL_DIM).transpose(1, 0, 2, 3))
+        z_T = np.zeros(a.size * G * n * n)
+        z_T[q_index] = q_values[T]
+        lq = solve_double_integrator_games(dt, z_T.reshape(a.size, G, n, n), q_index, q_values[:T], l, c, r,
+                                           config.temperature, config.rationality_repair, config.repair_shift)
         if not lq.ok.all():
             failed[a[~lq.ok]] = True
             active[a[~lq.ok]] = False
@@ -726,7 +772,7 @@ def _solve_batch(games: list[Game], x0s: list[np.ndarray], thetas: list[np.ndarr
         if not a.size:
             continue
         xa, ua = xa[keep], ua[keep]
-        Pk, ak = lq.P[:, keep], lq.alpha[:, keep]
+        Pk, ak = lq.P[:, keep][..., pos], lq.alpha[:, keep]  # gains back in the agent-major layout
         P_out[a], a_out[a], S_out[a] = Pk.transpose(1, 0, 2, 3), ak.transpose(1, 0, 2), lq.Sigma[:, keep].transpose(
             1, 0, 2, 3, 4)
         eta = np.ones(a.size)
@@ -782,7 +828,7 @@ def _solve_batch(games: list[Game], x0s: list[np.ndarray], thetas: list[np.ndarr
 
 
 def solve_games(games, x0s, thetas, config: GameSolverConfig = GameSolverConfig(),
-                initial_controls=None, pad_agents: bool = False) -> list[GamePolicySolution]:
+                initial_controls=None, pad_agents: bool = True) -> list[GamePolicySolution]:
     """Solve many games, each as :func:`solve_game` would, the compatible ones together in one batch.
 
     Games sharing horizon, step, features, terminal goal scale and proximity rate (and whose features are all in
