@@ -462,8 +462,29 @@ def solve_double_integrator_games(dt: float, Z_T: np.ndarray, q_index: np.ndarra
     with row-block i from player i, and the value Hessian is Z_i <- A^T Z_i A + H_i + H_i^T,
     H_i = P^T (S~_i P / 2 - Y_i), which is F^T Z_i F + P^T R_i P for the closed loop F = A - B P (the quantity of
     solve_lq_game, with fewer flops and exactly symmetric).
+
+    The blocks S_ii are positive definite whenever every Z_i is positive semi-definite (c_i > 0), which PSD
+    Gauss-Newton Hessians keep; so the pass runs without the per-step test and checks all blocks at the end; only
+    if some block is not positive definite is it re-run with the test and repair at every step (the same result
+    as testing throughout).
     """
-    repair = Repair(repair)
+    out = _double_integrator_pass(dt, Z_T, q_index, q_values, l, c, r, temperature, Repair(repair),
+                                  repair_shift, check=False)
+    return out if out is not None else _double_integrator_pass(dt, Z_T, q_index, q_values, l, c, r, temperature,
+                                                               Repair(repair), repair_shift, check=True)
+
+
+def _pd2(blocks: np.ndarray) -> np.ndarray:
+    """(..., 2, 2) -> (...) True where the block is positive definite by its upper triangle (solve_lq_game's
+    test: a > 0 and a c - b^2 > 0 with b the upper off-diagonal entry)."""
+    a, b, cc = blocks[..., 0, 0], blocks[..., 0, 1], blocks[..., 1, 1]
+    return (a > 0) & (a * cc - b * b > 0)
+
+
+def _double_integrator_pass(dt, Z_T, q_index, q_values, l, c, r, temperature: float, repair: Repair,
+                            repair_shift: float, check: bool) -> OwnControlBatch | None:
+    """The recursion of :func:`solve_double_integrator_games`; check=False: no per-step test, None if a block
+    S_ii turns out not to be positive definite."""
     T = r.shape[0]
     D, N, n = l.shape[1:]
     d = 2
@@ -475,37 +496,37 @@ def solve_double_integrator_games(dt: float, Z_T: np.ndarray, q_index: np.ndarra
     own = c.T[:, :, None, None] * np.eye(d)  # (N, D, d, d): R_ii = c_i I, player i's own block of S~_i
     P = np.empty((T, D, nd, n))
     alpha = np.empty((T, D, nd))
-    Sdiag = np.empty((T, D, N, d, d))
+    Sall = np.empty((T, D, nd, nd))  # the (repaired) S of every step, for the covariances
     repaired = np.zeros(D, dtype=np.int64)
     ok = np.ones(D, dtype=bool)
+    own_full = np.zeros((D, N, 1, nd))  # P_i^T v_i as a row times P: v_i at player i's own columns
+    own_cols = own_full.reshape(D, N, N, d)
     Zt, zt = Z_T, l[T]
     for t in range(T - 1, -1, -1):
         BtZ = h2 * Zt[:, :, :nd] + h * Zt[:, :, nd:]  # B^T Z_i (D, N, N d, n)
         Sf = h2 * BtZ[..., :nd] + h * BtZ[..., nd:]  # B^T Z_i B (D, N, N d, N d)
-        Y = BtZ.copy()  # B^T Z_i A: velocity columns += dt position columns
-        Y[..., nd:] += h * BtZ[..., :nd]
+        btz = h2 * zt[..., :nd] + h * zt[..., nd:]  # B^T zeta_i (D, N, N d)
+        YB = np.concatenate([BtZ, btz[..., None]], axis=-1)  # [B^T Z_i A | B^T zeta_i]: velocity cols += dt pos
+        YB[..., nd:n] += h * BtZ[..., :nd]
         S = Sf.reshape(D, N, N, d, nd)[:, idx, idx].reshape(D, nd * nd)  # row block i from player i
         S[:, diag_flat] += cd
         S = S.reshape(D, nd, nd)
-        S4 = S.reshape(D, N, d, N, d)
-        blocks = S4[:, idx, :, idx, :]  # (N, D, d, d)
-        a, b, cc = blocks[..., 0, 0], blocks[..., 0, 1], blocks[..., 1, 1]  # the upper b, as solve_lq_game
-        bad = ~((a > 0) & (a * cc - b * b > 0))  # (N, D)
-        if bad.any():
-            if repair is Repair.NONE:
-                ok &= ~bad.any(axis=0)
-            else:
-                r_diag = c.T.reshape(N * D)[:, None, None] * np.eye(d)
-                fixed, _ = _repair_blocks(blocks.reshape(N * D, d, d), bad.reshape(-1), r_diag, repair,
-                                          repair_shift)
-                blocks = fixed.reshape(N, D, d, d)
-                S4[:, idx, :, idx, :] = blocks
-                repaired += bad.sum(axis=0)
-        Sdiag[t] = np.swapaxes(blocks, 0, 1)
-        btz = h2 * zt[..., :nd] + h * zt[..., nd:]  # B^T zeta_i (D, N, N d)
-        rhs = np.concatenate([Y.reshape(D, N, N, d, n)[:, idx, idx].reshape(D, nd, n),
-                              (btz.reshape(D, N, N, d)[:, idx, idx].reshape(D, nd) + r[t].reshape(D, nd))[..., None]],
-                             axis=-1)
+        if check:
+            S4 = S.reshape(D, N, d, N, d)
+            blocks = S4[:, idx, :, idx, :]  # (N, D, d, d)
+            bad = ~_pd2(blocks)
+            if bad.any():
+                if repair is Repair.NONE:
+                    ok &= ~bad.any(axis=0)
+                else:
+                    r_diag = c.T.reshape(N * D)[:, None, None] * np.eye(d)
+                    fixed, _ = _repair_blocks(blocks.reshape(N * D, d, d), bad.reshape(-1), r_diag, repair,
+                                              repair_shift)
+                    S4[:, idx, :, idx, :] = fixed.reshape(N, D, d, d)
+                    repaired += bad.sum(axis=0)
+        Sall[t] = S
+        rhs = YB.reshape(D, N, N, d, n + 1)[:, idx, idx].reshape(D, nd, n + 1)
+        rhs[..., n] += r[t].reshape(D, nd)  # + r_ii
         try:
             sol = np.linalg.solve(S, rhs)
         except np.linalg.LinAlgError:  # some game is singular: solve one by one to find it
@@ -519,22 +540,25 @@ def solve_double_integrator_games(dt: float, Z_T: np.ndarray, q_index: np.ndarra
         P[t], alpha[t] = Pc, ac
         # value Hessians: A^T Z A + H + H^T, H = P^T (S~ P / 2 - Y)
         Sf.reshape(D, N, N, d, N, d)[:, idx, idx, :, idx, :] += own  # S~_i = B^T Z_i B + R_i (own block)
-        U = 0.5 * (Sf @ Pc[:, None]) - Y  # (D, N, N d, n)
+        U = 0.5 * (Sf @ Pc[:, None]) - YB[..., :n]  # (D, N, N d, n)
         H = np.swapaxes(Pc, -1, -2)[:, None] @ U  # (D, N, n, n)
         AZA = Zt.copy()
         AZA[:, :, nd:] += h * Zt[:, :, :nd]  # velocity rows += dt position rows
         AZA[..., nd:] += h * AZA[..., :nd]  # velocity columns += dt position columns
-        Znew = AZA + H + np.swapaxes(H, -1, -2)
-        Znew.reshape(-1)[q_index] += q_values[t]
+        AZA += H
+        AZA += np.swapaxes(H, -1, -2)
+        AZA.reshape(-1)[q_index] += q_values[t]
         # value gradients: F^T (zeta + Z beta) + l + P_i^T (c_i alpha_i - r_i), beta = -B alpha
         w = zt - (ac[:, None, None, :] @ BtZ)[..., 0, :]  # zeta_i - Z_i B alpha (Z symmetric: (B^T Z)^T)
-        btw = (h2 * w[..., :nd] + h * w[..., nd:])[:, :, None, :]  # B^T w (D, N, 1, N d)
-        atw = w.copy()
-        atw[..., nd:] += h * w[..., :nd]  # A^T w
-        own_a = c[..., None] * ac.reshape(D, N, d) - r[t]  # (D, N, d)
-        zt = atw - (btw @ Pc[:, None])[..., 0, :] + l[t] + np.einsum("dnaj,dna->dnj", Pc.reshape(D, N, d, n), own_a)
-        Zt = Znew
+        own_cols[:, idx, idx] = c[..., None] * ac.reshape(D, N, d) - r[t]
+        row = own_full - (h2 * w[..., :nd] + h * w[..., nd:])[:, :, None, :]  # v_i - B^T w
+        w[..., nd:] += h * w[..., :nd]  # A^T w
+        zt = w + (row @ Pc[:, None])[..., 0, :] + l[t]
+        Zt = AZA
+    blocks = Sall.reshape(T, D, N, d, N, d)[:, :, idx, :, idx, :]  # (N, T, D, d, d)
+    if not check and not _pd2(blocks).all():
+        return None
     ok &= np.all(np.isfinite(P.reshape(T, D, -1)), axis=(0, 2)) & np.all(np.isfinite(alpha), axis=(0, 2))
-    Sd = np.where(ok[None, :, None, None, None], Sdiag, np.eye(d))
-    Sigma = temperature * _inv_spd(Sd.reshape(-1, d, d)).reshape(T, D, N, d, d)
+    Sd = np.where(ok[None, None, :, None, None], blocks, np.eye(d))
+    Sigma = temperature * _inv_spd(Sd.reshape(-1, d, d)).reshape(N, T, D, d, d).transpose(1, 2, 0, 3, 4)
     return OwnControlBatch(P=P, alpha=alpha, Sigma=Sigma, repaired=repaired, ok=ok)

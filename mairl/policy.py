@@ -155,3 +155,28 @@ def propagate_moments(policy: GaussianPolicy, x0, x0_cov: np.ndarray | None = No
         cov = F[t] @ cov @ F[t].T + W[t]
         mean[t + 1], covs[t + 1] = mu, 0.5 * (cov + cov.T)
     return StateMoments(mean=mean, cov=covs, control_mean=umean)
+
+
+def propagate_moments_batch(K: np.ndarray, k: np.ndarray, Sigma: np.ndarray, A: np.ndarray, B: np.ndarray,
+                            x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`propagate_moments` of D same-shaped time-invariant-dynamics policies from known starts, at once.
+
+    K (D, T, N, d, n), k (D, T, N, d), Sigma (D, T, N, d, d); A (n, n) and B (N, n, d) shared; x0 (D, n).
+    Returns means (D, T+1, n) and covariances (D, T+1, n, n), equal to propagate_moments' to rounding.
+    """
+    D, T, N, d, n = K.shape
+    bcat = B.transpose(1, 0, 2).reshape(n, N * d)  # (n, N d)
+    F = A - bcat @ K.reshape(D, T, N * d, n)  # (D, T, n, n)
+    beta = (k.reshape(D, T, N * d) @ bcat.T)  # (D, T, n)
+    W = np.einsum("ind,ytide,ime->ytnm", B, Sigma, B)  # sum_j B_j Sigma_j B_j^T (D, T, n, n)
+    mean = np.empty((D, T + 1, n))
+    covs = np.empty((D, T + 1, n, n))
+    mu = np.asarray(x0, dtype=float)
+    cov = np.zeros((D, n, n))
+    mean[:, 0], covs[:, 0] = mu, cov
+    for t in range(T):
+        Ft = F[:, t]
+        mu = (Ft @ mu[..., None])[..., 0] + beta[:, t]
+        cov = Ft @ cov @ np.swapaxes(Ft, -1, -2) + W[:, t]
+        mean[:, t + 1], covs[:, t + 1] = mu, 0.5 * (cov + np.swapaxes(cov, -1, -2))
+    return mean, covs

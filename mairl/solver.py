@@ -121,9 +121,23 @@ class Game:
 
     def matrices(self) -> tuple[np.ndarray, np.ndarray]:
         """Time-stacked dynamics: A (T, n, n), B (T, N, n, 2) (read-only broadcast views)."""
-        a, b = self.dynamics.joint(self.num_agents)
+        a, b = _joint_matrices(float(self.dynamics.dt), self.num_agents)
         T = self.horizon
         return np.broadcast_to(a, (T,) + a.shape), np.broadcast_to(b, (T,) + b.shape)
+
+
+_JOINT: dict[tuple[float, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _joint_matrices(dt: float, num_agents: int) -> tuple[np.ndarray, np.ndarray]:
+    """DoubleIntegrator(dt).joint(num_agents), computed once per (dt, N) and kept read-only."""
+    key = (dt, num_agents)
+    if key not in _JOINT:
+        a, b = DoubleIntegrator(dt).joint(num_agents)
+        a.flags.writeable = False
+        b.flags.writeable = False
+        _JOINT[key] = (a, b)
+    return _JOINT[key]
 
 
 @dataclass(frozen=True, eq=False)
@@ -514,13 +528,13 @@ class _Batch:
     obs: np.ndarray
     oc: np.ndarray
 
-    def take(self, a: np.ndarray) -> _Batch:
-        """The sub-batch of games a (ascending indices)."""
+    def take(self, a: np.ndarray, G: int) -> _Batch:
+        """The sub-batch of games a (ascending indices), padded to G agents (at least their largest size)."""
         new = np.full(self.goals.shape[0], -1, dtype=np.int64)
         new[a] = np.arange(a.size)
         kp = new[self.pd] >= 0
         ko = new[self.od] >= 0
-        return _Batch(self.goals[a], self.v_pref[a], self.theta[a], self.tw_goal, self.features, self.rate,
+        return _Batch(self.goals[a, :G], self.v_pref[a, :G], self.theta[a, :G], self.tw_goal, self.features, self.rate,
                       new[self.pd[kp]], self.pi[kp], self.pj[kp], self.pc[kp], self.wf[kp], self.wr[kp],
                       new[self.od[ko]], self.oi[ko], self.obs[:, ko], self.oc[ko])
 
@@ -721,18 +735,18 @@ def _solve_batch(games: list[Game], x0s: list[np.ndarray], thetas: list[np.ndarr
                  warms: list[np.ndarray | None], config: GameSolverConfig) -> list[GamePolicySolution | None]:
     """Solve same-key games together (the iterations of :func:`solve_game`, per game); None for a game whose LQ
     pass failed (the caller re-solves it alone)."""
-    from mairl.lq import solve_double_integrator_games
+    from mairl.lq import OwnControlBatch, solve_double_integrator_games
 
     D, T = len(games), games[0].horizon
     dt = float(games[0].dynamics.dt)
     sizes = np.array([g.num_agents for g in games])
     G = int(sizes.max())
     n, nd = STATE_DIM * G, CONTROL_DIM * G
-    A1, B = games[0].dynamics.joint(G)  # the forward pass (the backward pass slices instead)
-    A1T = np.ascontiguousarray(A1.T)
-    BcatT = np.ascontiguousarray(B.transpose(1, 0, 2).reshape(n, nd).T)
+    A1, B = _joint_matrices(dt, G)  # the forward pass (the backward pass slices instead)
+    A1T_G = np.ascontiguousarray(A1.T)
+    BcatT_G = np.ascontiguousarray(B.transpose(1, 0, 2).reshape(n, nd).T)
     batch = _make_batch(games, thetas, G)
-    pos = _layout(G)[1]
+    pos_G = _layout(G)[1]
     x0 = np.zeros((D, G, STATE_DIM))
     x0[:, :, 0] = PAD_OFFSET + 10.0 * np.arange(G)
     x0[:, :, 1] = PAD_OFFSET
@@ -743,7 +757,8 @@ def _solve_batch(games: list[Game], x0s: list[np.ndarray], thetas: list[np.ndarr
         if warms[k] is not None:
             ubar[k, :, :m] = warms[k]
     x0 = x0.reshape(D, n)
-    xbar, ubar = _rollout_batch(A1T, BcatT, x0, np.zeros((D, T + 1, n)), ubar.reshape(D, T, nd), None, None, None)
+    xbar, ubar = _rollout_batch(A1T_G, BcatT_G, x0, np.zeros((D, T + 1, n)), ubar.reshape(D, T, nd), None, None,
+                                None)
     lin_x, lin_u = xbar.copy(), ubar.copy()
     P_out = np.zeros((D, T, nd, n))
     a_out = np.zeros((D, T, nd))
@@ -755,34 +770,42 @@ def _solve_batch(games: list[Game], x0s: list[np.ndarray], thetas: list[np.ndarr
     change_last = np.zeros(D)
     while active.any():
         a = np.flatnonzero(active)
-        sub = batch if a.size == D else batch.take(a)
-        xa, ua = xbar[a], ubar[a]
+        Ga = int(sizes[a].max())  # the active games' largest size: drop padding agents no active game needs
+        na, nda = STATE_DIM * Ga, CONTROL_DIM * Ga
+        if Ga == G:
+            A1T, BcatT, pos = A1T_G, BcatT_G, pos_G
+        else:
+            A1a, Ba = _joint_matrices(dt, Ga)
+            A1T, BcatT, pos = A1a.T, Ba.transpose(1, 0, 2).reshape(na, nda).T, _layout(Ga)[1]
+        sub = batch if a.size == D and Ga == G else batch.take(a, Ga)
+        xa, ua, x0a = xbar[a, :, :na], ubar[a, :, :nda], x0[a, :na]
         q_index, q_values, l, c, r = _quadratize_batch(
-            sub, xa.reshape(-1, T + 1, G, STATE_DIM).transpose(1, 0, 2, 3),
-            ua.reshape(-1, T, G, CONTROL_DIM).transpose(1, 0, 2, 3))
-        z_T = np.zeros(a.size * G * n * n)
+            sub, xa.reshape(-1, T + 1, Ga, STATE_DIM).transpose(1, 0, 2, 3),
+            ua.reshape(-1, T, Ga, CONTROL_DIM).transpose(1, 0, 2, 3))
+        z_T = np.zeros(a.size * Ga * na * na)
         z_T[q_index] = q_values[T]
-        lq = solve_double_integrator_games(dt, z_T.reshape(a.size, G, n, n), q_index, q_values[:T], l, c, r,
+        lq = solve_double_integrator_games(dt, z_T.reshape(a.size, Ga, na, na), q_index, q_values[:T], l, c, r,
                                            config.temperature, config.rationality_repair, config.repair_shift)
         if not lq.ok.all():
             failed[a[~lq.ok]] = True
             active[a[~lq.ok]] = False
-        keep = np.flatnonzero(lq.ok)
-        a = a[keep]
-        if not a.size:
-            continue
-        xa, ua = xa[keep], ua[keep]
-        Pk, ak = lq.P[:, keep][..., pos], lq.alpha[:, keep]  # gains back in the agent-major layout
-        P_out[a], a_out[a], S_out[a] = Pk.transpose(1, 0, 2, 3), ak.transpose(1, 0, 2), lq.Sigma[:, keep].transpose(
-            1, 0, 2, 3, 4)
+            keep = np.flatnonzero(lq.ok)
+            a, xa, ua, x0a = a[keep], xa[keep], ua[keep], x0a[keep]
+            lq = OwnControlBatch(lq.P[:, keep], lq.alpha[:, keep], lq.Sigma[:, keep], lq.repaired[keep], lq.ok[keep])
+            if not a.size:
+                continue
+        Pk, ak = lq.P[..., pos], lq.alpha  # gains back in the agent-major layout
+        P_out[a, :, :nda, :na] = Pk.transpose(1, 0, 2, 3)
+        a_out[a, :, :nda] = ak.transpose(1, 0, 2)
+        S_out[a, :, :Ga] = lq.Sigma.transpose(1, 0, 2, 3, 4)
         eta = np.ones(a.size)
-        xs, us = _rollout_batch(A1T, BcatT, x0[a], xa, ua, Pk, ak, eta)
+        xs, us = _rollout_batch(A1T, BcatT, x0a, xa, ua, Pk, ak, eta)
         change = np.max(np.abs(xs - xa), axis=(1, 2))
         conv = change < config.tol
         budget = ~conv & (iterations[a] >= config.max_iterations)
         stop = conv | budget
-        lin_x[a[stop]], lin_u[a[stop]] = xa[stop], ua[stop]
-        xbar[a[conv]], ubar[a[conv]] = xs[conv], us[conv]
+        lin_x[a[stop], :, :na], lin_u[a[stop], :, :nda] = xa[stop], ua[stop]
+        xbar[a[conv], :, :na], ubar[a[conv], :, :nda] = xs[conv], us[conv]
         converged[a[conv]] = True
         change_last[a[conv]] = change[conv]
         active[a[stop]] = False
@@ -794,10 +817,10 @@ def _solve_batch(games: list[Game], x0s: list[np.ndarray], thetas: list[np.ndarr
             if not need.size:
                 break
             eta[need] *= config.backtrack_factor
-            xs[need], us[need] = _rollout_batch(A1T, BcatT, x0[a[need]], xa[need], ua[need], Pk[:, need],
+            xs[need], us[need] = _rollout_batch(A1T, BcatT, x0a[need], xa[need], ua[need], Pk[:, need],
                                                 ak[:, need], eta[need])
             change[need] = np.max(np.abs(xs[need] - xa[need]), axis=(1, 2))
-        xbar[a[rest]], ubar[a[rest]] = xs[rest], us[rest]
+        xbar[a[rest], :, :na], ubar[a[rest], :, :nda] = xs[rest], us[rest]
         iterations[a[rest]] += 1
     out: list[GamePolicySolution | None] = []
     for k, g in enumerate(games):

@@ -37,9 +37,9 @@ from mairl.estimate import TrackFilter, track_frames
 from mairl.features import DEFAULT_FEATURES, FeatureParams
 from mairl.grouping import GroupSplit, group_neighbours
 from mairl.irl import Demonstration, IRLConfig, adapt_weights, fit_mairl, single_agent_demo
-from mairl.policy import propagate_moments
+from mairl.policy import propagate_moments_batch
 from mairl.population import WeightPopulation, load_default_population
-from mairl.solver import Game, GameSolverConfig, solve_game
+from mairl.solver import Game, GameSolverConfig, solve_games
 from mairl.types import GaussianForecast, Observation, Window
 
 __all__ = ["GamePredictor", "GamePredictorConfig", "infer_start"]
@@ -289,15 +289,22 @@ class GamePredictor:
         n = obs.n_agents
         mean = np.empty((n, horizon, 2))
         cov = np.empty((n, horizon, 2, 2))
-        for idx, game, x0, theta in self._games(obs, horizon, weights, goals):
-            sol = solve_game(game, x0, theta, self.config.solver)
-            mom = propagate_moments(sol.policy(), x0)
-            k = len(idx)
-            states = mom.mean[1:].reshape(horizon, k, 4)
-            mean[idx] = states[:, :, :2].transpose(1, 0, 2)
-            c = mom.cov[1:].reshape(horizon, k, 4, k, 4)
-            blocks = c[:, np.arange(k), :2, np.arange(k), :2]  # (k, H, 2, 2): non-adjacent indices go first
-            cov[idx] = blocks
+        games = self._games(obs, horizon, weights, goals)
+        sols = solve_games([g[1] for g in games], [g[2] for g in games], [g[3] for g in games], self.config.solver)
+        by_size: dict[int, list[int]] = {}
+        for j, (idx, _, _, _) in enumerate(games):
+            by_size.setdefault(len(idx), []).append(j)
+        for k, js in by_size.items():  # the policies' moments (mairl.policy.propagate_moments), by game size
+            pols = [sols[j].policy() for j in js]
+            mu, cv = propagate_moments_batch(np.stack([p.K for p in pols]), np.stack([p.k for p in pols]),
+                                             np.stack([p.Sigma for p in pols]), pols[0].A[0], pols[0].B[0],
+                                             np.stack([games[j][2] for j in js]))
+            ar = np.arange(k)
+            for q, j in enumerate(js):
+                idx = games[j][0]
+                mean[idx] = mu[q, 1:].reshape(horizon, k, 4)[:, :, :2].transpose(1, 0, 2)
+                c = cv[q, 1:].reshape(horizon, k, 4, k, 4)
+                cov[idx] = c[:, ar, :2, ar, :2]  # (k, H, 2, 2): non-adjacent indices go first
         return mean, cov
 
     # -- the Predictor protocol --------------------------------------------------------------------------
