@@ -37,6 +37,29 @@ from socnav.scenario import Scenario, expected_presence, load_scenario  # noqa: 
 REPO = Path(__file__).resolve().parents[1]
 
 
+class CpuTimedCrowd:
+    """Wraps a crowd and sums the process CPU time of its `act` calls (robust to other load on the machine, unlike
+    the episode's wall-clock crowd times); other attributes (e.g. `stats`) are the inner crowd's."""
+
+    def __init__(self, inner) -> None:  # noqa: ANN001 - any crowd model
+        self.inner, self.cpu_s, self.ticks = inner, 0.0, 0
+
+    def reset(self, scenario, pedestrians, rng) -> None:  # noqa: ANN001
+        self.cpu_s, self.ticks = 0.0, 0
+        self.inner.reset(scenario, pedestrians, rng)
+
+    def act(self, world, robot, rng):  # noqa: ANN001, ANN201
+        c0 = time.process_time()
+        try:
+            return self.inner.act(world, robot, rng)
+        finally:
+            self.cpu_s += time.process_time() - c0
+            self.ticks += 1
+
+    def __getattr__(self, name: str):  # noqa: ANN204
+        return getattr(self.inner, name)
+
+
 def scaled_scenario(base: Scenario, factor: float, duration: float) -> Scenario:
     """intersection_dense with flow rates x factor and a robot still crossing at the end."""
     flows = tuple(dataclasses.replace(f, rate=f.rate * factor) for f in base.flows)
@@ -85,8 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     base = load_scenario(REPO / "scenarios" / "intersection_dense.toml")
 
     header = ("| crowd | target N | present mean / max | total N | sim / wall (median) | min-max | "
-              "sim / CPU (median) | crowd ms/tick | physics ms/tick | planner ms/tick | ped-ped contacts | "
-              "contacts / sim min |")
+              "sim / CPU (median) | crowd ms/tick | crowd CPU ms/tick | physics ms/tick | planner ms/tick | "
+              "ped-ped contacts | contacts / sim min |")
     lines = [header, "|---" * (header.count("|") - 1) + "|"]
     print(header)
     print(lines[1])
@@ -97,14 +120,15 @@ def main(argv: list[str] | None = None) -> int:
         s = calibrated_scenario(base, count, args.duration, args.seed)
         per_crowd = {}
         for crowd_name in crowds:
-            ratios, cpu_ratios, eps = [], [], []
+            ratios, cpu_ratios, eps, crowd_cpu = [], [], [], []
             for _ in range(args.repeats):
-                crowd, planner = make_crowd(crowd_name), make_planner("goal_seek")
+                crowd, planner = CpuTimedCrowd(make_crowd(crowd_name)), make_planner("goal_seek")
                 t0, c0 = time.perf_counter(), time.process_time()
                 ep = run_episode(s, planner, crowd, args.seed)
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 ratios.append(ep.duration_s / wall)
                 cpu_ratios.append(ep.duration_s / cpu)
+                crowd_cpu.append(crowd.cpu_s / max(crowd.ticks, 1))
                 eps.append(ep)
             if hasattr(crowd, "stats"):  # e.g. the mairl crowd's solver diagnostics (last repeat)
                 diagnostics.append(f"- {crowd_name} {count}: {crowd.stats}")
@@ -113,23 +137,25 @@ def main(argv: list[str] | None = None) -> int:
             c = ep.contacts
             contacts = int(np.count_nonzero((c.a >= 0) & (c.b >= 0)))
             crowd_ms = 1e3 * float(np.median([e.crowd_time_s.mean() for e in eps]))
+            crowd_cpu_ms = 1e3 * float(np.median(crowd_cpu))
             per_min = contacts / (ep.duration_s / 60.0)
-            per_crowd[crowd_name] = (crowd_ms, per_min)
+            per_crowd[crowd_name] = (crowd_ms, crowd_cpu_ms, per_min)
             line = (f"| {crowd_name} | {count} | {present.mean():.1f} / {present.max()} | {ep.num_pedestrians} | "
                     f"{statistics.median(ratios):.0f}x | {min(ratios):.0f}-{max(ratios):.0f}x | "
-                    f"{statistics.median(cpu_ratios):.0f}x | {crowd_ms:.2f} | "
+                    f"{statistics.median(cpu_ratios):.0f}x | {crowd_ms:.2f} | {crowd_cpu_ms:.2f} | "
                     f"{1e3 * np.median([e.physics_time_s.mean() for e in eps]):.2f} | "
                     f"{1e3 * np.median([e.plans.time_s.mean() for e in eps]):.3f} | {contacts} | {per_min:.1f} |")
             print(line, flush=True)
             lines.append(line)
-        ref_ms, ref_c = per_crowd[crowds[-1]]
+        ref_ms, ref_cpu, ref_c = per_crowd[crowds[-1]]
         for crowd_name in crowds[:-1]:
-            ms, cm = per_crowd[crowd_name]
+            ms, cpu_ms, cm = per_crowd[crowd_name]
             ratio_rows.append(f"| {crowd_name} / {crowds[-1]} | {count} | {ms / ref_ms:.1f}x | "
-                              f"{cm:.1f} / {ref_c:.1f} |")
+                              f"{cpu_ms / ref_cpu:.1f}x | {cm:.1f} / {ref_c:.1f} |")
 
-    command = "OMP_NUM_THREADS=1 .venv/bin/python bench/bench_sim.py " + " ".join(
-        a for a in (sys.argv[1:] if argv is None else argv))
+    niceness = os.nice(0)
+    command = (f"{f'nice -n {niceness} ' if niceness else ''}OMP_NUM_THREADS=1 .venv/bin/python bench/bench_sim.py "
+               + " ".join(a for a in (sys.argv[1:] if argv is None else argv)))
     report = [
         "# Simulation speed",
         "",
@@ -142,13 +168,16 @@ def main(argv: list[str] | None = None) -> int:
         "walkways pre-filled at t = 0). Ratio = simulated time / wall-clock time of `run_episode`, median of",
         f"{args.repeats} repeats, one process, BLAS threads 1; sim / CPU uses the process CPU time instead (robust to",
         "other load on the machine). Total N = pedestrians of the episode (the fixed agent",
-        "count with the active mask). Times per tick are means over the episode.",
+        "count with the active mask). Times per tick are means over the episode; crowd ms/tick is the episode's",
+        "wall-clock log, crowd CPU ms/tick the process CPU time of the crowd's `act` calls (the ratio to rely on",
+        "when other processes share the cores).",
         "",
         *lines,
         "",
         *(["Ratios (same scenario and seed, this run):", "",
-           "| crowds | target N | crowd time per tick | ped-ped contacts per simulated minute |",
-           "|---|---|---|---|", *ratio_rows, ""] if ratio_rows else []),
+           "| crowds | target N | crowd time per tick (wall) | crowd CPU time per tick | ped-ped contacts per "
+           "simulated minute |",
+           "|---|---|---|---|---|", *ratio_rows, ""] if ratio_rows else []),
         f"Load average (1, 5, 15 min) before: {', '.join(f'{x:.2f}' for x in load_before)}; after: "
         f"{', '.join(f'{x:.2f}' for x in os.getloadavg())} (on {os.cpu_count()} cores).",
         "",

@@ -597,6 +597,12 @@ def _block_index(G: int, player: np.ndarray, rows: np.ndarray, cols: np.ndarray)
     return (player[:, None, None] * n + pos[4 * rows[:, None, None] + a]) * n + pos[4 * cols[:, None, None] + b]
 
 
+_UPPER4 = [(i, j) for i in range(4) for j in range(i, 4)]
+"""The upper triangle of a (4, 4) block, row by row (10 entries)."""
+_SYM4 = np.array([[_UPPER4.index((min(i, j), max(i, j))) for j in range(4)] for i in range(4)])
+"""(4, 4) index of each entry of a symmetric block in _UPPER4."""
+
+
 def _quadratize_batch(b: _Batch, xs: np.ndarray, us: np.ndarray):
     """The quadratization of :func:`quadratize` for a batch, Gauss-Newton Hessians, time-major:
     xs (T+1, D, G, 4), us (T, D, G, 2) -> Q as flat indices (L,) into the batch's (D, G, n, n) Hessians with
@@ -606,7 +612,7 @@ def _quadratize_batch(b: _Batch, xs: np.ndarray, us: np.ndarray):
     computed once (its terms are exactly symmetric: E and f of s_i - s_j, gradients odd); agrees with
     :func:`quadratize` to rounding."""
     from mairl.features.standard import _lateral, _proximity_kernel
-    from mairl.features.ttc import ttc_energy
+    from mairl.features.ttc import ttc_parts
 
     T1, D, G, _ = xs.shape
     n = STATE_DIM * G
@@ -630,72 +636,82 @@ def _quadratize_batch(b: _Batch, xs: np.ndarray, us: np.ndarray):
         err = speed - b.v_pref
         gl[..., 2:] += ws[..., None] * (2.0 * err[..., None] * e)
         hl[..., 2:, 2:] += ws[..., None, None] * (2.0 * (e[..., :, None] * e[..., None, :]))
-    if b.od.size:  # agent-obstacle pairs: local terms, summed per (game, agent)
-        zo = xs[:, b.od, b.oi] - b.obs  # (T+1, M2, 4)
-        go = np.zeros(zo.shape)
-        ho = np.zeros(zo.shape + (4,))
+    if b.od.size:  # agent-obstacle pairs: local terms, summed per (game, agent); component arithmetic
+        xa = xs[:, b.od, b.oi]  # (T+1, M2, 4) the agents' states
+        zx, zy, zvx, zvy = (xa[..., k] - b.obs[..., k] for k in range(4))
+        acc = np.zeros(zx.shape + (14,))  # gradient (4) and upper triangle of the Hessian (10) per pair
         if "proximity" in col:
-            dq = zo[..., :2]
-            qdist = np.sqrt(np.sum(dq**2, axis=-1) + DISTANCE_EPS**2)
-            qe = dq / qdist[..., None]
-            coincident = np.all(dq == 0.0, axis=-1)
-            if coincident.any():
-                qe = np.where(coincident[..., None], _lateral(zo[..., 2:]), qe)
+            qdist = np.sqrt(zx**2 + zy**2 + DISTANCE_EPS**2)
+            ex, ey = zx / qdist, zy / qdist
+            coincident = (zx == 0.0) & (zy == 0.0)
+            if coincident.any():  # an agent exactly on an obstacle: the lateral of its own velocity
+                lat = _lateral(xa[..., 2:])
+                ex, ey = np.where(coincident, lat[..., 0], ex), np.where(coincident, lat[..., 1], ey)
             _, qdf, qd2f = _proximity_kernel(qdist - b.oc, b.rate)
             w = wp[b.od, b.oi]  # (M2,)
-            go[..., :2] = (w * qdf)[..., None] * qe
-            ho[..., :2, :2] = (w * qd2f)[..., None, None] * (qe[..., :, None] * qe[..., None, :])
+            wd, wd2 = w * qdf, w * qd2f
+            acc[..., 0], acc[..., 1] = wd * ex, wd * ey
+            acc[..., 4], acc[..., 5], acc[..., 8] = wd2 * (ex * ex), wd2 * (ex * ey), wd2 * (ey * ey)
         if "ttc" in col:
-            oe, odq, ode = ttc_energy(zo, b.oc)
+            oe, dq = ttc_parts(zx, zy, zvx, zvy, b.oc)
             w = wt[b.od, b.oi]
-            go += w[:, None] * ode
-            ho += (0.5 * w * oe)[..., None, None] * (odq[..., :, None] * odq[..., None, :])
+            we, hw = w * oe, 0.5 * w * oe
+            for k in range(4):
+                acc[..., k] -= we * dq[k]
+            for u, (i, j) in enumerate(_UPPER4):
+                acc[..., 4 + u] += hw * (dq[i] * dq[j])
         key = b.od * G + b.oi
         starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
         ud, ui = b.od[starts], b.oi[starts]
-        gl[:, ud, ui] += np.add.reduceat(go, starts, axis=1)
-        hl[:, ud, ui] += np.add.reduceat(ho, starts, axis=1)
+        tot = np.add.reduceat(acc, starts, axis=1)  # (T+1, U, 14)
+        gl[:, ud, ui] += tot[..., :4]
+        hl[:, ud, ui] += tot[..., 4 + _SYM4]
     grad = np.zeros((T1, D, G, G, 4))
     cm, _ = _layout(G)
     d_all, i_all = np.divmod(np.arange(D * G), G)
     diag_idx = d_all[:, None, None] * (G * n * n) + _block_index(G, i_all, i_all, i_all)  # (D G, 4, 4)
     if b.pd.size:  # interacting pairs i < j: i's term with j (forward) and j's with i (reverse)
         pd, pi, pj = b.pd, b.pi, b.pj
-        z = xs[:, pd, pi] - xs[:, pd, pj]  # (T+1, M, 4): s_i - s_j
-        gf = np.zeros(z.shape)
-        gr = np.zeros(z.shape)
-        hf = np.zeros(z.shape + (4,))
-        hr = np.zeros(z.shape + (4,))
+        si, sj = xs[:, pd, pi], xs[:, pd, pj]  # (T+1, M, 4)
+        zx, zy, zvx, zvy = (si[..., k] - sj[..., k] for k in range(4))  # s_i - s_j
+        acc = np.zeros(zx.shape + (2, 14))  # [forward, reverse]: gradient in own state (4), Hessian upper (10)
         if "proximity" in col:
-            dp = z[..., :2]
-            dist = np.sqrt(np.sum(dp**2, axis=-1) + DISTANCE_EPS**2)
-            e = dp / dist[..., None]
-            coincident = np.all(dp == 0.0, axis=-1)
+            dist = np.sqrt(zx**2 + zy**2 + DISTANCE_EPS**2)
+            ex, ey = zx / dist, zy / dist
+            coincident = (zx == 0.0) & (zy == 0.0)
             if coincident.any():  # i < j: +lateral of v_i + v_j (mairl.features.standard._break_coincidence)
-                e = np.where(coincident[..., None], _lateral(xs[:, pd, pi, 2:] + xs[:, pd, pj, 2:]), e)
+                lat = _lateral(si[..., 2:] + sj[..., 2:])
+                ex, ey = np.where(coincident, lat[..., 0], ex), np.where(coincident, lat[..., 1], ey)
             _, df, d2f = _proximity_kernel(dist - b.pc, b.rate)
-            eet = e[..., :, None] * e[..., None, :]
-            wf, wr = wp[pd, pi] * b.wf, wp[pd, pj] * b.wr
-            gf[..., :2] = (wf * df)[..., None] * e
-            gr[..., :2] = -(wr * df)[..., None] * e  # e_ji = -e_ij
-            hf[..., :2, :2] = (wf * d2f)[..., None, None] * eet
-            hr[..., :2, :2] = (wr * d2f)[..., None, None] * eet
+            wpr = np.stack([wp[pd, pi] * b.wf, wp[pd, pj] * b.wr], axis=-1)  # (M, 2)
+            gsign = np.array([1.0, -1.0])  # e_ji = -e_ij
+            wd, wd2 = df[..., None] * (wpr * gsign), d2f[..., None] * wpr  # (T+1, M, 2)
+            acc[..., 0], acc[..., 1] = wd * ex[..., None], wd * ey[..., None]
+            for u, prod in ((4, ex * ex), (5, ex * ey), (8, ey * ey)):
+                acc[..., u] = wd2 * prod[..., None]
         if "ttc" in col:
-            energy, dq, de = ttc_energy(z, b.pc)
-            qq = dq[..., :, None] * dq[..., None, :]
-            wf, wr = wt[pd, pi] * b.wf, wt[pd, pj] * b.wr
-            gf += wf[:, None] * de
-            gr -= wr[:, None] * de  # E(s_j - s_i) = E(s_i - s_j), its gradient odd
-            hf += (0.5 * wf * energy)[..., None, None] * qq
-            hr += (0.5 * wr * energy)[..., None, None] * qq
-        # gradients: d phi_i / d s_i += g, d phi_i / d s_j -= g (and the same for j's term)
-        grad[:, pd, pi, pj] = -gf
-        grad[:, pd, pj, pi] = -gr
-        np.add.at(gl, (slice(None), pd, pi), gf)
-        np.add.at(gl, (slice(None), pd, pj), gr)
-        np.add.at(hl, (slice(None), pd, pi), hf)
-        np.add.at(hl, (slice(None), pd, pj), hr)
+            energy, dq = ttc_parts(zx, zy, zvx, zvy, b.pc)
+            wtr = np.stack([wt[pd, pi] * b.wf, wt[pd, pj] * b.wr], axis=-1)  # (M, 2)
+            we = energy[..., None] * (wtr * np.array([-1.0, 1.0]))  # grad E = -E grad q, odd in z
+            hw = (0.5 * energy)[..., None] * wtr
+            for k in range(4):
+                acc[..., k] += we * dq[k][..., None]
+            for u, (i, j) in enumerate(_UPPER4):
+                acc[..., 4 + u] += hw * (dq[i] * dq[j])[..., None]
+        # gradients: d phi_i / d s_j = -g_i (g_i: i's own-state gradient of its term with j); own sums below
+        grad[:, pd, pi, pj] = -acc[:, :, 0, :4]
+        grad[:, pd, pj, pi] = -acc[:, :, 1, :4]
+        key = np.concatenate([pd * G + pi, pd * G + pj])
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+        both = np.concatenate([acc[:, :, 0], acc[:, :, 1]], axis=1)[:, order]  # (T+1, 2 M, 14)
+        tot = np.add.reduceat(both, starts, axis=1)
+        ud, ui = np.divmod(ks[starts], G)
+        gl[:, ud, ui] += tot[..., :4]
+        hl[:, ud, ui] += tot[..., 4 + _SYM4]
         # off-diagonal blocks: player i: (s_j, s_j) +H, (s_i, s_j) -H, (s_j, s_i) -H; player j likewise
+        hf, hr = acc[:, :, 0, 4 + _SYM4], acc[:, :, 1, 4 + _SYM4]  # (T+1, M, 4, 4)
         base = (pd * (G * n * n))[:, None, None]
         off_idx = np.concatenate([base + _block_index(G, pi, pj, pj), base + _block_index(G, pi, pi, pj),
                                   base + _block_index(G, pi, pj, pi), base + _block_index(G, pj, pi, pi),

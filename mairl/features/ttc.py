@@ -62,30 +62,40 @@ def ttc_energy(z: np.ndarray, contact: np.ndarray, derivatives: bool = True
 
     Returns (E, grad q, grad E = -E grad q); the last two are None with derivatives=False.
     """
-    dp, dv = z[..., :2], z[..., 2:]
-    a = np.sum(dv * dv, axis=-1) + TTC_VELOCITY_EPS  # (...)
-    b = np.sum(dp * dv, axis=-1)
+    energy, dq = ttc_parts(z[..., 0], z[..., 1], z[..., 2], z[..., 3], contact, derivatives)
+    if not derivatives:
+        return energy, None, None
+    dq = np.stack(dq, axis=-1)  # (..., 4)
+    return energy, dq, -energy[..., None] * dq
+
+
+def ttc_parts(dpx: np.ndarray, dpy: np.ndarray, dvx: np.ndarray, dvy: np.ndarray, contact: np.ndarray,
+              derivatives: bool = True) -> tuple[np.ndarray, list[np.ndarray] | None]:
+    """:func:`ttc_energy` on the components of z (each (...)): E and the four components of grad q (None with
+    derivatives=False). Component arithmetic (no length-2 or length-4 inner axes), the same operations in the
+    same order as the vector form, so the values are bit for bit those of the module docstring's formulas."""
+    a = dvx * dvx + dvy * dvy + TTC_VELOCITY_EPS  # (...)
+    b = dpx * dvx + dpy * dvy
     s = -b / a
     t, dt_ds = _softplus(s, TTC_TIME_SMOOTHING)
-    m = dp + t[..., None] * dv  # (..., 2)
-    d = np.sqrt(np.sum(m * m, axis=-1) + DISTANCE_EPS**2)
+    mx, my = dpx + t * dvx, dpy + t * dvy  # miss vector m = dp + t dv
+    d = np.sqrt(mx * mx + my * my + DISTANCE_EPS**2)
     g, dg_dd = _softplus(d - contact, TTC_GAP_SMOOTHING)
     q = t / TTC_TAU0 + 2.0 * np.log((t + TTC_TAU_S) / TTC_TAU_S) + g * g / (2.0 * TTC_SIGMA**2)
     energy = np.exp(-q)
     if not derivatives:
-        return energy, None, None
+        return energy, None
     # d s / d dp = -dv / a ;  d s / d dv = -dp / a + 2 b dv / a^2
-    ds = np.concatenate([-dv / a[..., None], -dp / a[..., None] + (2.0 * b / a**2)[..., None] * dv], axis=-1)
-    dt = dt_ds[..., None] * ds  # (..., 4)
+    c2 = 2.0 * b / a**2
+    ds = (-dvx / a, -dvy / a, -dpx / a + c2 * dvx, -dpy / a + c2 * dvy)
+    dt = [dt_ds * x for x in ds]
     # m = dp + t dv: d m / d dp = I + dv dt_dp^T, d m / d dv = t I + dv dt_dv^T ; d d = m^T d m / d
-    e = m / d[..., None]  # (..., 2)
-    edv = np.sum(e * dv, axis=-1)  # (...)
-    dd = edv[..., None] * dt
-    dd[..., :2] += e
-    dd[..., 2:] += t[..., None] * e
-    dq = (1.0 / TTC_TAU0 + 2.0 / (t + TTC_TAU_S))[..., None] * dt \
-        + (g * dg_dd / TTC_SIGMA**2)[..., None] * dd  # (..., 4)
-    return energy, dq, -energy[..., None] * dq
+    ex, ey = mx / d, my / d
+    edv = ex * dvx + ey * dvy
+    dd = (edv * dt[0] + ex, edv * dt[1] + ey, edv * dt[2] + t * ex, edv * dt[3] + t * ey)
+    k1 = 1.0 / TTC_TAU0 + 2.0 / (t + TTC_TAU_S)
+    k2 = g * dg_dd / TTC_SIGMA**2
+    return energy, [k1 * dt[j] + k2 * dd[j] for j in range(4)]
 
 
 FD_STEP = 1e-5
