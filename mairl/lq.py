@@ -446,17 +446,20 @@ def component_major(num_agents: int) -> np.ndarray:
 
 def solve_double_integrator_games(dt: float, Z_T: np.ndarray, q_index: np.ndarray, q_values: np.ndarray,
                                   l: np.ndarray, c: np.ndarray, r: np.ndarray, temperature: float = 1.0,
-                                  repair: Repair | str = Repair.EIG_CLIP, repair_shift: float = 1e-3
-                                  ) -> OwnControlBatch:
+                                  repair: Repair | str = Repair.EIG_CLIP, repair_shift: float = 1e-3,
+                                  players: np.ndarray | None = None) -> OwnControlBatch:
     """:func:`solve_own_control_games` for D games of N double-integrator agents (u_i enters p_i with dt^2 / 2
     and v_i with dt), own-control costs, in the component-major state layout x = (p_1 .. p_N, v_1 .. v_N)
     (:func:`component_major`): A = [[I, dt I], [0, I]] and B = [dt^2 / 2 I; dt I], so every product by A or B is
     a sum of two contiguous halves instead of a dense matrix product.
 
-    Z_T (D, N, n, n): terminal state Hessians; q_index (L,) distinct flat indices into the batch's (D, N, n, n)
-    Hessians and q_values (T, L) the values there of Q at t = 0..T-1 (the features' sparse agent-local and pair
-    blocks; every other entry is zero); l (T+1, D, N, n), c (D, N), r (T, D, N, 2) as there; all states
-    component-major. The gains P (T, D, N d, n) are returned in the same layout (columns component-major).
+    c (D, N): R_ii = c_i I. players: None (every player of every game) or (M,) the flat indices game * N + i of
+    the players that have costs; every other player (padding) has Q = 0, l = 0, r = 0, hence zero value
+    functions, gains and feedforward, and is carried only as its rows c_i I of S. Z_T (M, n, n) (or (D, N, n, n)
+    without players): terminal state Hessians of those players; q_index (L,) distinct flat indices into their
+    (M, n, n) Hessians and q_values (T, L) the values there of Q at t = 0..T-1 (the features' sparse agent-local
+    and pair blocks; every other entry is zero); l (T+1, M, n), r (T, M, 2) (or (T+1, D, N, n), (T, D, N, 2));
+    all states component-major. The gains P (T, D, N d, n) are returned in the same layout.
 
     Per step, with Y_i = B^T Z_i A and S~_i = B^T Z_i B + R_i: the gains solve S [P; alpha] = [Y; B^T zeta + r]
     with row-block i from player i, and the value Hessian is Z_i <- A^T Z_i A + H_i + H_i^T,
@@ -468,10 +471,14 @@ def solve_double_integrator_games(dt: float, Z_T: np.ndarray, q_index: np.ndarra
     if some block is not positive definite is it re-run with the test and repair at every step (the same result
     as testing throughout).
     """
-    out = _double_integrator_pass(dt, Z_T, q_index, q_values, l, c, r, temperature, Repair(repair),
-                                  repair_shift, check=False)
-    return out if out is not None else _double_integrator_pass(dt, Z_T, q_index, q_values, l, c, r, temperature,
-                                                               Repair(repair), repair_shift, check=True)
+    D, N = c.shape
+    n = Z_T.shape[-1]
+    if players is None:
+        players = np.arange(D * N)
+        Z_T, l, r = Z_T.reshape(D * N, n, n), l.reshape(l.shape[0], D * N, n), r.reshape(r.shape[0], D * N, 2)
+    args = (dt, Z_T, q_index, q_values, l, c, r, temperature, Repair(repair), repair_shift, players)
+    out = _double_integrator_pass(*args, check=False)
+    return out if out is not None else _double_integrator_pass(*args, check=True)
 
 
 def _pd2(blocks: np.ndarray) -> np.ndarray:
@@ -482,34 +489,39 @@ def _pd2(blocks: np.ndarray) -> np.ndarray:
 
 
 def _double_integrator_pass(dt, Z_T, q_index, q_values, l, c, r, temperature: float, repair: Repair,
-                            repair_shift: float, check: bool) -> OwnControlBatch | None:
-    """The recursion of :func:`solve_double_integrator_games`; check=False: no per-step test, None if a block
-    S_ii turns out not to be positive definite."""
+                            repair_shift: float, players: np.ndarray, check: bool) -> OwnControlBatch | None:
+    """The recursion of :func:`solve_double_integrator_games` over the M players with costs; check=False: no
+    per-step test, None if a block S_ii turns out not to be positive definite."""
     T = r.shape[0]
-    D, N, n = l.shape[1:]
+    D, N = c.shape
+    M, n = l.shape[1:]
     d = 2
     nd = N * d  # = n / 2: the position half of the state
     h, h2 = float(dt), 0.5 * float(dt) ** 2
+    game, own_i = np.divmod(players, N)  # (M,) each player's game and index in it
+    ar = np.arange(M)
     idx = np.arange(N)
-    diag_flat = np.arange(nd) * (nd + 1)
-    cd = np.repeat(c, d, axis=1)  # (D, N d)
-    own = c.T[:, :, None, None] * np.eye(d)  # (N, D, d, d): R_ii = c_i I, player i's own block of S~_i
+    S0 = np.zeros((D, nd * nd))  # blockdiag R_ii: the rows of every player without costs stay these
+    S0[:, np.arange(nd) * (nd + 1)] = np.repeat(c, d, axis=1)
+    cp = c.reshape(-1)[players]  # (M,)
+    own = cp[:, None, None] * np.eye(d)  # (M, d, d)
     P = np.empty((T, D, nd, n))
     alpha = np.empty((T, D, nd))
     Sall = np.empty((T, D, nd, nd))  # the (repaired) S of every step, for the covariances
     repaired = np.zeros(D, dtype=np.int64)
     ok = np.ones(D, dtype=bool)
-    own_full = np.zeros((D, N, 1, nd))  # P_i^T v_i as a row times P: v_i at player i's own columns
-    own_cols = own_full.reshape(D, N, N, d)
+    own_full = np.zeros((M, 1, nd))  # P_i^T v_i as a row times P: v_i at player i's own columns
+    own_cols = own_full.reshape(M, N, d)
+    rhs = np.zeros((D * N, d, n + 1))
     Zt, zt = Z_T, l[T]
     for t in range(T - 1, -1, -1):
-        BtZ = h2 * Zt[:, :, :nd] + h * Zt[:, :, nd:]  # B^T Z_i (D, N, N d, n)
-        Sf = h2 * BtZ[..., :nd] + h * BtZ[..., nd:]  # B^T Z_i B (D, N, N d, N d)
-        btz = h2 * zt[..., :nd] + h * zt[..., nd:]  # B^T zeta_i (D, N, N d)
+        BtZ = h2 * Zt[:, :nd] + h * Zt[:, nd:]  # B^T Z_i (M, N d, n)
+        Sf = h2 * BtZ[..., :nd] + h * BtZ[..., nd:]  # B^T Z_i B (M, N d, N d)
+        btz = h2 * zt[..., :nd] + h * zt[..., nd:]  # B^T zeta_i (M, N d)
         YB = np.concatenate([BtZ, btz[..., None]], axis=-1)  # [B^T Z_i A | B^T zeta_i]: velocity cols += dt pos
         YB[..., nd:n] += h * BtZ[..., :nd]
-        S = Sf.reshape(D, N, N, d, nd)[:, idx, idx].reshape(D, nd * nd)  # row block i from player i
-        S[:, diag_flat] += cd
+        S = S0.copy()
+        S.reshape(D * N, d, nd)[players] += Sf.reshape(M, N, d, nd)[ar, own_i]  # row block i from player i
         S = S.reshape(D, nd, nd)
         if check:
             S4 = S.reshape(D, N, d, N, d)
@@ -525,35 +537,36 @@ def _double_integrator_pass(dt, Z_T, q_index, q_values, l, c, r, temperature: fl
                     S4[:, idx, :, idx, :] = fixed.reshape(N, D, d, d)
                     repaired += bad.sum(axis=0)
         Sall[t] = S
-        rhs = YB.reshape(D, N, N, d, n + 1)[:, idx, idx].reshape(D, nd, n + 1)
-        rhs[..., n] += r[t].reshape(D, nd)  # + r_ii
+        rhs[players] = YB.reshape(M, N, d, n + 1)[ar, own_i]
+        rhs[players, :, n] += r[t]  # + r_ii
         try:
-            sol = np.linalg.solve(S, rhs)
+            sol = np.linalg.solve(S, rhs.reshape(D, nd, n + 1))
         except np.linalg.LinAlgError:  # some game is singular: solve one by one to find it
             sol = np.zeros((D, nd, n + 1))
             for k in range(D):
                 try:
-                    sol[k] = np.linalg.solve(S[k], rhs[k])
+                    sol[k] = np.linalg.solve(S[k], rhs.reshape(D, nd, n + 1)[k])
                 except np.linalg.LinAlgError:
                     ok[k] = False
         Pc, ac = sol[..., :n], sol[..., n]  # (D, N d, n), (D, N d)
         P[t], alpha[t] = Pc, ac
+        Pg, ag = Pc[game], ac[game]  # (M, N d, n), (M, N d): the gains each player's value sees
         # value Hessians: A^T Z A + H + H^T, H = P^T (S~ P / 2 - Y)
-        Sf.reshape(D, N, N, d, N, d)[:, idx, idx, :, idx, :] += own  # S~_i = B^T Z_i B + R_i (own block)
-        U = 0.5 * (Sf @ Pc[:, None]) - YB[..., :n]  # (D, N, N d, n)
-        H = np.swapaxes(Pc, -1, -2)[:, None] @ U  # (D, N, n, n)
+        Sf.reshape(M, N, d, N, d)[ar, own_i, :, own_i, :] += own  # S~_i = B^T Z_i B + R_i (own block)
+        U = 0.5 * (Sf @ Pg) - YB[..., :n]  # (M, N d, n)
+        H = np.swapaxes(Pg, -1, -2) @ U  # (M, n, n)
         AZA = Zt.copy()
-        AZA[:, :, nd:] += h * Zt[:, :, :nd]  # velocity rows += dt position rows
+        AZA[:, nd:] += h * Zt[:, :nd]  # velocity rows += dt position rows
         AZA[..., nd:] += h * AZA[..., :nd]  # velocity columns += dt position columns
         AZA += H
         AZA += np.swapaxes(H, -1, -2)
         AZA.reshape(-1)[q_index] += q_values[t]
         # value gradients: F^T (zeta + Z beta) + l + P_i^T (c_i alpha_i - r_i), beta = -B alpha
-        w = zt - (ac[:, None, None, :] @ BtZ)[..., 0, :]  # zeta_i - Z_i B alpha (Z symmetric: (B^T Z)^T)
-        own_cols[:, idx, idx] = c[..., None] * ac.reshape(D, N, d) - r[t]
-        row = own_full - (h2 * w[..., :nd] + h * w[..., nd:])[:, :, None, :]  # v_i - B^T w
+        w = zt - (ag[:, None, :] @ BtZ)[:, 0, :]  # zeta_i - Z_i B alpha (Z symmetric: (B^T Z)^T)
+        own_cols[ar, own_i] = cp[:, None] * ag.reshape(M, N, d)[ar, own_i] - r[t]
+        row = own_full - (h2 * w[..., :nd] + h * w[..., nd:])[:, None, :]  # v_i - B^T w
         w[..., nd:] += h * w[..., :nd]  # A^T w
-        zt = w + (row @ Pc[:, None])[..., 0, :] + l[t]
+        zt = w + (row @ Pg)[:, 0, :] + l[t]
         Zt = AZA
     blocks = Sall.reshape(T, D, N, d, N, d)[:, :, idx, :, idx, :]  # (N, T, D, d, d)
     if not check and not _pd2(blocks).all():

@@ -505,8 +505,9 @@ class _Batch:
     """D games padded to G agents, with their interacting pairs and agent-obstacle pairs listed (only those carry
     cost: padding agents have zero pair weights and no obstacles).
 
-    goals (D, G, 2), v_pref (D, G), theta (D, G, F) (padding agents: effort 1, the rest 0), tw_goal (T+1,) the
-    goal feature's time weights. Pairs i < j of a game with w_ij + w_ji > 0: game pd (M,), agents pi, pj (M,),
+    goals (D, G, 2), v_pref (D, G), theta (D, G, F) (padding agents: effort 1, the rest 0), sizes (D,) the
+    games' numbers of agents, tw_goal (T+1,) the goal feature's time weights. Pairs i < j of a game with
+    w_ij + w_ji > 0: game pd (M,), agents pi, pj (M,),
     contact distance pc (M,) r_i + r_j, weights wf (M,) w_ij and wr (M,) w_ji. Agent-obstacle pairs, sorted by
     (game, agent): od, oi (M2,), the obstacle's states obs (T+1, M2, 4) (positions, velocities), contact oc (M2,).
     """
@@ -514,6 +515,7 @@ class _Batch:
     goals: np.ndarray
     v_pref: np.ndarray
     theta: np.ndarray
+    sizes: np.ndarray
     tw_goal: np.ndarray
     features: tuple[str, ...]
     rate: float
@@ -534,7 +536,8 @@ class _Batch:
         new[a] = np.arange(a.size)
         kp = new[self.pd] >= 0
         ko = new[self.od] >= 0
-        return _Batch(self.goals[a, :G], self.v_pref[a, :G], self.theta[a, :G], self.tw_goal, self.features, self.rate,
+        return _Batch(self.goals[a, :G], self.v_pref[a, :G], self.theta[a, :G], self.sizes[a], self.tw_goal,
+                      self.features, self.rate,
                       new[self.pd[kp]], self.pi[kp], self.pj[kp], self.pc[kp], self.wf[kp], self.wr[kp],
                       new[self.od[ko]], self.oi[ko], self.obs[:, ko], self.oc[ko])
 
@@ -569,7 +572,8 @@ def _make_batch(games: list[Game], thetas: list[np.ndarray], G: int) -> _Batch:
     else:
         od = oi = np.zeros(0, dtype=np.int64)
         obs, oc = np.zeros((T + 1, 0, 4)), np.zeros(0)
-    return _Batch(goals, v_pref, theta, games[0].time_weights("goal"), games[0].features,
+    sizes = np.array([g.num_agents for g in games], dtype=np.int64)
+    return _Batch(goals, v_pref, theta, sizes, games[0].time_weights("goal"), games[0].features,
                   float(games[0].params.proximity_rate), pd, pi, pj, cat[3], cat[4], cat[5], od, oi, obs, oc)
 
 
@@ -605,10 +609,11 @@ _SYM4 = np.array([[_UPPER4.index((min(i, j), max(i, j))) for j in range(4)] for 
 
 def _quadratize_batch(b: _Batch, xs: np.ndarray, us: np.ndarray):
     """The quadratization of :func:`quadratize` for a batch, Gauss-Newton Hessians, time-major:
-    xs (T+1, D, G, 4), us (T, D, G, 2) -> Q as flat indices (L,) into the batch's (D, G, n, n) Hessians with
-    values (T+1, L) there (the agent-local and pair blocks; zero elsewhere), l (T+1, D, G, n), both in the
-    component-major state layout (:func:`_layout`), c (D, G) (R_ii = c I), r (T, D, G, 2) (player i's gradient
-    in u_i). The same terms as the features' own functions (goal, speed, effort, proximity, ttc), each pair
+    xs (T+1, D, G, 4), us (T, D, G, 2) -> Q as flat indices (L,) into the real players' (M, n, n) Hessians with
+    values (T+1, L) there (the agent-local and pair blocks; zero elsewhere), l (T+1, M, n), both in the
+    component-major state layout (:func:`_layout`), c (D, G) (R_ii = c I), r (T, M, 2) (player i's gradient
+    in u_i), players (M,) the flat indices game * G + i of the real players (padding players have no cost).
+    The same terms as the features' own functions (goal, speed, effort, proximity, ttc), each pair
     computed once (its terms are exactly symmetric: E and f of s_i - s_j, gradients odd); agrees with
     :func:`quadratize` to rounding."""
     from mairl.features.standard import _lateral, _proximity_kernel
@@ -668,8 +673,12 @@ def _quadratize_batch(b: _Batch, xs: np.ndarray, us: np.ndarray):
         hl[:, ud, ui] += tot[..., 4 + _SYM4]
     grad = np.zeros((T1, D, G, G, 4))
     cm, _ = _layout(G)
-    d_all, i_all = np.divmod(np.arange(D * G), G)
-    diag_idx = d_all[:, None, None] * (G * n * n) + _block_index(G, i_all, i_all, i_all)  # (D G, 4, 4)
+    players = (np.arange(D)[:, None] * G + np.arange(G)[None, :])[np.arange(G)[None, :] < b.sizes[:, None]]
+    d_all, i_all = np.divmod(players, G)  # the real players (M,), in order
+    compact = np.full(D * G, -1, dtype=np.int64)
+    compact[players] = np.arange(players.size)
+    nn = n * n
+    diag_idx = compact[players][:, None, None] * nn + _block_index(G, i_all, i_all, i_all) % nn  # (M, 4, 4)
     if b.pd.size:  # interacting pairs i < j: i's term with j (forward) and j's with i (reverse)
         pd, pi, pj = b.pd, b.pi, b.pj
         si, sj = xs[:, pd, pi], xs[:, pd, pj]  # (T+1, M, 4)
@@ -712,20 +721,21 @@ def _quadratize_batch(b: _Batch, xs: np.ndarray, us: np.ndarray):
         hl[:, ud, ui] += tot[..., 4 + _SYM4]
         # off-diagonal blocks: player i: (s_j, s_j) +H, (s_i, s_j) -H, (s_j, s_i) -H; player j likewise
         hf, hr = acc[:, :, 0, 4 + _SYM4], acc[:, :, 1, 4 + _SYM4]  # (T+1, M, 4, 4)
-        base = (pd * (G * n * n))[:, None, None]
-        off_idx = np.concatenate([base + _block_index(G, pi, pj, pj), base + _block_index(G, pi, pi, pj),
-                                  base + _block_index(G, pi, pj, pi), base + _block_index(G, pj, pi, pi),
-                                  base + _block_index(G, pj, pj, pi), base + _block_index(G, pj, pi, pj)])
+        bi, bj = (compact[pd * G + pi] * nn)[:, None, None], (compact[pd * G + pj] * nn)[:, None, None]
+        off_idx = np.concatenate([bi + _block_index(G, pi, pj, pj) % nn, bi + _block_index(G, pi, pi, pj) % nn,
+                                  bi + _block_index(G, pi, pj, pi) % nn, bj + _block_index(G, pj, pi, pi) % nn,
+                                  bj + _block_index(G, pj, pj, pi) % nn, bj + _block_index(G, pj, pi, pj) % nn])
         off_val = np.concatenate([hf, -hf, -hf, hr, -hr, -hr], axis=1)  # (T+1, 6 M, 4, 4)
         idx = np.concatenate([off_idx.reshape(-1), diag_idx.reshape(-1)])
-        vals = np.concatenate([off_val.reshape(T1, -1), hl.reshape(T1, -1)], axis=1)
+        vals = np.concatenate([off_val.reshape(T1, -1), hl.reshape(T1, D * G, 16)[:, players].reshape(T1, -1)],
+                              axis=1)
     else:
-        idx, vals = diag_idx.reshape(-1), hl.reshape(T1, -1)
+        idx, vals = diag_idx.reshape(-1), hl.reshape(T1, D * G, 16)[:, players].reshape(T1, -1)
     g_idx = np.arange(G)
     grad[..., g_idx, g_idx, :] = gl
     ce = 2.0 * th[:, :, col["effort"]]  # (D, G)
-    r = ce[..., None] * us
-    return idx, vals, grad.reshape(T1, D, G, n)[..., cm], ce, r
+    r = (ce[..., None] * us).reshape(T1 - 1, D * G, 2)[:, players]
+    return idx, vals, grad.reshape(T1, D * G, n)[:, players][..., cm], ce, r, players
 
 
 def _rollout_batch(A1T, BcatT, x0, xbar, ubar, P, alpha, eta):
@@ -795,13 +805,14 @@ def _solve_batch(games: list[Game], x0s: list[np.ndarray], thetas: list[np.ndarr
             A1T, BcatT, pos = A1a.T, Ba.transpose(1, 0, 2).reshape(na, nda).T, _layout(Ga)[1]
         sub = batch if a.size == D and Ga == G else batch.take(a, Ga)
         xa, ua, x0a = xbar[a, :, :na], ubar[a, :, :nda], x0[a, :na]
-        q_index, q_values, l, c, r = _quadratize_batch(
+        q_index, q_values, l, c, r, players = _quadratize_batch(
             sub, xa.reshape(-1, T + 1, Ga, STATE_DIM).transpose(1, 0, 2, 3),
             ua.reshape(-1, T, Ga, CONTROL_DIM).transpose(1, 0, 2, 3))
-        z_T = np.zeros(a.size * Ga * na * na)
+        z_T = np.zeros(players.size * na * na)
         z_T[q_index] = q_values[T]
-        lq = solve_double_integrator_games(dt, z_T.reshape(a.size, Ga, na, na), q_index, q_values[:T], l, c, r,
-                                           config.temperature, config.rationality_repair, config.repair_shift)
+        lq = solve_double_integrator_games(dt, z_T.reshape(players.size, na, na), q_index, q_values[:T], l, c, r,
+                                           config.temperature, config.rationality_repair, config.repair_shift,
+                                           players=players)
         if not lq.ok.all():
             failed[a[~lq.ok]] = True
             active[a[~lq.ok]] = False
