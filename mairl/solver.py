@@ -882,13 +882,16 @@ def solve_games(games, x0s, thetas, config: GameSolverConfig = GameSolverConfig(
     """Solve many games, each as :func:`solve_game` would, the compatible ones together in one batch.
 
     Games sharing horizon, step, features, terminal goal scale and proximity rate (and whose features are all in
-    :data:`BATCHED_FEATURES`, with Gauss-Newton Hessians) are padded to the batch's largest game and obstacle count
-    and iterated together: every numpy call of the quadratization, the LQ backward pass
-    (:func:`mairl.lq.solve_own_control_games`) and the forward pass serves all of them, so the per-call overhead
-    that dominates small games is paid once per batch, not once per game. Each game keeps its own iterations,
-    line search and stopping rule, so its result equals solve_game's to rounding (padding agents and obstacles
-    carry exactly zero weight). Any other game, and a game whose batched LQ pass fails, is solved by
-    :func:`solve_game` (GamePolicySolution.from_solution).
+    :data:`BATCHED_FEATURES`, with Gauss-Newton Hessians) are padded to the batch's largest game (pad_agents
+    False: one batch per game size) and iterated together: every numpy call of the quadratization
+    (:func:`_quadratize_batch`: only the interacting pairs and agent-obstacle pairs, each pair once), the LQ
+    backward pass (:func:`mairl.lq.solve_double_integrator_games`: products by A and B by slicing, only the players
+    with costs) and the forward pass serves all of them, so the per-call overhead that dominates small games is
+    paid once per batch, not once per game (one padded batch measured faster than per-size batches on the crowd's
+    and the forecaster's games). Each game keeps its own iterations, line search and stopping rule, and drops out
+    when it stops (the batch shrinks to the active games' largest size), so its result equals solve_game's to
+    rounding (padding agents carry exactly zero weight; tests/test_solve_games.py: 1e-9 relative). Any other game,
+    and a game whose batched LQ pass fails, is solved by :func:`solve_game` (GamePolicySolution.from_solution).
 
     games: list of Game; x0s: per game (n,) or (N, 4); thetas: per game (N, F); initial_controls: None or per game
     None or (T, N, 2). Returns one GamePolicySolution per game, in order.
