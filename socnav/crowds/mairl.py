@@ -305,13 +305,15 @@ class MairlCrowd:
 
     def act(self, world: WorldState, robot: RobotState, rng: np.random.Generator) -> np.ndarray:
         self.follower.targets(world.position)
-        goals = self.goals(world.position)
+        goals = None  # the lookahead goals, computed only when a pass or a straight walker needs them
         if world.tick - self.last_replan >= self.params.replan_every:
+            goals = self.goals(world.position)
             self._replan(world, robot, goals, np.flatnonzero(world.active), regular=True)
             self._stack_plans()
         else:
             newcomers = np.flatnonzero(world.active & ~self.attempted)  # spawned since the last pass
             if newcomers.size:
+                goals = self.goals(world.position)
                 self._replan(world, robot, goals, newcomers, regular=False)
                 self._stack_plans()
         n = world.active.shape[0]
@@ -338,6 +340,8 @@ class MairlCrowd:
         out[planned] = world.velocity[planned] + u[planned] * self.dt
         straight = world.active & ~planned
         if straight.any():
+            if goals is None:
+                goals = self.goals(world.position)
             self._counts["fallback_ticks"] += int(np.count_nonzero(straight))
             e, dist = unit(goals[straight] - world.position[straight])
             speed = np.minimum(self.v_pref[straight], dist / self.dt)
