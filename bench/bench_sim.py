@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
                               f"{cpu_ms / ref_cpu:.1f}x | {cm:.1f} / {ref_c:.1f} |")
 
     niceness = os.nice(0)
-    command = (f"{f'nice -n {niceness} ' if niceness else ''}OMP_NUM_THREADS=1 .venv/bin/python bench/bench_sim.py "
+    command = (f"{f'nice -n {niceness} env ' if niceness else ''}OMP_NUM_THREADS=1 .venv/bin/python bench/bench_sim.py "
                + " ".join(a for a in (sys.argv[1:] if argv is None else argv)))
     report = [
         "# Simulation speed",
