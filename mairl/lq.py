@@ -339,7 +339,8 @@ def solve_lq_games_batched(A, B, Q, l, R, r, temperature: float = 1.0, repair: R
 @dataclass(frozen=True, eq=False)
 class OwnControlBatch:
     """Policies of D same-shaped LQ games whose control costs are each player's own (R_ij = 0 and r_ij = 0 for
-    j != i, R_ii = c_i I), solved together by :func:`solve_own_control_games`. Time-major for the forward pass.
+    j != i, R_ii = c_i I), solved together by :func:`solve_double_integrator_games`. Time-major for the forward
+    pass.
 
     P: (T, D, N d, n) gains; alpha: (T, D, N d) feedforward; Sigma: (T, D, N, d, d) covariances;
     repaired: (D,) repaired blocks S_ii per game; ok: (D,) False where S was singular or the gains not finite
@@ -351,88 +352,6 @@ class OwnControlBatch:
     Sigma: np.ndarray
     repaired: np.ndarray
     ok: np.ndarray
-
-
-def solve_own_control_games(A1: np.ndarray, B: np.ndarray, Q: np.ndarray, l: np.ndarray, c: np.ndarray,
-                            r: np.ndarray, temperature: float = 1.0, repair: Repair | str = Repair.EIG_CLIP,
-                            repair_shift: float = 1e-3) -> OwnControlBatch:
-    """The backward pass of :func:`solve_lq_game` for D games with own-control costs, batched.
-
-    A1 (n, n) time-invariant transition, B (N, n, d) control matrices (shared by the D games); Q (T+1, D, N, n, n)
-    symmetric state Hessians and l (T+1, D, N, n) gradients (time-major); c (D, N) > 0: R[i, t, i] = c_i I and
-    R[i, t, j] = 0 for j != i; r (T, D, N, d): r[i, t, i] (r_ij = 0 for j != i). This is the structure of games
-    whose only control feature is effort (the crowd's and the predictor's), where sum_j P_j^T R_ij P_j reduces to
-    c_i P_i^T P_i. The recursion is that of :func:`solve_lq_game` (same repair of non-positive-definite S_ii;
-    ``repair="none"`` marks the game not ok instead of raising); results agree with it to rounding.
-    """
-    repair = Repair(repair)
-    T = r.shape[0]
-    D, N, n = l.shape[1:]
-    d = B.shape[2]
-    nd = N * d
-    BT = np.ascontiguousarray(np.swapaxes(B, -1, -2))  # (N, d, n)
-    Bcat = np.ascontiguousarray(B.transpose(1, 0, 2).reshape(n, nd))  # (n, N d)
-    BcatT = np.ascontiguousarray(Bcat.T)
-    cd = np.repeat(c, d, axis=1)  # (D, N d): the diagonal of blockdiag R_ii
-    diag_flat = np.arange(nd) * (nd + 1)
-    idx = np.arange(N)
-    P = np.empty((T, D, nd, n))
-    alpha = np.empty((T, D, nd))
-    Sdiag = np.empty((T, D, N, d, d))
-    repaired = np.zeros(D, dtype=np.int64)
-    ok = np.ones(D, dtype=bool)
-    Zt, zt = Q[T], l[T]  # (D, N, n, n), (D, N, n)
-    rhs = np.empty((D, nd, n + 1))
-    for t in range(T - 1, -1, -1):
-        BtZ = BT @ Zt  # (D, N, d, n): B_i^T Z_i
-        S = (BtZ @ Bcat).reshape(D, nd * nd)
-        S[:, diag_flat] += cd
-        S = S.reshape(D, nd, nd)
-        S4 = S.reshape(D, N, d, N, d)
-        blocks = S4[:, idx, :, idx, :]  # (N, D, d, d): non-adjacent advanced indices go first
-        if d == 2:
-            a, b, cc = blocks[..., 0, 0], blocks[..., 0, 1], blocks[..., 1, 1]  # the upper b, as solve_lq_game
-            bad = ~((a > 0) & (a * cc - b * b > 0))  # (N, D)
-        else:
-            bad = _not_positive_definite(blocks.reshape(N * D, d, d)).reshape(N, D)
-        if bad.any():
-            if repair is Repair.NONE:
-                ok &= ~bad.any(axis=0)
-            else:
-                r_diag = c.T.reshape(N * D)[:, None, None] * np.eye(d)
-                fixed, _ = _repair_blocks(blocks.reshape(N * D, d, d), bad.reshape(-1), r_diag, repair,
-                                          repair_shift)
-                blocks = fixed.reshape(N, D, d, d)
-                S4[:, idx, :, idx, :] = blocks
-                repaired += bad.sum(axis=0)
-        Sdiag[t] = np.swapaxes(blocks, 0, 1)
-        rhs[:, :, :n] = (BtZ @ A1).reshape(D, nd, n)  # Y_P[i] = B_i^T Z_i A
-        rhs[:, :, n] = (BT @ zt[..., None])[..., 0].reshape(D, nd) + r[t].reshape(D, nd)  # B_i^T zeta_i + r_ii
-        try:
-            sol = np.linalg.solve(S, rhs)
-        except np.linalg.LinAlgError:  # some game is singular: solve one by one to find it
-            sol = np.zeros((D, nd, n + 1))
-            for k in range(D):
-                try:
-                    sol[k] = np.linalg.solve(S[k], rhs[k])
-                except np.linalg.LinAlgError:
-                    ok[k] = False
-        Pc, ac = sol[..., :n], sol[..., n]  # (D, N d, n), (D, N d)
-        P[t], alpha[t] = Pc, ac
-        F = A1 - Bcat @ Pc  # (D, n, n)
-        beta = -(ac @ BcatT)  # (D, n)
-        Pi = Pc.reshape(D, N, d, n)
-        PiT = np.swapaxes(Pi, -1, -2)  # (D, N, n, d)
-        FT = np.swapaxes(F, -1, -2)[:, None]
-        Znew = FT @ (Zt @ F[:, None]) + Q[t] + c[..., None, None] * (PiT @ Pi)
-        PRa = (PiT @ (c[..., None] * ac.reshape(D, N, d) - r[t])[..., None])[..., 0]  # (D, N, n)
-        w = zt + (Zt @ beta[:, None, :, None])[..., 0]  # (D, N, n)
-        zt = (w[..., None, :] @ F[:, None])[..., 0, :] + l[t] + PRa
-        Zt = Znew
-    ok &= np.all(np.isfinite(P.reshape(T, D, -1)), axis=(0, 2)) & np.all(np.isfinite(alpha), axis=(0, 2))
-    Sd = np.where(ok[None, :, None, None, None], Sdiag, np.eye(d))
-    Sigma = temperature * _inv_spd(Sd.reshape(-1, d, d)).reshape(T, D, N, d, d)
-    return OwnControlBatch(P=P, alpha=alpha, Sigma=Sigma, repaired=repaired, ok=ok)
 
 
 def component_major(num_agents: int) -> np.ndarray:
@@ -448,8 +367,10 @@ def solve_double_integrator_games(dt: float, Z_T: np.ndarray, q_index: np.ndarra
                                   l: np.ndarray, c: np.ndarray, r: np.ndarray, temperature: float = 1.0,
                                   repair: Repair | str = Repair.EIG_CLIP, repair_shift: float = 1e-3,
                                   players: np.ndarray | None = None) -> OwnControlBatch:
-    """:func:`solve_own_control_games` for D games of N double-integrator agents (u_i enters p_i with dt^2 / 2
-    and v_i with dt), own-control costs, in the component-major state layout x = (p_1 .. p_N, v_1 .. v_N)
+    """The backward pass of :func:`solve_lq_game` for D games of N double-integrator agents (u_i enters p_i with
+    dt^2 / 2 and v_i with dt) whose control costs are each player's own (R_ij = 0, r_ij = 0 for j != i,
+    R_ii = c_i I: the games whose only control feature is effort, where sum_j P_j^T R_ij P_j = c_i P_i^T P_i),
+    batched, in the component-major state layout x = (p_1 .. p_N, v_1 .. v_N)
     (:func:`component_major`): A = [[I, dt I], [0, I]] and B = [dt^2 / 2 I; dt I], so every product by A or B is
     a sum of two contiguous halves instead of a dense matrix product.
 

@@ -230,9 +230,9 @@ class MairlCrowd:
     the crowd loads the population of the scenario's crowd.mairl.weights (load_weight_population) at its first
     reset and keeps it for later resets of the same weights setting.
 
-    Speed: the games of a pass are solved together (mairl.solver.solve_games: one batched iteration per game size
-    and obstacle layout; each game's result equals mairl.solve_game's to rounding). batched=False solves them one
-    by one with mairl.solve_game (the reference path, kept for the equivalence tests).
+    Speed: the games of a pass are solved together (mairl.solver.solve_games: one batch, each game iterated as
+    mairl.solve_game would, its result equal to solve_game's to rounding). batched=False solves them one by one
+    with mairl.solve_game (the reference path, kept for the equivalence tests).
     """
 
     def __init__(self, population: WeightPopulation | None = None, batched: bool = True) -> None:
