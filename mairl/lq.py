@@ -334,3 +334,165 @@ def solve_lq_games_batched(A, B, Q, l, R, r, temperature: float = 1.0, repair: R
     Sd = np.where(ok[:, None, None, None, None], Sdiag, np.eye(d))
     Sigma = temperature * _inv_spd(Sd.reshape(-1, d, d)).reshape(D, T, N, d, d)
     return LQPolicyBatch(P=P, alpha=alpha, Sigma=Sigma, ok=ok)
+
+
+@dataclass(frozen=True, eq=False)
+class OwnControlBatch:
+    """Policies of D same-shaped LQ games whose control costs are each player's own (R_ij = 0 and r_ij = 0 for
+    j != i, R_ii = c_i I), solved together by :func:`solve_double_integrator_games`. Time-major for the forward
+    pass.
+
+    P: (T, D, N d, n) gains; alpha: (T, D, N d) feedforward; Sigma: (T, D, N, d, d) covariances;
+    repaired: (D,) repaired blocks S_ii per game; ok: (D,) False where S was singular or the gains not finite
+    (that game's entries are then meaningless).
+    """
+
+    P: np.ndarray
+    alpha: np.ndarray
+    Sigma: np.ndarray
+    repaired: np.ndarray
+    ok: np.ndarray
+
+
+def component_major(num_agents: int) -> np.ndarray:
+    """The state permutation of :func:`solve_double_integrator_games`: index (n,) of the agent-major joint state
+    (p_1, v_1, ..., p_N, v_N) at each component-major position (p_1 .. p_N, v_1 .. v_N), i.e.
+    x_component_major = x_agent_major[component_major(N)]."""
+    k = np.arange(num_agents)
+    return np.concatenate([(4 * k[:, None] + np.arange(2)).reshape(-1),
+                           (4 * k[:, None] + 2 + np.arange(2)).reshape(-1)])
+
+
+def solve_double_integrator_games(dt: float, Z_T: np.ndarray, q_index: np.ndarray, q_values: np.ndarray,
+                                  l: np.ndarray, c: np.ndarray, r: np.ndarray, temperature: float = 1.0,
+                                  repair: Repair | str = Repair.EIG_CLIP, repair_shift: float = 1e-3,
+                                  players: np.ndarray | None = None) -> OwnControlBatch:
+    """The backward pass of :func:`solve_lq_game` for D games of N double-integrator agents (u_i enters p_i with
+    dt^2 / 2 and v_i with dt) whose control costs are each player's own (R_ij = 0, r_ij = 0 for j != i,
+    R_ii = c_i I: the games whose only control feature is effort, where sum_j P_j^T R_ij P_j = c_i P_i^T P_i),
+    batched, in the component-major state layout x = (p_1 .. p_N, v_1 .. v_N)
+    (:func:`component_major`): A = [[I, dt I], [0, I]] and B = [dt^2 / 2 I; dt I], so every product by A or B is
+    a sum of two contiguous halves instead of a dense matrix product.
+
+    c (D, N): R_ii = c_i I. players: None (every player of every game) or (M,) the flat indices game * N + i of
+    the players that have costs; every other player (padding) has Q = 0, l = 0, r = 0, hence zero value
+    functions, gains and feedforward, and is carried only as its rows c_i I of S. Z_T (M, n, n) (or (D, N, n, n)
+    without players): terminal state Hessians of those players; q_index (L,) distinct flat indices into their
+    (M, n, n) Hessians and q_values (T, L) the values there of Q at t = 0..T-1 (the features' sparse agent-local
+    and pair blocks; every other entry is zero); l (T+1, M, n), r (T, M, 2) (or (T+1, D, N, n), (T, D, N, 2));
+    all states component-major. The gains P (T, D, N d, n) are returned in the same layout.
+
+    Per step, with Y_i = B^T Z_i A and S~_i = B^T Z_i B + R_i: the gains solve S [P; alpha] = [Y; B^T zeta + r]
+    with row-block i from player i, and the value Hessian is Z_i <- A^T Z_i A + H_i + H_i^T,
+    H_i = P^T (S~_i P / 2 - Y_i), which is F^T Z_i F + P^T R_i P for the closed loop F = A - B P (the quantity of
+    solve_lq_game, with fewer flops and exactly symmetric).
+
+    The blocks S_ii are positive definite whenever every Z_i is positive semi-definite (c_i > 0), which PSD
+    Gauss-Newton Hessians keep; so the pass runs without the per-step test and checks all blocks at the end; only
+    if some block is not positive definite is it re-run with the test and repair at every step (the same result
+    as testing throughout).
+    """
+    D, N = c.shape
+    n = Z_T.shape[-1]
+    if players is None:
+        players = np.arange(D * N)
+        Z_T, l, r = Z_T.reshape(D * N, n, n), l.reshape(l.shape[0], D * N, n), r.reshape(r.shape[0], D * N, 2)
+    args = (dt, Z_T, q_index, q_values, l, c, r, temperature, Repair(repair), repair_shift, players)
+    out = _double_integrator_pass(*args, check=False)
+    return out if out is not None else _double_integrator_pass(*args, check=True)
+
+
+def _pd2(blocks: np.ndarray) -> np.ndarray:
+    """(..., 2, 2) -> (...) True where the block is positive definite by its upper triangle (solve_lq_game's
+    test: a > 0 and a c - b^2 > 0 with b the upper off-diagonal entry)."""
+    a, b, cc = blocks[..., 0, 0], blocks[..., 0, 1], blocks[..., 1, 1]
+    return (a > 0) & (a * cc - b * b > 0)
+
+
+def _double_integrator_pass(dt, Z_T, q_index, q_values, l, c, r, temperature: float, repair: Repair,
+                            repair_shift: float, players: np.ndarray, check: bool) -> OwnControlBatch | None:
+    """The recursion of :func:`solve_double_integrator_games` over the M players with costs; check=False: no
+    per-step test, None if a block S_ii turns out not to be positive definite."""
+    T = r.shape[0]
+    D, N = c.shape
+    M, n = l.shape[1:]
+    d = 2
+    nd = N * d  # = n / 2: the position half of the state
+    h, h2 = float(dt), 0.5 * float(dt) ** 2
+    game, own_i = np.divmod(players, N)  # (M,) each player's game and index in it
+    ar = np.arange(M)
+    idx = np.arange(N)
+    S0 = np.zeros((D, nd * nd))  # blockdiag R_ii: the rows of every player without costs stay these
+    S0[:, np.arange(nd) * (nd + 1)] = np.repeat(c, d, axis=1)
+    cp = c.reshape(-1)[players]  # (M,)
+    own = cp[:, None, None] * np.eye(d)  # (M, d, d)
+    P = np.empty((T, D, nd, n))
+    alpha = np.empty((T, D, nd))
+    Sall = np.empty((T, D, nd, nd))  # the (repaired) S of every step, for the covariances
+    repaired = np.zeros(D, dtype=np.int64)
+    ok = np.ones(D, dtype=bool)
+    own_full = np.zeros((M, 1, nd))  # P_i^T v_i as a row times P: v_i at player i's own columns
+    own_cols = own_full.reshape(M, N, d)
+    rhs = np.zeros((D * N, d, n + 1))
+    Zt, zt = Z_T, l[T]
+    for t in range(T - 1, -1, -1):
+        BtZ = h2 * Zt[:, :nd] + h * Zt[:, nd:]  # B^T Z_i (M, N d, n)
+        Sf = h2 * BtZ[..., :nd] + h * BtZ[..., nd:]  # B^T Z_i B (M, N d, N d)
+        btz = h2 * zt[..., :nd] + h * zt[..., nd:]  # B^T zeta_i (M, N d)
+        YB = np.concatenate([BtZ, btz[..., None]], axis=-1)  # [B^T Z_i A | B^T zeta_i]: velocity cols += dt pos
+        YB[..., nd:n] += h * BtZ[..., :nd]
+        S = S0.copy()
+        S.reshape(D * N, d, nd)[players] += Sf.reshape(M, N, d, nd)[ar, own_i]  # row block i from player i
+        S = S.reshape(D, nd, nd)
+        if check:
+            S4 = S.reshape(D, N, d, N, d)
+            blocks = S4[:, idx, :, idx, :]  # (N, D, d, d)
+            bad = ~_pd2(blocks)
+            if bad.any():
+                if repair is Repair.NONE:
+                    ok &= ~bad.any(axis=0)
+                else:
+                    r_diag = c.T.reshape(N * D)[:, None, None] * np.eye(d)
+                    fixed, _ = _repair_blocks(blocks.reshape(N * D, d, d), bad.reshape(-1), r_diag, repair,
+                                              repair_shift)
+                    S4[:, idx, :, idx, :] = fixed.reshape(N, D, d, d)
+                    repaired += bad.sum(axis=0)
+        Sall[t] = S
+        rhs[players] = YB.reshape(M, N, d, n + 1)[ar, own_i]
+        rhs[players, :, n] += r[t]  # + r_ii
+        try:
+            sol = np.linalg.solve(S, rhs.reshape(D, nd, n + 1))
+        except np.linalg.LinAlgError:  # some game is singular: solve one by one to find it
+            sol = np.zeros((D, nd, n + 1))
+            for k in range(D):
+                try:
+                    sol[k] = np.linalg.solve(S[k], rhs.reshape(D, nd, n + 1)[k])
+                except np.linalg.LinAlgError:
+                    ok[k] = False
+        Pc, ac = sol[..., :n], sol[..., n]  # (D, N d, n), (D, N d)
+        P[t], alpha[t] = Pc, ac
+        Pg, ag = Pc[game], ac[game]  # (M, N d, n), (M, N d): the gains each player's value sees
+        # value Hessians: A^T Z A + H + H^T, H = P^T (S~ P / 2 - Y)
+        Sf.reshape(M, N, d, N, d)[ar, own_i, :, own_i, :] += own  # S~_i = B^T Z_i B + R_i (own block)
+        U = 0.5 * (Sf @ Pg) - YB[..., :n]  # (M, N d, n)
+        H = np.swapaxes(Pg, -1, -2) @ U  # (M, n, n)
+        AZA = Zt.copy()
+        AZA[:, nd:] += h * Zt[:, :nd]  # velocity rows += dt position rows
+        AZA[..., nd:] += h * AZA[..., :nd]  # velocity columns += dt position columns
+        AZA += H
+        AZA += np.swapaxes(H, -1, -2)
+        AZA.reshape(-1)[q_index] += q_values[t]
+        # value gradients: F^T (zeta + Z beta) + l + P_i^T (c_i alpha_i - r_i), beta = -B alpha
+        w = zt - (ag[:, None, :] @ BtZ)[:, 0, :]  # zeta_i - Z_i B alpha (Z symmetric: (B^T Z)^T)
+        own_cols[ar, own_i] = cp[:, None] * ag.reshape(M, N, d)[ar, own_i] - r[t]
+        row = own_full - (h2 * w[..., :nd] + h * w[..., nd:])[:, None, :]  # v_i - B^T w
+        w[..., nd:] += h * w[..., :nd]  # A^T w
+        zt = w + (row @ Pg)[:, 0, :] + l[t]
+        Zt = AZA
+    blocks = Sall.reshape(T, D, N, d, N, d)[:, :, idx, :, idx, :]  # (N, T, D, d, d)
+    if not check and not _pd2(blocks).all():
+        return None
+    ok &= np.all(np.isfinite(P.reshape(T, D, -1)), axis=(0, 2)) & np.all(np.isfinite(alpha), axis=(0, 2))
+    Sd = np.where(ok[None, None, :, None, None], blocks, np.eye(d))
+    Sigma = temperature * _inv_spd(Sd.reshape(-1, d, d)).reshape(N, T, D, d, d).transpose(1, 2, 0, 3, 4)
+    return OwnControlBatch(P=P, alpha=alpha, Sigma=Sigma, repaired=repaired, ok=ok)
