@@ -222,6 +222,14 @@ def calibrate(recordings: Sequence[RealRecording], pop: WeightPopulation, scales
     return best_c, best_s, points
 
 
+def calibrated_criterion(previous_scale: float, interaction_scale: float) -> str:
+    """The sim_noise criterion string written with a calibrated scale."""
+    return (CRITERION + f"; accel_std_mps2 and jitter_std_m are the residual estimate (mairl.irl.estimate_action_noise,"
+            f" which gave covariance_scale {previous_scale:.3g}), the jitter is the one added"
+            + (f"; interaction weights (proximity, ttc) x {interaction_scale:g}, chosen on W1 NN"
+               if interaction_scale != 1.0 else ""))
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # CLI
 # ----------------------------------------------------------------------------------------------------------------
@@ -321,10 +329,10 @@ def main(argv: list[str] | None = None) -> int:
           f"table in {args.out}", file=sys.stderr)
     if args.write:
         new = scaled_population(pop, c, s)
-        crit = CRITERION + (f"; interaction weights x {s:g} (W1 NN)" if s != 1.0 else "")
-        noise = replace(new.sim_noise, criterion=crit)
+        noise = replace(new.sim_noise, criterion=calibrated_criterion(pop.sim_noise_scale, s))
         prov = dict(new.provenance or {})
         prov["noise_calibration"] = {k: v for k, v in record.items() if k != "grid"}
+        prov["noise_calibration"]["previous_sim_noise"] = pop.sim_noise.to_dict() if pop.sim_noise else None
         if s != 1.0:
             prov["interaction_scale"] = {"scale": s, "features": list(INTERACTION_FEATURES)}
         replace(new, sim_noise=noise, provenance=prov).save(args.weights)

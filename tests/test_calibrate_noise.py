@@ -144,6 +144,7 @@ def test_cli_writes_the_choice_into_the_weights_file(tmp_path: Path) -> None:
     assert new.sim_noise.covariance_scale == record["chosen_covariance_scale"]
     assert "calibrate_noise" in new.sim_noise.criterion
     assert new.provenance["noise_calibration"]["previous_covariance_scale"] == 0.7
+    assert new.provenance["noise_calibration"]["previous_sim_noise"]["covariance_scale"] == 0.7
     np.testing.assert_allclose(new.log_mean, POP.log_mean)  # interaction scale 1: weights unchanged
     assert [p["covariance_scale"] for p in record["grid"]] == [0.0, 0.5]
 
