@@ -256,8 +256,9 @@ def _relative(p: str | Path) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--weights", required=True, help="weights file to calibrate (its sim_noise is replaced)")
-    parser.add_argument("--dataset", required=True, choices=("speedway", "sgan"),
-                        help="format of the fitting data: Speedway CSVs or sgan-format text files")
+    parser.add_argument("--dataset", required=True, choices=("speedway", "sgan", "auto"),
+                        help="format of the fitting data: Speedway CSVs, sgan-format text files, or auto (by file "
+                        "name: .csv Speedway, else sgan; for a file fitted on both, e.g. crowd_all.json)")
     parser.add_argument("--tracks", nargs="+", required=True, help="the fitting data's files (never the data set "
                         "the realism is then measured on)")
     parser.add_argument("--scales", default=",".join(f"{c:g}" for c in DEFAULT_SCALES),
@@ -303,7 +304,8 @@ def main(argv: list[str] | None = None) -> int:
     for f in args.tracks:
         if not Path(f).is_file():
             parser.error(f"--tracks: no such file: {f}")
-        load = load_speedway_recording if args.dataset == "speedway" else load_sgan_recording
+        fmt = args.dataset if args.dataset != "auto" else ("speedway" if f.lower().endswith(".csv") else "sgan")
+        load = load_speedway_recording if fmt == "speedway" else load_sgan_recording
         try:
             rec = load(f)
             recs.append(crop_recording(rec, args.max_frames, args.max_pedestrians))

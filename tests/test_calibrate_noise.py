@@ -137,7 +137,7 @@ def test_cli_writes_the_choice_into_the_weights_file(tmp_path: Path) -> None:
     POP.save(weights)
     data = write_sgan(tmp_path / "toy.txt")
     out = tmp_path / "cal.json"
-    assert cal.main(["--weights", str(weights), "--dataset", "sgan", "--tracks", str(data), "--scales", "0,0.5",
+    assert cal.main(["--weights", str(weights), "--dataset", "auto", "--tracks", str(data), "--scales", "0,0.5",
                      "--out", str(out), "--write"]) == 0
     record = json.loads(out.read_text())
     new = WeightPopulation.load(weights)
