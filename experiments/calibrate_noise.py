@@ -254,7 +254,7 @@ def _relative(p: str | Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="experiments/calibrate_noise.py", description=__doc__.split("\n\n")[0])
     parser.add_argument("--weights", required=True, help="weights file to calibrate (its sim_noise is replaced)")
     parser.add_argument("--dataset", required=True, choices=("speedway", "sgan", "auto"),
                         help="format of the fitting data: Speedway CSVs, sgan-format text files, or auto (by file "

@@ -9,11 +9,20 @@ from pathlib import Path
 
 import pytest
 
-from experiments import calibrate_sim_cov, dev_predict, fit_crowd, paper, parked_robot, summarize_planners
+from experiments import (
+    calibrate_noise,
+    calibrate_sim_cov,
+    dev_predict,
+    fit_crowd,
+    paper,
+    parked_robot,
+    summarize_planners,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = {"paper": paper, "calibrate_sim_cov": calibrate_sim_cov, "dev_predict": dev_predict,
-           "summarize_planners": summarize_planners, "fit_crowd": fit_crowd, "parked_robot": parked_robot}
+           "summarize_planners": summarize_planners, "fit_crowd": fit_crowd, "parked_robot": parked_robot,
+           "calibrate_noise": calibrate_noise}
 
 
 def imported_names(path: Path) -> set[str]:
