@@ -15,14 +15,14 @@ averages are over agent-windows, not per window first — that is how the refere
   50/90/95% ellipse, ``d^2 <= chi2_2.ppf(p) = -2 log(1 - p)``; a calibrated forecast scores p.
 - ``n_windows``, ``n_agent_windows``: counts.
 
-Gaussian-mixture forecasts (:class:`mairl.types.GaussianMixtureForecast`, K modes; a Gaussian is K = 1 and is
-scored exactly as above, bit for bit): ADE/FDE of the mixture mean; best-of-20 from 20 mixture samples (a mode
-drawn by its weight, then a trajectory of that mode); NLL of the mixture density -log sum_k w_k N(x; mu_k, S_k);
-coverage of the highest-density region (HDR): the truth is inside the level-p region when the mixture mass of
-{x : p(x) > p(truth)} is at most p. That mass is estimated per (agent-window, step) from ``HDR_SAMPLES``
-samples of the step's marginal mixture (the fraction whose density exceeds the truth's) and stored as the
-equivalent chi-square statistic -2 log(1 - mass), so the coverage rule is the same for both types (for a
-Gaussian the HDR is the Mahalanobis ellipse and the statistic is d^2 itself).
+Gaussian-mixture forecasts (:class:`mairl.types.GaussianMixtureForecast`, K modes; a Gaussian is K = 1 and is scored
+exactly as above, bit for bit): ADE/FDE of the mixture mean; best-of-20 from 20 mixture samples (modes drawn by
+systematic sampling of the weights, :func:`stratified_samples`, then a trajectory of that mode); NLL of the mixture
+density -log sum_k w_k N(x; mu_k, S_k); coverage of the highest-density region (HDR): the truth is inside the
+level-p region when the mixture mass of {x : p(x) > p(truth)} is at most p. That mass is estimated per
+(agent-window, step) from ``HDR_SAMPLES`` samples of the step's marginal mixture (the fraction whose density exceeds
+the truth's) and stored as the equivalent chi-square statistic -2 log(1 - mass), so the coverage rule is the same
+for both types (for a Gaussian the HDR is the Mahalanobis ellipse and the statistic is d^2 itself).
 
 The scene ``"mean"`` averages each metric over the scenes (unweighted); its counts are totals.
 """
@@ -255,12 +255,28 @@ def score_forecast(
     )
 
 
+def stratified_samples(forecast: GaussianMixtureForecast, k: int, rng: np.random.Generator) -> np.ndarray:
+    """(k, N, H, 2) trajectory samples of a mixture with the modes drawn by systematic (stratified) sampling:
+    per agent one uniform u, sample j takes the mode whose cumulative weight interval holds (u + j) / k (each
+    draw is marginally a draw from the mixture; each mode gets floor or ceil of k w_k of the samples, not a
+    multinomial count), then one standard normal pair per (sample, agent) shared by all steps, scaled by the
+    mode's Cholesky factors (as :meth:`GaussianMixtureForecast.sample`)."""
+    n = forecast.n_agents
+    u = (rng.random(n)[None] + np.arange(k)[:, None]) / k  # (k, N)
+    cdf = np.cumsum(forecast.weights, axis=1)  # (N, M)
+    mode = np.minimum((u[..., None] > cdf[None]).sum(axis=-1), forecast.n_modes - 1)  # (k, N)
+    z = rng.standard_normal((k, n, 2))
+    idx = np.arange(n)[None]
+    chol = np.linalg.cholesky(forecast.cov[idx, mode] + 1e-12 * np.eye(2))  # (k, N, H, 2, 2)
+    return forecast.mean[idx, mode] + np.einsum("knhij,knj->knhi", chol, z)
+
+
 def _score_mixture(forecast: GaussianMixtureForecast, truth: np.ndarray, rng: np.random.Generator,
                    k: int) -> ForecastScores:
     mean = forecast.mixture_mean()
     if mean.shape != truth.shape:
         raise ValueError(f"forecast mean {mean.shape} and truth {truth.shape} differ in shape")
-    min_a, min_f = min_ade_fde(forecast.sample(k, rng), truth)
+    min_a, min_f = min_ade_fde(stratified_samples(forecast, k, rng), truth)
     return ForecastScores(
         window=np.zeros(truth.shape[0], dtype=np.int64),
         error=displacement_error(mean, truth),

@@ -145,9 +145,11 @@ def table_markdown(evaluation: Evaluation, *, dataset: str, command: str) -> str
         f"{evaluation.seed}.\n\n",
         table("ADE / FDE [m] (forecast mean)", lambda r: f"{_fmt(r['ade'])} / {_fmt(r['fde'])}"),
         table(f"minADE / minFDE @{k} [m]", lambda r: f"{_fmt(r[f'min_ade_{k}'])} / {_fmt(r[f'min_fde_{k}'])}"),
-        table("Gaussian NLL [nats per agent per step, positions in m]", lambda r: _fmt(r["nll"])),
+        table("NLL of the forecast density (Gaussian, or the Gaussian mixture's) [nats per agent per step, positions "
+              "in m]", lambda r: _fmt(r["nll"])),
         table(
-            "Coverage of the 50 / 90 / 95 % ellipses (nominal 0.50 / 0.90 / 0.95)",
+            "Coverage of the 50 / 90 / 95 % regions: Mahalanobis ellipses of a Gaussian, highest-density regions of a "
+            "mixture (nominal 0.50 / 0.90 / 0.95)",
             lambda r: f"{_fmt(r['coverage_50'])} / {_fmt(r['coverage_90'])} / {_fmt(r['coverage_95'])}",
         ),
         table("Test windows / agent-windows", lambda r: f"{r['n_windows']} / {r['n_agent_windows']}"),

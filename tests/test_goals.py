@@ -164,3 +164,32 @@ def test_fit_on_training_windows_reports_a_converged_likelihood_and_a_fitted_pos
     assert doc["fits"]["mairl_goals"]["crossing"]["gradient_norm"] == pytest.approx(report["gradient_norm"])
     res = ev.results()["mairl_goals"]["crossing"]
     assert 0.0 <= res["coverage_90"] <= 1.0 and np.isfinite(res["nll"])
+    # the posterior's parameters minimise the training mixture NLL: the projected gradient vanishes there
+    assert report["posterior_gradient_norm"] < 1e-3
+    # the modes start at the estimated velocity itself (speed gain 1), not the track filter's fitted gain
+    model = ev.fitted["mairl_goals", "crossing"]
+    assert model.track.speed_gain == 1.0
+    # walkers cross straight: among the goals, the posterior's most probable one is the goal nearest the end of
+    # the walker's track (where it leaves the square)
+    test = windows.windows[half:]
+    history = TrackHistory.from_windows(windows)
+    track_end = {int(a): history.xy[history.agent == a][-1] for a in np.unique(history.agent)}
+    hits, total = 0, 0
+    for w, ctx in zip(test, scene_contexts(list(test)), strict=True):
+        goals = model.scene_goals(ctx)
+        p = model.posterior.weights(w.observation.xy, w.dt, goals)[:, 1:]  # (N, G) goal hypotheses only
+        moving = p.sum(axis=1) > 0
+        end = np.array([track_end[int(a)] for a in w.agent])  # (N, 2)
+        near = np.argmin(np.linalg.norm(end[:, None] - goals.centers[None], axis=-1), axis=1)
+        hits += int(np.sum(np.argmax(p, axis=1)[moving] == near[moving]))
+        total += int(moving.sum())
+    assert total > 20 and hits / total > 0.9
+
+
+def test_config_rejects_unknown_preferred_speed_and_nonpositive_gain():
+    from mairl.predictors import GoalMixtureConfig
+
+    with pytest.raises(ValueError, match="pref_speed"):
+        GoalMixtureConfig(pref_speed="max")
+    with pytest.raises(ValueError, match="speed_gain"):
+        GoalMixtureConfig(speed_gain=0.0)

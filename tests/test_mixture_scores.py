@@ -63,3 +63,25 @@ def test_hdr_statistic_of_two_equal_modes_is_the_mahalanobis_distance():
     m2 = np.einsum("nhi,nhij,nhj->nh", truth - g.mean, np.linalg.inv(g.cov), truth - g.mean)
     mass = -np.expm1(-0.5 * hdr_statistic(f, truth, rng, n_samples=20000))
     np.testing.assert_allclose(mass, -np.expm1(-0.5 * m2), atol=0.02)  # chi2_2 cdf of d^2, 5 binomial sigma
+
+
+def test_stratified_samples_give_each_mode_its_share_and_the_mode_its_spread():
+    from mairl.evaluate import stratified_samples
+
+    w = np.array([[0.55, 0.3, 0.15], [0.05, 0.05, 0.9]])
+    mean = np.zeros((2, 3, 4, 2))
+    mean[:, :, :, 0] = np.array([0.0, 100.0, 200.0])[None, :, None]  # modes far apart: the sample tells its mode
+    cov = np.broadcast_to(0.01 * np.eye(2), (2, 3, 4, 2, 2))
+    f = GaussianMixtureForecast(w, mean, cov, 0.4)
+    rng = np.random.default_rng(0)
+    counts = np.zeros((2, 3))
+    for _ in range(200):
+        s = stratified_samples(f, 20, rng)  # (20, 2, 4, 2)
+        mode = np.rint(s[:, :, 0, 0] / 100.0).astype(int)  # (20, 2)
+        c = np.stack([np.bincount(mode[:, i], minlength=3) for i in range(2)])
+        # systematic sampling: every mode gets floor or ceil of k w of the 20 samples
+        assert np.all(c >= np.floor(20 * w)) and np.all(c <= np.ceil(20 * w))
+        counts += c
+    np.testing.assert_allclose(counts / counts.sum(axis=1, keepdims=True), w, atol=0.01)  # unbiased shares
+    s = stratified_samples(f, 2000, rng)
+    np.testing.assert_allclose(np.std(s[:, :, 0, 1]), 0.1, rtol=0.05)  # the mode's own spread (sd 0.1 m)

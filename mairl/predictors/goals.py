@@ -74,6 +74,14 @@ class GoalMixtureConfig:
     """Modes K of the mixture, keep-going included."""
     reach_margin: float = 2.0
     """A goal nearer than (preferred speed x horizon + this) [m] is moved out to that distance along its bearing."""
+    speed_gain: float | None = 1.0
+    """Speed gain of the modes' start velocity and preferred speed (replaces the track filter's fitted gain; its
+    smoothing is kept). 1: the estimated velocity as it is, because the mixture already hedges the direction (on
+    the development split 1 beat the fitted least-squares gain on all three sets, e.g. ETH/UCY dev ADE / FDE
+    0.449 / 0.989 against 0.460 / 1.001). None: the track filter's fitted gain (as ``mairl``)."""
+    pref_speed: str = "present"
+    """Preferred speed of every hypothesis: ``present`` (the start speed) or ``mean`` (the mean observed speed
+    over the observed steps, times the speed gain)."""
     interaction: bool = False
     """False: the agents' goal games are decoupled (features :data:`DECOUPLED_FEATURES`, no proximity), every
     (agent, hypothesis) solved in one batch (:func:`solve_decoupled_games`); True: the joint game with proximity
@@ -86,14 +94,32 @@ class GoalMixtureConfig:
     """Game solver settings for prediction."""
     fit_windows: int = 60
     """Training windows (a seeded subsample) whose futures are the demonstrations of the weights."""
-    select_windows: int = 200
-    """Training windows (another seeded subsample) on which the posterior and the covariance scale are fitted."""
+    select_windows: int = 400
+    """Training windows (another seeded subsample) on which the posterior and the covariance scale are fitted (on
+    the ETH/UCY development split 400 instead of 200 gave ADE / FDE 0.449 / 0.989 against 0.456 / 1.010: the
+    posterior's NLL optimum moves with the subsample)."""
     irl: IRLConfig = field(default_factory=lambda: IRLConfig(
         objective="likelihood", max_iterations=30, exact_sweeps=0, warm_start_sweeps=4, num_samples=16,
         block_iterations=8, solver=GameSolverConfig(tol=1e-4, max_iterations=60)))
     """Inverse RL settings of the weights (one shared weight vector, run to convergence)."""
+    posterior_objective: str = "nll"
+    """What the posterior's parameters minimise on the selection windows: ``nll`` (the mixture NLL of the futures,
+    jointly with the covariance scale) or ``ade`` (the mean displacement error of the mixture mean, the point
+    forecast; then the covariance scale by the NLL at that posterior)."""
+    posterior_starts: int = 6
+    """Seeded random starts of the posterior fit besides the three fixed ones (its NLL has several local minima;
+    on the development split the fixed starts alone left ADE varying by 2 % between refits)."""
     seed: int = 0
     """Seed of the subsamples and of k-means."""
+
+    def __post_init__(self) -> None:
+        if self.pref_speed not in ("present", "mean"):
+            raise ValueError(f"GoalMixtureConfig.pref_speed must be 'present' or 'mean', got {self.pref_speed!r}")
+        if self.posterior_objective not in ("nll", "ade"):
+            raise ValueError(f"GoalMixtureConfig.posterior_objective must be 'nll' or 'ade', got "
+                             f"{self.posterior_objective!r}")
+        if self.speed_gain is not None and not self.speed_gain > 0:
+            raise ValueError(f"GoalMixtureConfig.speed_gain must be positive or None, got {self.speed_gain}")
 
 
 def mode_goals(pos: np.ndarray, vel: np.ndarray, vpref: np.ndarray, goals: GoalSet, horizon: int, dt: float,
@@ -286,10 +312,18 @@ class GoalMixturePredictor:
         return online_goal_set(context.history, context.source, context.frame, self.config.n_goals,
                                self.config.seed)
 
+    def _start(self, obs: Observation, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """Start states x0 (N, 4) and preferred speeds (N,) from the observed past (``config.pref_speed``)."""
+        x0, _, vpref = infer_start(obs, horizon, self.config.game, self.track)
+        if self.config.pref_speed == "mean":
+            gain = self.track.speed_gain if self.track is not None else 1.0
+            vpref = np.maximum(gain * np.linalg.norm(obs.velocity, axis=-1).mean(axis=1), self.config.game.min_speed)
+        return x0, vpref
+
     # -- the modes --------------------------------------------------------------------------------------------
     def _hypotheses(self, obs: Observation, horizon: int, goals: GoalSet):
         """x0 (N, 4), vpref (N,), hypothesis goals (N, 1 + G, 2)."""
-        x0, _, vpref = infer_start(obs, horizon, self.config.game, self.track)
+        x0, vpref = self._start(obs, horizon)
         g = mode_goals(x0[:, :2], x0[:, 2:], vpref, goals, horizon, obs.dt, self.config.reach_margin)
         return x0, vpref, g
 
@@ -365,7 +399,7 @@ class GoalMixturePredictor:
         moved out as in prediction (:func:`mode_goals`)."""
         obs = w.observation
         cfg = self.config.game
-        x0, _, vpref = infer_start(obs, w.n_pred, cfg, self.track)
+        x0, vpref = self._start(obs, w.n_pred)
         states, controls = _demo_arrays(x0, w.future, w.dt)
         end = GoalSet(w.future[:, -1], np.ones(w.n_agents) / w.n_agents)
         hyp = mode_goals(x0[:, :2], x0[:, 2:], vpref, end, w.n_pred, w.dt, self.config.reach_margin)
@@ -388,6 +422,8 @@ class GoalMixturePredictor:
         rng = np.random.default_rng(cfg.seed)
         gcfg = cfg.game
         track = TrackFilter.fit(train, gain=gcfg.track_gain) if gcfg.fit_track else TrackFilter()
+        if cfg.speed_gain is not None:
+            track = replace(track, speed_gain=cfg.speed_gain)
         model = replace(self, track=track, cv=ConstantVelocity().fit(train),
                         goal_sets=training_goal_sets(train, cfg.n_goals, cfg.seed))
         pick = np.sort(rng.choice(len(train), size=min(cfg.fit_windows, len(train)), replace=False))
@@ -397,25 +433,28 @@ class GoalMixturePredictor:
         gnorm, grad = likelihood_gradient_norm(demos, weights, cfg.irl.solver)
         model = replace(model, weights=weights, posterior=GoalPosterior())
         sel = np.sort(rng.choice(len(train), size=min(cfg.select_windows, len(train)), replace=False))
-        posterior, scale, nll = model._select_posterior([train[int(i)] for i in sel])
+        posterior, scale, nll, pgrad = model._select_posterior([train[int(i)] for i in sel])
         report = {"weights": dict(zip(self.features, weights.tolist(), strict=True)),
                   "irl_converged": bool(res.converged), "irl_sweeps": int(res.iterations),
                   "irl_mean_nll": float(res.objective[-1]), "gradient_norm": gnorm, "gradient": grad.tolist(),
                   "n_demonstrations": len(demos), "posterior": dataclasses.asdict(posterior),
-                  "cov_scale": scale, "selection_nll": nll, "n_selection_windows": int(sel.size),
+                  "cov_scale": scale, "selection_nll": nll, "posterior_gradient_norm": float(np.linalg.norm(pgrad)),
+                  "posterior_gradient": pgrad.tolist(), "n_selection_windows": int(sel.size),
                   "goal_sets": {k: int(v.n_goals) for k, v in (model.goal_sets or {}).items()}}
         return replace(model, posterior=posterior, cov_scale=scale, fit_report=report)
 
-    def _select_posterior(self, windows: Sequence[Window]) -> tuple[GoalPosterior, float, float]:
-        """(posterior, covariance scale, mean NLL): the posterior's parameters and the log covariance scale that
-        minimise the mixture NLL of the windows' futures (L-BFGS-B, all hypotheses as modes).
+    def _select_posterior(self, windows: Sequence[Window]) -> tuple[GoalPosterior, float, float, np.ndarray]:
+        """(posterior, covariance scale, mean NLL, projected gradient (8,)): the posterior's parameters and the log
+        covariance scale that minimise the mixture NLL of the windows' futures (L-BFGS-B, all hypotheses as
+        modes). The gradient is the objective's central-difference gradient at the result, with the components
+        that point out of the box at an active bound set to 0 (a constrained minimum has it ~0).
 
         Each window's goals are the training goal set of its frame (as in prediction); the games toward every
         hypothesis are solved once, so the optimisation costs closed-form scores only."""
         from scipy.optimize import minimize
 
         g_max = 1 + max((g.n_goals for g in (self.goal_sets or {}).values()), default=0)
-        terms, valid, moving, m2, logdet = [], [], [], [], []
+        terms, valid, moving, m2, logdet, resid = [], [], [], [], [], []
         for w in windows:
             obs = w.observation
             goals = (self.goal_sets or {}).get(frame_key(w.source), GoalSet.empty())
@@ -433,6 +472,9 @@ class GoalMixturePredictor:
             inv = np.linalg.inv(cov)[:, None]  # (N, 1, H, 2, 2)
             d2 = np.zeros((n, g_max, w.n_pred))
             d2[:, :g1] = np.einsum("nmhi,nmhij,nmhj->nmh", e, inv, e)
+            r = np.zeros((n, g_max, w.n_pred, 2))
+            r[:, :g1] = e
+            resid.append(r)
             terms.append(t)
             valid.append(ok)
             moving.append(np.linalg.norm(obs.xy[:, -1] - obs.xy[:, -2], axis=-1) / obs.dt > GoalPosterior().v_min)
@@ -441,17 +483,27 @@ class GoalMixturePredictor:
         terms_a = np.concatenate(terms, axis=1)  # (4, A, G)
         valid_a, moving_a = np.concatenate(valid), np.concatenate(moving)  # (A, M), (A,)
         m2_a, logdet_a = np.concatenate(m2), np.concatenate(logdet)  # (A, M, H), (A, H)
+        resid_a = np.concatenate(resid)  # (A, M, H, 2) truth minus each hypothesis' mode mean
         standing = np.zeros_like(valid_a)
         standing[:, 0] = True
 
-        def nll(params):
-            kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local, log_scale = params
+        def log_weights(params):
+            kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local = params[:7]
             s_goal = (kappa * terms_a[0] + kappa_last * terms_a[1] + prior_power * terms_a[2]
                       + dist_power * terms_a[3] + turn * terms_a[4] + local * terms_a[5])
             s = np.concatenate([np.full((s_goal.shape[0], 1), kappa + kappa_last + keep_bias), s_goal], axis=1)
             s = np.where(valid_a & (moving_a[:, None] | standing), s, -np.inf)
             logw = s - s.max(axis=1, keepdims=True)
-            logw -= np.log(np.exp(logw).sum(axis=1, keepdims=True))  # (A, M)
+            return logw - np.log(np.exp(logw).sum(axis=1, keepdims=True))  # (A, M)
+
+        def mean_error(params):
+            """Mean displacement error [m] of the mixture mean (the point forecast) over agents and steps."""
+            d = np.einsum("am,amhi->ahi", np.exp(log_weights(params)), resid_a)
+            return float(np.mean(np.sqrt(np.sum(d * d, axis=-1) + 1e-8)))
+
+        def nll(params):
+            log_scale = params[7]
+            logw = log_weights(params)
             comp = logw[..., None] - 0.5 * m2_a * np.exp(-log_scale) - log_scale - 0.5 * logdet_a[:, None] \
                 - np.log(2 * np.pi)  # (A, M, H)
             top = comp.max(axis=1)
@@ -459,15 +511,44 @@ class GoalMixturePredictor:
 
         bounds = [(0.0, 50.0), (0.0, 50.0), (-3.0, 3.0), (-3.0, 3.0), (-10.0, 10.0), (-20.0, 20.0), (0.0, 5.0),
                   (-4.0, 2.0)]
-        # the objective has several local minima (keep going vs a goal straight ahead trade off): a few starts
-        starts = ([2.0, 2.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0], [2.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0],
-                  [0.0, 2.0, 0.0, 1.0, 4.0, 0.0, 1.5, 0.0])
-        res = min((minimize(nll, np.array(x0), method="L-BFGS-B", bounds=bounds, options={"maxiter": 300})
-                   for x0 in starts), key=lambda r: r.fun)
-        kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local, log_scale = (float(v) for v in res.x)
+        # the objective has several local minima (keep going vs a goal straight ahead trade off): three fixed
+        # starts and ``posterior_starts`` seeded uniform ones in the box (capped at +-5), the lowest NLL wins
+        starts = [[2.0, 2.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0], [2.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+                  [0.0, 2.0, 0.0, 1.0, 4.0, 0.0, 1.5, 0.0]]
+        rng = np.random.default_rng(self.config.seed)
+        for _ in range(self.config.posterior_starts):
+            starts.append([*(rng.uniform(max(lo, -5.0), min(hi, 5.0)) for lo, hi in bounds[:-1]), 0.0])
+        if self.config.posterior_objective == "nll":
+            res = min((minimize(nll, np.array(x0), method="L-BFGS-B", bounds=bounds, options={"maxiter": 300})
+                       for x0 in starts), key=lambda r: r.fun)
+            x, grad = res.x, projected_gradient(nll, res.x, bounds)
+        else:  # the point forecast's error, then the covariance scale by the NLL at that posterior
+            res = min((minimize(mean_error, np.array(x0[:7]), method="L-BFGS-B", bounds=bounds[:7],
+                                options={"maxiter": 300}) for x0 in starts), key=lambda r: r.fun)
+            sc = minimize(lambda v: nll(np.append(res.x, v)), np.zeros(1), method="L-BFGS-B", bounds=bounds[7:])
+            x = np.append(res.x, sc.x)
+            grad = np.append(projected_gradient(mean_error, res.x, bounds[:7]),
+                             projected_gradient(lambda v: nll(np.append(res.x, v)), sc.x, bounds[7:]))
+        kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local, log_scale = (float(v) for v in x)
         post = GoalPosterior(kappa=kappa, kappa_last=kappa_last, prior_power=prior_power, dist_power=dist_power,
                              keep_bias=keep_bias, turn_weight=turn, local_power=local)
-        return post, float(np.exp(log_scale)), float(res.fun)
+        return post, float(np.exp(log_scale)), nll(x), grad
+
+
+def projected_gradient(f, x: np.ndarray, bounds: Sequence[tuple[float, float]], step: float = 1e-5) -> np.ndarray:
+    """Central-difference gradient of f at x, with each component at a bound that points out of the box
+    (descent would leave it) set to 0: the first-order optimality measure of a box-constrained minimum."""
+    g = np.zeros(x.size)
+    for i in range(x.size):
+        hi, lo = x.copy(), x.copy()
+        hi[i] += step
+        lo[i] -= step
+        g[i] = (f(hi) - f(lo)) / (2 * step)
+    low = np.array([b[0] for b in bounds])
+    high = np.array([b[1] for b in bounds])
+    at_low, at_high = x <= low + 1e-8, x >= high - 1e-8
+    g[(at_low & (g > 0)) | (at_high & (g < 0))] = 0.0
+    return g
 
 
 def mixture_nll(weights: np.ndarray, mean: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> np.ndarray:

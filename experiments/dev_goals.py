@@ -1,0 +1,347 @@
+"""Development-split study of the goal posterior and of how the most-likely forecast is formed (issue 15).
+
+The expensive parts of ``mairl_goals`` (the endpoint-trained game weights, every hypothesis' mode mean) are computed
+once per development set; the posterior variants are then closed-form scores. For each set
+(:func:`mairl.data.development_splits`) it fits the default predictor on the set's fitting windows, solves every
+(agent, hypothesis) game of a seeded subsample of the fitting windows (where posterior parameters are fitted) and of
+the scored windows, and prints ADE / FDE of the most-likely forecast for each variant of the posterior and of the
+point forecast, with cv, the keep-going mode alone and the oracle (best hypothesis per agent) as references.
+
+    python experiments/dev_goals.py --data-dir ../shared/data [--sets ethucy-dev,dense-dev,small-dev]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pickle
+import time
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from mairl.data import development_splits
+from mairl.goals import GoalPosterior, GoalSet, frame_key
+from mairl.predictors.goals import GoalMixtureConfig, GoalMixturePredictor
+
+
+@dataclass
+class Cached:
+    """Per agent-window arrays of a set of windows (A agent-windows, M = 1 + G_max hypotheses)."""
+
+    means: np.ndarray  # (A, M, H, 2) mode means (unused hypotheses: copies of keep going)
+    valid: np.ndarray  # (A, M) hypothesis exists
+    xy: list  # observed positions per window
+    goals: list  # GoalSet per window
+    truth: np.ndarray  # (A, H, 2)
+    cv: np.ndarray  # (A, H, 2) constant-velocity mean
+    cov: np.ndarray  # (A, H, 2, 2) cv covariance
+    dt: float
+
+
+def cache(model: GoalMixturePredictor, windows, own_tracks_out: bool, contexts=None) -> Cached:
+    g_max = 1 + max((g.n_goals for g in (model.goal_sets or {}).values()), default=0)
+    means, valid, xys, goal_list, truth, cvm, cov = [], [], [], [], [], [], []
+    for i, w in enumerate(windows):
+        obs = w.observation
+        if contexts is not None:
+            goals = model.scene_goals(contexts[i])
+        else:
+            goals = (model.goal_sets or {}).get(frame_key(w.source), GoalSet.empty())
+        if own_tracks_out:
+            goals = goals.without_tracks([f"{w.source}|{a}" for a in w.agent])
+        x0, vpref, hyp = model._hypotheses(obs, w.n_pred, goals)
+        m = model._mode_means(obs, w.n_pred, x0, vpref, hyp, model.weights)
+        n, g1 = m.shape[:2]
+        full = np.repeat(m[:, :1], g_max, axis=1)
+        full[:, :g1] = m
+        ok = np.zeros((n, g_max), bool)
+        ok[:, :g1] = True
+        means.append(full)
+        valid.append(ok)
+        xys.append(obs.xy)
+        goal_list.append(goals)
+        truth.append(w.future)
+        f = model.cv.predict(obs, w.n_pred, np.random.default_rng(0))
+        cvm.append(f.mean)
+        cov.append(f.cov)
+    return Cached(np.concatenate(means), np.concatenate(valid), xys, goal_list, np.concatenate(truth),
+                  np.concatenate(cvm), np.concatenate(cov), windows[0].dt)
+
+
+def terms_of(c: Cached, g_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """(6, A, G_max - 1) posterior terms and (A,) moving mask."""
+    out, moving = [], []
+    for xy, goals in zip(c.xy, c.goals, strict=True):
+        t = np.zeros((6, xy.shape[0], g_max - 1))
+        if goals.n_goals:
+            t[:, :, :goals.n_goals] = GoalPosterior().terms(xy, c.dt, goals)
+        out.append(t)
+        moving.append(np.linalg.norm(xy[:, -1] - xy[:, -2], axis=-1) / c.dt > GoalPosterior().v_min)
+    return np.concatenate(out, axis=1), np.concatenate(moving)
+
+
+def posterior_weights(params: np.ndarray, terms: np.ndarray, valid: np.ndarray, moving: np.ndarray,
+                      temperature: float = 1.0) -> np.ndarray:
+    """(A, M) softmax posterior of GoalPosterior's score with params (kappa, kappa_last, prior, dist, keep, turn,
+    local) over the valid hypotheses; standing agents keep going."""
+    kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local = params[:7]
+    s_goal = (kappa * terms[0] + kappa_last * terms[1] + prior_power * terms[2] + dist_power * terms[3]
+              + turn * terms[4] + local * terms[5])
+    s = np.concatenate([np.full((s_goal.shape[0], 1), kappa + kappa_last + keep_bias), s_goal], axis=1) / temperature
+    s = np.where(valid, s, -np.inf)
+    s[~moving, 1:] = -np.inf
+    s[~moving, 0] = 0.0
+    p = np.exp(s - s.max(axis=1, keepdims=True))
+    return p / p.sum(axis=1, keepdims=True)
+
+
+def extended_features(c: Cached, g_max: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Goal features (A, G_max - 1, D), keep-going features (A, D + E) and the moving mask (A,).
+
+    Goal features: mean cos of the observed headings to the goal's bearing, present cos, cos two steps earlier,
+    progress (distance gained toward the goal over the observed path length), log prior share, log distance,
+    turning, log(1 + field count), present cos x present speed. Keep going takes the ideal value of the heading
+    terms (cos 1, progress 1, speed x 1) and 0 for the others, plus its own bias, present speed and observed
+    absolute turning rate [rad/s]."""
+    feats, keeps, moving = [], [], []
+    for xy, goals in zip(c.xy, c.goals, strict=True):
+        n = xy.shape[0]
+        v = np.diff(xy, axis=1) / c.dt  # (N, T-1, 2)
+        speed = np.linalg.norm(v, axis=-1)
+        f = np.zeros((n, g_max - 1, 9))
+        if goals.n_goals:
+            t = GoalPosterior().terms(xy, c.dt, goals)  # (6, N, G)
+            to_goal = goals.centers[None, None] - xy[:, 1:, None]  # (N, T-1, G, 2)
+            dist = np.linalg.norm(to_goal, axis=-1)
+            cos = np.einsum("ntk,ntgk->ntg", v, to_goal) / np.maximum(speed[..., None] * dist, 1e-9)
+            d0 = np.linalg.norm(goals.centers[None] - xy[:, 0, None], axis=-1)  # (N, G)
+            path = np.maximum(speed.sum(axis=1) * c.dt, 1e-3)[:, None]
+            prog = (d0 - dist[:, -1]) / path
+            g = goals.n_goals
+            f[:, :g] = np.stack([t[0], t[1], cos[:, -3], prog, t[2], t[3], t[4], t[5], t[1] * speed[:, -1:]],
+                                axis=-1)
+        ang = np.arctan2(v[..., 1], v[..., 0])
+        dang = np.abs(np.angle(np.exp(1j * np.diff(ang, axis=1))))  # (N, T-2)
+        ok = (speed[:, 1:] > 0.2) & (speed[:, :-1] > 0.2)
+        turn_rate = np.where(ok, dang, 0).sum(axis=1) / np.maximum(ok.sum(axis=1), 1) / c.dt
+        k = np.zeros((n, 12))
+        k[:, [0, 1, 2, 3]] = 1.0
+        k[:, 8] = speed[:, -1]
+        k[:, 9] = 1.0
+        k[:, 10] = speed[:, -1]
+        k[:, 11] = turn_rate
+        feats.append(f)
+        keeps.append(k)
+        moving.append(speed[:, -1] > GoalPosterior().v_min)
+    return np.concatenate(feats), np.concatenate(keeps), np.concatenate(moving)
+
+
+def linear_posterior(theta: np.ndarray, f: np.ndarray, k: np.ndarray, valid: np.ndarray, moving: np.ndarray,
+                     log: bool = False) -> np.ndarray:
+    d = f.shape[-1]
+    s = np.concatenate([(k[:, :d] @ theta[:d] + k[:, d:] @ theta[d:])[:, None], f @ theta[:d]], axis=1)
+    s = np.where(valid, s, -np.inf)
+    s[~moving, 1:] = -np.inf
+    s[~moving, 0] = 0.0
+    s = s - s.max(axis=1, keepdims=True)
+    logp = s - np.log(np.exp(s).sum(axis=1, keepdims=True))
+    return logp if log else np.exp(logp)
+
+
+def fit_linear(objective: str, f, k, valid, moving, means, truth, cov, mask=None, reg: float = 1e-3):
+    """Fit theta (D + E) on fitting windows by an objective: 'ce' (log posterior of the hypothesis whose mode is
+    nearest the truth), 'mse' (squared error of the mixture mean), 'ade' (its L2 error), 'nll' (mixture NLL with
+    the cv covariance times a fitted scale). mask (D + E,) bool: parameters free (others 0)."""
+    from scipy.optimize import minimize
+
+    n_p = f.shape[-1] + k.shape[-1] - f.shape[-1]
+    mask = np.ones(n_p, bool) if mask is None else mask
+    err = np.linalg.norm(means - truth[:, None], axis=-1).mean(axis=-1)
+    err = np.where(valid, err, np.inf)
+    label = np.argmin(err, axis=1)
+    e = truth[:, None] - means
+    m2 = np.einsum("amhi,ahij,amhj->amh", e, np.linalg.inv(cov), e)
+    logdet = np.log(np.linalg.det(cov))
+    mv = moving
+
+    def loss(x):
+        th = np.zeros(n_p)
+        th[mask] = x[:mask.sum()]
+        if objective == "ce":
+            lp = linear_posterior(th, f, k, valid, moving, log=True)
+            val = -lp[np.arange(label.size), label][mv].mean()
+        elif objective in ("mse", "ade"):
+            w = linear_posterior(th, f, k, valid, moving)
+            d = point(w, means) - truth
+            val = (d ** 2).sum(-1).mean() if objective == "mse" else np.sqrt((d ** 2).sum(-1) + 1e-6).mean()
+        else:
+            ls = x[-1]
+            lp = linear_posterior(th, f, k, valid, moving, log=True)
+            comp = lp[..., None] - 0.5 * m2 * np.exp(-ls) - ls - 0.5 * logdet[:, None] - np.log(2 * np.pi)
+            top = comp.max(axis=1)
+            val = -np.mean(top + np.log(np.exp(comp - top[:, None]).sum(axis=1)))
+        return val + reg * float(x[:mask.sum()] @ x[:mask.sum()])
+
+    x0 = np.zeros(mask.sum() + (1 if objective == "nll" else 0))
+    res = minimize(loss, x0, method="L-BFGS-B", options={"maxiter": 500})
+    th = np.zeros(n_p)
+    th[mask] = res.x[:mask.sum()]
+    return th, res
+
+
+def top_k(p: np.ndarray, k: int) -> np.ndarray:
+    order = np.argsort(-p, axis=1, kind="stable")
+    out = np.zeros_like(p)
+    rows = np.arange(p.shape[0])[:, None]
+    out[rows, order[:, :k]] = p[rows, order[:, :k]]
+    return out / out.sum(axis=1, keepdims=True)
+
+
+def best_of(w: np.ndarray, means: np.ndarray, cov: np.ndarray, truth: np.ndarray, k: int, rng,
+            systematic: bool = False) -> tuple[float, float, float]:
+    """minADE, minFDE over k samples of the mixture (weights (A, M), means (A, M, H, 2), shared covariance
+    (A, H, 2, 2)): a mode per sample (by weight; ``systematic``: one uniform per agent, u + j / k), then one
+    standard normal pair shared by the steps; and the mixture NLL per agent and step."""
+    a = w.shape[0]
+    u = rng.random((k, a))
+    if systematic:
+        u = (rng.random(a)[None] + np.arange(k)[:, None]) / k
+    cdf = np.cumsum(w, axis=1)
+    mode = np.minimum((u[..., None] > cdf[None]).sum(axis=-1), w.shape[1] - 1)  # (k, A)
+    chol = np.linalg.cholesky(cov + 1e-12 * np.eye(2))  # (A, H, 2, 2)
+    z = rng.standard_normal((k, a, 2))
+    s = means[np.arange(a)[None], mode] + np.einsum("ahij,kaj->kahi", chol, z)  # (k, A, H, 2)
+    e = np.linalg.norm(s - truth[None], axis=-1)
+    d = truth[:, None] - means
+    m2 = np.einsum("amhi,ahij,amhj->amh", d, np.linalg.inv(cov), d)
+    with np.errstate(divide="ignore"):
+        comp = np.log(w)[..., None] - 0.5 * m2 - 0.5 * np.log(np.linalg.det(cov))[:, None] - np.log(2 * np.pi)
+    top = comp.max(axis=1)
+    nll = -(top + np.log(np.exp(comp - top[:, None]).sum(axis=1)))
+    return float(e.mean(axis=-1).min(axis=0).mean()), float(e[..., -1].min(axis=0).mean()), float(nll.mean())
+
+
+def ade_fde(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    e = np.linalg.norm(pred - truth, axis=-1)
+    return float(e.mean()), float(e[:, -1].mean())
+
+
+def point(w: np.ndarray, means: np.ndarray) -> np.ndarray:
+    return np.einsum("am,amhi->ahi", w, means)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="experiments/dev_goals.py", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data-dir", type=Path, default=Path("../shared/data"))
+    ap.add_argument("--sets", default="ethucy-dev,dense-dev,small-dev")
+    ap.add_argument("--out", type=Path, default=None, help="also write the rows as JSON here")
+    ap.add_argument("--config", default="",
+                    help="GoalMixtureConfig fields, e.g. speed_gain=none,pref_speed=mean (default: the defaults)")
+    ap.add_argument("--cache", type=Path, default=None, help="pickle the fitted model and solved modes here (reused)")
+    args = ap.parse_args(argv)
+    from mairl.evaluate import scene_contexts
+
+    rows = []
+    config = GoalMixtureConfig()
+    for item in filter(None, args.config.split(",")):
+        key, value = item.split("=")
+        if key not in {f.name for f in fields(GoalMixtureConfig)}:
+            ap.error(f"argument --config: unknown GoalMixtureConfig field {key!r}")
+        old = getattr(config, key)
+        config = replace(config, **{key: None if value == "none" else type(old or 1.0)(value)
+                                    if not isinstance(old, str) else value})
+    for split in development_splits(args.data_dir):
+        if split.name not in args.sets.split(","):
+            continue
+        train, test = list(split.train), list(split.test)
+        tag = "" if not args.config else "-" + args.config.replace("=", "").replace(",", "-")
+        path = args.cache / f"{split.name}{tag}.pkl" if args.cache else None
+        if path is not None and path.exists():
+            model, fit_c, test_c = pickle.loads(path.read_bytes())
+        else:
+            t0 = time.perf_counter()
+            model = GoalMixturePredictor(config=config).fit(train)
+            print(f"track {model.track}", flush=True)
+            print(f"## {split.name}: fit {time.perf_counter() - t0:.0f} s; {json.dumps(model.fit_report)}",
+                  flush=True)
+            rng = np.random.default_rng(model.config.seed + 1)
+            sel = np.sort(rng.choice(len(train), size=min(model.config.select_windows, len(train)), replace=False))
+            fit_c = cache(model, [train[int(i)] for i in sel], own_tracks_out=True)
+            test_c = cache(model, test, own_tracks_out=False, contexts=scene_contexts(test))
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_bytes(pickle.dumps((model, fit_c, test_c)))
+        g_max = fit_c.means.shape[1]
+        fit_t, fit_mv = terms_of(fit_c, g_max)
+        test_t, test_mv = terms_of(test_c, g_max)
+        p = model.posterior
+        params = np.array([p.kappa, p.kappa_last, p.prior_power, p.dist_power, p.keep_bias, p.turn_weight,
+                           p.local_power])
+
+        def report(name, pred, s=split.name, truth=test_c.truth):
+            a, f = ade_fde(pred, truth)
+            rows.append({"set": s, "variant": name, "ade": a, "fde": f})
+            print(f"| {s} | {name} | {a:.3f} | {f:.3f} |", flush=True)
+
+        report("cv", test_c.cv)
+        report("keep-going mode", test_c.means[:, 0])
+        err = np.linalg.norm(test_c.means - test_c.truth[:, None], axis=-1).mean(axis=-1)  # (A, M)
+        err = np.where(test_c.valid, err, np.inf)
+        best = np.argmin(err, axis=1)
+        report("oracle hypothesis", test_c.means[np.arange(best.size), best])
+        w = posterior_weights(params, test_t, test_c.valid, test_mv)
+        report("default: fitted NLL posterior, top-5 mixture mean", point(top_k(w, 5), test_c.means))
+        report("default posterior, all-hypotheses mixture mean", point(w, test_c.means))
+        top = np.argmax(w, axis=1)
+        report("default posterior, top mode", test_c.means[np.arange(top.size), top])
+        # shrinkage of the mixture mean toward the keep-going mode: keep + lam (mix - keep), lam by least squares on
+        # the fitting windows (one scalar), and lam = a + b * (1 - max weight) (flat posterior: shrink more)
+        wf = top_k(posterior_weights(params, fit_t, fit_c.valid, fit_mv), 5)
+        wt = top_k(w, 5)
+        dfit = point(wf, fit_c.means) - fit_c.means[:, 0]
+        rfit = fit_c.truth - fit_c.means[:, 0]
+        lam = float((dfit * rfit).sum() / max((dfit * dfit).sum(), 1e-12))
+        report(f"default posterior, shrunk to keep going (lam {lam:.2f})",
+               test_c.means[:, 0] + lam * (point(wt, test_c.means) - test_c.means[:, 0]))
+        basis_f = np.stack([np.ones(wf.shape[0]), 1 - wf.max(axis=1)], axis=1)  # (A, 2)
+        xf = (basis_f[:, None, None, :] * dfit[..., None]).reshape(-1, 2)
+        ab = np.linalg.lstsq(xf, rfit.reshape(-1), rcond=None)[0]
+        basis_t = np.stack([np.ones(wt.shape[0]), 1 - wt.max(axis=1)], axis=1)
+        lam_t = basis_t @ ab
+        report(f"default posterior, shrunk by flatness (a {ab[0]:.2f}, b {ab[1]:.2f})",
+               test_c.means[:, 0] + lam_t[:, None, None] * (point(wt, test_c.means) - test_c.means[:, 0]))
+        cov = model.cov_scale * test_c.cov
+        for kk in (5, 8, g_max):
+            for sysm in (False, True):
+                for temp in (1.0, 1.5, 2.0):
+                    wk = top_k(posterior_weights(params, test_t, test_c.valid, test_mv, temperature=temp), kk)
+                    ma, mf, nl = best_of(wk, test_c.means, cov, test_c.truth, 20, np.random.default_rng(0), sysm)
+                    print(f"| {split.name} | best-of-20: K {kk}, {'systematic' if sysm else 'random'} modes, "
+                          f"temperature {temp} | {ma:.3f} | {mf:.3f} | NLL {nl:.3f} |", flush=True)
+        ff, fk, fmv = extended_features(fit_c, g_max)
+        tf, tk, tmv = extended_features(test_c, g_max)
+        n_d, n_e = ff.shape[-1], fk.shape[-1] - ff.shape[-1]
+        basic = np.zeros(n_d + n_e, bool)
+        basic[[0, 1, 4, 5, 6, 7, n_d]] = True  # the default posterior's terms
+        for obj in ("nll", "ce", "mse", "ade"):
+            for fname, mask in (("basic", basic), ("extended", None)):
+                t1 = time.perf_counter()
+                th, res = fit_linear(obj, ff, fk, fit_c.valid, fmv, fit_c.means, fit_c.truth, fit_c.cov, mask)
+                w = linear_posterior(th, tf, tk, test_c.valid, tmv)
+                gn = float(np.linalg.norm(res.jac)) if res.jac is not None else float("nan")
+                tag = f"{obj} fit, {fname} terms (|grad| {gn:.1e}, {time.perf_counter() - t1:.0f} s)"
+                report(tag + ", top-5 mean", point(top_k(w, 5), test_c.means))
+                report(tag + ", all mean", point(w, test_c.means))
+                top = np.argmax(w, axis=1)
+                report(tag + ", top mode", test_c.means[np.arange(top.size), top])
+                print("theta", np.round(th, 3).tolist(), flush=True)
+    if args.out:
+        args.out.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
