@@ -4,7 +4,8 @@ hypothesis, combined by the goal posterior into a Gaussian-mixture forecast (iss
 Inputs (nothing from a window's future):
 
 - the observed past of the scene (:class:`mairl.types.Observation`): start state from the fitted track filter
-  (as ``mairl``), posterior over goals from the observed headings (:class:`mairl.goals.GoalPosterior`);
+  (as ``mairl``, but with speed gain 1 by default: ``GoalMixtureConfig.speed_gain``), posterior over goals from
+  the observed headings (:class:`mairl.goals.GoalPosterior`);
 - a :class:`mairl.predictors.base.SceneContext` when the caller has one (``predict_in_scene``): the recording
   and the rows of its tracks up to the window's last observed frame. Goals are the training goal set of the
   recording's coordinate frame (:func:`mairl.goals.training_goal_sets`) or, where the training data has no track
