@@ -12,6 +12,7 @@ import pytest
 from experiments import (
     calibrate_noise,
     calibrate_sim_cov,
+    dev_goals,
     dev_predict,
     fit_crowd,
     paper,
@@ -22,7 +23,7 @@ from experiments import (
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = {"paper": paper, "calibrate_sim_cov": calibrate_sim_cov, "dev_predict": dev_predict,
            "summarize_planners": summarize_planners, "fit_crowd": fit_crowd, "parked_robot": parked_robot,
-           "calibrate_noise": calibrate_noise}
+           "calibrate_noise": calibrate_noise, "dev_goals": dev_goals}
 
 
 def imported_names(path: Path) -> set[str]:
