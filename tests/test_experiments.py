@@ -116,15 +116,22 @@ def test_calibrated_weights_are_a_copy_with_the_scales_in_the_provenance() -> No
 def test_planner_summary_counts_outcomes_and_collisions(tmp_path: Path, capsys) -> None:
     run = tmp_path / "run"
     run.mkdir()
-    header = ("planner,predictor,outcome,collisions,collisions_at_fault,time_to_goal_s,personal_time_s,"
+    header = ("planner,predictor,crowd,outcome,collisions,collisions_at_fault,time_to_goal_s,personal_time_s,"
               "intimate_time_s,min_clearance_m,plan_time_median_ms")
-    rows = ["mpc,cv,success,0,0,20,1.0,0.0,0.5,4", "mpc,cv,collision,2,1,nan,3.0,1.0,0.1,6",
-            "goal_seek,none,success,0,0,10,0.0,0.0,1.0,1"]
+    rows = ["mpc,cv,mairl,success,0,0,20,1.0,0.0,0.5,4", "mpc,cv,mairl,collision,2,1,nan,3.0,1.0,0.1,6",
+            "goal_seek,none,mairl,success,0,0,10,0.0,0.0,1.0,1", "mpc,cv,orca,timeout,0,0,nan,0.0,0.0,1.0,4",
+            "mpc,cv,orca,failed,0,0,nan,0.0,0.0,1.0,4"]
     (run / "episodes.csv").write_text("\n".join([header, *rows]) + "\n")
+    assert summarize_planners.main([str(run), "--crowd", "mairl"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[2] == "| mpc | cv | 2 | 1/2 | 1 | 2 (1) | 2.00 | 0.50 | 0.300 | 20.0 | 5.00 | 0 | 0 |"
+    assert lines[3].startswith("| goal_seek | none | 1 | 1/1 | 0 | 0 (0) |")
     assert summarize_planners.main([str(run)]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[2] == "| mpc | cv | 2 | 1/2 | 1 | 2 (1) | 2.00 | 0.50 | 0.300 | 20.0 | 5.00 |"
-    assert lines[3].startswith("| goal_seek | none | 1 | 1/1 | 0 | 0 (0) |")
+    assert lines[2].startswith("| mpc | cv | 4 | 1/4 | 1 | 2 (1) |") and lines[2].endswith("| 1 | 1 |")
+    with pytest.raises(SystemExit):
+        summarize_planners.main([str(run), "--crowd", "social_force"])
+    assert "no episodes of crowd 'social_force'" in capsys.readouterr().err
     with pytest.raises(SystemExit) as info:
         summarize_planners.main([str(tmp_path / "nowhere")])
     assert info.value.code == 2
