@@ -2,14 +2,15 @@
 
     python experiments/calibrate_sim_cov.py --seeds 20:25 --out scales.json [--out-weights weights.json]
 
-Runs the four intersection scenarios x the given seeds (the planner comparison reports seeds 0:20, so the shipped
-scales were fitted on seeds 20:25, which it does not report) with mpc + mairl forecasts among the mairl crowd,
-the forecaster using the game's unscaled max-ent covariance (``with_default_weights(calibration="none")``), and
-fits per-lead-time scales with the estimator of ``GamePredictor._fit_cov_scale``: in each forecast's track frame
-(the forecaster's raw velocity estimate, the backward difference over one 0.4 s step), along and across
-mean(r^2 / C) for moving pedestrians (estimated speed >= 0.1 m/s), mean(r^T C^-1 r) / 2 for standing ones,
-r the realized position minus the forecast mean at each lead. Every tick's forecast counts (the planner uses the
-shifted ones between game solves too).
+Runs the given scenarios (default the four intersections; the shipped scales: all eight campaign scenarios, see
+results/planners/README.md) x the given seeds (the planner comparisons report seeds 0:20 and 400:420, so the shipped
+scales were fitted on seeds 20:25, which they do not report), ``--jobs`` episodes at a time, with mpc + mairl
+forecasts among the mairl crowd, the forecaster using the game's unscaled max-ent covariance
+(``with_default_weights(calibration="none")``), and fits per-lead-time scales with the estimator of
+``GamePredictor._fit_cov_scale``: in each forecast's track frame (the forecaster's raw velocity estimate, the
+backward difference over one 0.4 s step), along and across mean(r^2 / C) for moving pedestrians (estimated speed >=
+0.1 m/s), mean(r^T C^-1 r) / 2 for standing ones, r the realized position minus the forecast mean at each lead.
+Every tick's forecast counts (the planner uses the shifted ones between game solves too).
 
 Makes ``--out`` (the (3, H) scales and the first-lead counts) and, with ``--out-weights PATH``, a copy of the
 shipped weights file (mairl/weights/speedway_dense.json, or ``--weights``) whose provenance holds the scales as
@@ -22,7 +23,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import shlex
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +71,20 @@ def residual_terms(ep, terms: list[list[list[np.ndarray]]], static_speed: float 
             terms[row][h].append(part)
 
 
+def episode_terms(job: tuple[str, int]) -> tuple[str, list[list[list[np.ndarray]]]]:
+    """One episode (scenario name, seed) of mpc + unscaled mairl forecasts among the mairl crowd: its outcome and
+    its ML terms (terms[row][h], see :func:`residual_terms`)."""
+    name, seed = job
+    predictor = MAIRLPredictor.with_default_weights(calibration="none")
+    forecaster = MairlForecaster("mairl", ForecastSetup(crowd="mairl", predictor=predictor))
+    scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+    ep = run_episode(scenario, make_planner("mpc"), make_crowd("mairl"), seed, predictor=forecaster,
+                     planner_name="mpc", crowd_name="mairl", predictor_name="mairl")
+    terms: list[list[list[np.ndarray]]] = [[[] for _ in range(ForecastSetup().horizon)] for _ in range(4)]
+    residual_terms(ep, terms)
+    return ep.outcome.value, terms
+
+
 PACKAGE_DIRS = tuple(Path(p.__file__).resolve().parent for p in (mairl, socnav))
 """The installed packages' directories: never written by an experiment."""
 
@@ -86,6 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="write a weights file with these scales as sim_cov_scale to PATH (outside the packages)")
     ap.add_argument("--weights", type=Path, default=None,
                     help="weights file copied into --out-weights (default: the shipped one)")
+    ap.add_argument("--jobs", type=int, default=1, help="episodes run in parallel processes (default 1; the "
+                    "scales are the same for any value)")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma list of scenarios/NAME.toml "
                     "(default: the four intersection scenarios)")
     return ap
@@ -118,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     a, b = parse_seeds(ap, args.seeds)
+    if args.jobs < 1:
+        ap.error(f"argument --jobs: must be >= 1, got {args.jobs}")
     for flag, path in (("--out", args.out), ("--out-weights", args.out_weights)):
         package = inside_package(path) if path is not None else None
         if package is not None:
@@ -133,18 +154,17 @@ def main(argv: list[str] | None = None) -> int:
         base["provenance"]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         ap.error(f"argument --weights: {base_path}: not a weights file ({exc})")
-    predictor = MAIRLPredictor.with_default_weights(calibration="none")
     horizon = ForecastSetup().horizon
     terms: list[list[list[np.ndarray]]] = [[[] for _ in range(horizon)] for _ in range(4)]
-    planner = make_planner("mpc")
-    for name in scenarios:
-        scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml")
-        for seed in range(a, b):
-            forecaster = MairlForecaster("mairl", ForecastSetup(crowd="mairl", predictor=predictor))
-            ep = run_episode(scenario, planner, make_crowd("mairl"), seed, predictor=forecaster,
-                             planner_name="mpc", crowd_name="mairl", predictor_name="mairl")
-            residual_terms(ep, terms)
-            print(f"{name} seed {seed}: {ep.outcome.value}", flush=True)
+    jobs = [(name, seed) for name in scenarios for seed in range(a, b)]
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        results = map(episode_terms, jobs) if args.jobs == 1 else pool.map(episode_terms, jobs)
+        # in job order, so the pooled scales do not depend on --jobs
+        for (name, seed), (outcome, ep_terms) in zip(jobs, results, strict=True):
+            for row in range(4):
+                for h in range(horizon):
+                    terms[row][h].extend(ep_terms[row][h])
+            print(f"{name} seed {seed}: {outcome}", flush=True)
     scale = np.concatenate([pooled_ml_scales(*(terms[row][h] for row in range(4))) for h in range(horizon)],
                            axis=1).tolist()  # (3, H)
     counts = [int(sum(x.size for x in terms[row][0])) for row in range(3)]

@@ -136,3 +136,12 @@ def test_planner_summary_counts_outcomes_and_collisions(tmp_path: Path, capsys) 
         summarize_planners.main([str(tmp_path / "nowhere")])
     assert info.value.code == 2
     assert "no episodes.csv" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("jobs", ["0", "-2"])
+def test_calibration_bad_jobs_name_the_argument(tmp_path: Path, capsys, jobs: str) -> None:
+    with pytest.raises(SystemExit) as info:
+        calibrate_sim_cov.main([f"--jobs={jobs}", "--out", str(tmp_path / "s.json")])
+    assert info.value.code == 2
+    assert "argument --jobs" in capsys.readouterr().err
+    assert not (tmp_path / "s.json").exists()
