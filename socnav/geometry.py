@@ -59,3 +59,18 @@ def polygon_segments(points: np.ndarray, closed: bool) -> np.ndarray:
 
 
 __all__ = ["closest_points", "point_in_polygon", "point_segment_distance", "polygon_segments", "segment_distances"]
+
+
+def time_to_contact(rel_position: np.ndarray, rel_velocity: np.ndarray, distance: np.ndarray | float) -> np.ndarray:
+    """Constant-velocity time to contact [s] of discs at relative positions (..., 2) [m] and velocities (..., 2)
+    [m/s] whose centres touch at `distance` (broadcast, ...) [m]: the first t >= 0 with |r + t w| = R solves
+    a t^2 + b t + c = 0, a = w.w, b = 2 r.w, c = r.r - R^2: 0 if c <= 0 (overlapping), (-b - sqrt(b^2 - 4ac)) / 2a
+    if b < 0 and b^2 - 4ac >= 0, else inf (never that close). Shape (...)."""
+    r, w = np.asarray(rel_position, dtype=float), np.asarray(rel_velocity, dtype=float)
+    a = np.sum(w * w, axis=-1)
+    b = 2.0 * np.sum(r * w, axis=-1)
+    c = np.sum(r * r, axis=-1) - np.asarray(distance, dtype=float) ** 2
+    disc = b * b - 4.0 * a * c
+    approaching = (b < 0.0) & (disc >= 0.0) & (a > 0.0)
+    t = (-b - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * np.where(a > 0.0, a, 1.0))
+    return np.where(c <= 0.0, 0.0, np.where(approaching, np.maximum(t, 0.0), np.inf))

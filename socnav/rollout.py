@@ -46,6 +46,7 @@ from socnav.episode import (
     validate_forecast,
     validate_observation,
 )
+from socnav.geometry import time_to_contact
 from socnav.metrics.outcome import classify_outcome
 from socnav.physics import World
 from socnav.planners.base import Planner
@@ -72,9 +73,12 @@ def _despawn_arrivals(world: World, peds: Pedestrians, scenario: Scenario) -> No
         world.despawn(int(i))
 
 
-def _spawn_due(world: World, peds: Pedestrians, pending: np.ndarray, clearance: float) -> np.ndarray:
+def _spawn_due(world: World, peds: Pedestrians, pending: np.ndarray, clearance: float,
+               reaction_time: float = 0.0) -> np.ndarray:
     """Spawn pending pedestrians whose time has come, in index order, where no disc (pedestrian or robot) is within
-    `clearance` surface distance of their start. Returns the (N,) mask of those that were due but had to wait."""
+    `clearance` surface distance of their start and, with `reaction_time` > 0, where the start velocity would not
+    bring the pedestrian into contact with the robot (moving at its present velocity) within `reaction_time` [s].
+    Returns the (N,) mask of those that were due but had to wait."""
     ws, rs = world.state()
     due = pending & (peds.spawn_time <= ws.time + 1e-9)
     waited = np.zeros_like(pending)
@@ -85,11 +89,15 @@ def _spawn_due(world: World, peds: Pedestrians, pending: np.ndarray, clearance: 
     present = np.concatenate([ws.active, [True]])  # (N+1,)
     for i in np.flatnonzero(due):
         start = peds.start[i]
+        velocity = np.zeros(2) if peds.start_velocity is None else peds.start_velocity[i]
         surface = np.linalg.norm(pos - start, axis=1) - rad - peds.radius[i]  # (N+1,)
-        if np.any(present & (surface < clearance)):
+        contact = peds.radius[i] + rs.radius
+        if np.any(present & (surface < clearance)) or (
+                reaction_time > 0.0 and float(time_to_contact(start - rs.position, velocity - rs.velocity, contact))
+                < reaction_time):
             waited[i] = True
             continue
-        world.spawn(int(i), start, None if peds.start_velocity is None else peds.start_velocity[i])
+        world.spawn(int(i), start, None if peds.start_velocity is None else velocity)
         pending[i] = False
         present[i], pos[i] = True, start
     return waited
@@ -134,7 +142,8 @@ def run_episode(scenario: Scenario, planner: Planner, crowd: CrowdModel, seed: i
         # 1. pedestrians leave at their goals and enter when due and free
         _despawn_arrivals(world, peds, scenario)
         was_pending = pending.copy()
-        delayed |= _spawn_due(world, peds, pending, scenario.physics.spawn_clearance)
+        delayed |= _spawn_due(world, peds, pending, scenario.physics.spawn_clearance,
+                              scenario.physics.spawn_reaction_time)
         spawn_tick[was_pending & ~pending] = k
         # 2. record; stop on success or at the time limit
         ws, rs = world.state()

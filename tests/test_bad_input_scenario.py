@@ -195,6 +195,7 @@ FINITE_KEYS = [
     (("physics", "collision_slop"), "physics.collision_slop"),
     (("physics", "collision_bias"), "physics.collision_bias"),
     (("physics", "spawn_clearance"), "physics.spawn_clearance"),
+    (("physics", "spawn_reaction_time"), "physics.spawn_reaction_time"),
 ]
 
 

@@ -42,3 +42,16 @@ def test_polygon_edges_and_the_even_odd_rule() -> None:
     assert point_in_polygon(np.array([1.0, 1.0]), square)
     assert not point_in_polygon(np.array([3.0, 1.0]), square)
     assert not point_in_polygon(np.array([1.0, -0.1]), square)
+
+
+def test_time_to_contact_of_known_approaches() -> None:
+    from socnav.geometry import time_to_contact
+
+    r = np.array([[5.0, 0.0], [5.0, 0.0], [5.0, 2.0], [0.3, 0.0], [5.0, 0.0], [5.0, 0.0]])
+    w = np.array([[-1.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 0.0], [0.0, 0.0], [-2.0, 0.0]])
+    t = time_to_contact(r, w, 1.0)
+    # head-on from 5 m closing at 1 m/s touches at 1 m: 4 s; receding: never; a 2 m offset with a 1 m contact
+    # distance passes by: never; already overlapping: 0; at rest: never; closing at 2 m/s: 2 s
+    np.testing.assert_allclose(t, [4.0, np.inf, np.inf, 0.0, np.inf, 2.0])
+    # grazing geometry: offset 0.6 with contact distance 1 touches when the along gap is 0.8
+    np.testing.assert_allclose(time_to_contact(np.array([5.0, 0.6]), np.array([-1.0, 0.0]), 1.0), 4.2)

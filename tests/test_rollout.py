@@ -15,7 +15,7 @@ import pytest
 
 from mairl.types import GaussianForecast
 from socnav.crowds import make_crowd
-from socnav.episode import Episode, FailureKind, Observation, Outcome, PlanOutput, load_episode
+from socnav.episode import ROBOT, Episode, FailureKind, Observation, Outcome, PlanOutput, load_episode
 from socnav.planners import GoalSeek, Planner, make_planner, planner_names
 from socnav.rollout import EpisodeStop, Forecaster, Parked, run_episode
 from socnav.scenario import CrowdSpec, PedestrianSpec, RobotSpec, Scenario, Wall, WorldSpec, load_scenario
@@ -110,6 +110,27 @@ def test_a_spawn_onto_an_occupied_start_is_delayed_not_dropped_and_counted() -> 
     gap = np.linalg.norm(ep.ped_states[both, 0, :2] - ep.ped_states[both, 1, :2], axis=1) - 0.5
     assert gap.min() >= s.physics.spawn_clearance - 1e-9
     assert not ep.ped_active[-1].any()  # both arrived
+
+
+@pytest.mark.parametrize("reaction", [1.0, 0.0])
+def test_a_walker_that_would_enter_on_the_robots_body_waits(reaction: float) -> None:
+    """A pedestrian due 0.1 m from a standing robot and walking at it at 1.2 m/s (contact in 0.08 s, faster than
+    anyone reacts) waits while it is on that course; one at the same place walking away enters at once. With the
+    reaction time off (0), the first enters and walks into the robot."""
+    toward = PedestrianSpec(start=(0.65, 0.0), goal=(-4.0, 0.0), preferred_speed=1.2, velocity=(-1.2, 0.0))
+    away = PedestrianSpec(start=(-0.65, 0.0), goal=(-4.0, 0.0), preferred_speed=1.2, velocity=(-1.2, 0.0))
+    s = dataclasses.replace(empty_world(), pedestrians=(toward, away), duration=2.0, crowd=CrowdSpec(),
+                            physics=dataclasses.replace(empty_world().physics, spawn_reaction_time=reaction))
+    ep = run_episode(s, Parked(), make_crowd("straight_line"), seed=0)
+    assert ep.ped_spawn_tick[1] == 0  # walking away: no wait
+    if reaction > 0.0:
+        assert ep.spawn_delayed == 1 and not ep.ped_active[:, 0].any()  # still on its course after 2 s
+        assert not np.any(ep.contacts.b == ROBOT)  # nobody touched the robot
+    else:
+        assert ep.ped_spawn_tick[0] == 0
+        gap = np.linalg.norm(ep.ped_states[:, 0, :2] - ep.robot_states[:, :2], axis=1) - 0.55
+        assert gap[ep.ped_active[:, 0]].min() < 0.01  # it reached the robot's body
+        assert np.any((ep.contacts.a == 0) & (ep.contacts.b == ROBOT))
 
 
 class ConstantVelocityForecaster:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from socnav.episode import ROBOT, WALL, Episode
+from socnav.geometry import time_to_contact
 
 
 def surface_distance(ep: Episode) -> np.ndarray:
@@ -170,14 +171,7 @@ def time_to_collision(ep: Episode) -> np.ndarray:
     """
     r = ep.ped_states[:, :, :2] - ep.robot_states[:, None, :2]  # (T+1, N, 2)
     w = ep.ped_states[:, :, 2:] - ep.robot_states[:, None, 2:]  # (T+1, N, 2)
-    big_r = ep.robot_radius + ep.ped_radius[None, :]  # (1, N)
-    a = np.sum(w * w, axis=-1)
-    b = 2.0 * np.sum(r * w, axis=-1)
-    c = np.sum(r * r, axis=-1) - big_r**2
-    disc = b * b - 4.0 * a * c
-    approaching = (b < 0.0) & (disc >= 0.0) & (a > 0.0)
-    t = (-b - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * np.where(a > 0.0, a, 1.0))
-    ttc = np.where(c <= 0.0, 0.0, np.where(approaching, np.maximum(t, 0.0), np.inf))
+    ttc = time_to_contact(r, w, ep.robot_radius + ep.ped_radius[None, :])  # (T+1, N)
     return np.where(ep.ped_active, ttc, np.inf)
 
 

@@ -363,11 +363,15 @@ class PhysicsSpec:
     """[kg]"""
     spawn_clearance: float = 0.05
     """A spawn waits until no disc is within this surface distance of its start [m]."""
+    spawn_reaction_time: float = 1.0
+    """A spawn also waits while its start velocity, against the robot's present velocity, would bring it into
+    contact with the robot within this time [s] (a walker that enters on the robot's body, faster than anyone could
+    react, is an artefact of the spawn, not a test of the planner). 0 disables."""
 
     def __post_init__(self) -> None:
         require(1 <= self.substeps <= 1000, "substeps", "must be in [1, 1000]")
         require(1 <= self.iterations <= 1000, "iterations", "must be in [1, 1000]")
-        for name in ("collision_slop", "wall_radius", "spawn_clearance"):
+        for name in ("collision_slop", "wall_radius", "spawn_clearance", "spawn_reaction_time"):
             require(getattr(self, name) >= 0.0, name, "must be >= 0")
         require(0.0 < self.collision_bias < 1.0, "collision_bias", "must be in (0, 1)")
         for name in ("pedestrian_mass", "robot_mass"):
