@@ -17,6 +17,8 @@ from mairl.population import WeightPopulation, load_default_crowd_population
 from mairl.solver import GamePolicySolution, solve_games
 from socnav.crowds.base import RouteFollower, unit
 from socnav.episode import RobotState, WorldState
+from socnav.orca import solve_lp2, solve_lp3
+from socnav.physics import clip_velocity
 from socnav.scenario import Pedestrians, Scenario
 
 ROBOT_EFFORT_FACTOR = 10.0
@@ -29,11 +31,11 @@ PAD_ROW = -1
 """A stacked plan's padding row."""
 
 CONTACT_MARGIN = 0.05
-"""The contact reflex (MairlCrowd._contact_reflex) keeps a pedestrian's own approach from closing a surface gap
-below this [m]."""
+"""The contact reflex (`contact_reflex`) keeps a pedestrian's own approach from closing a surface gap below this
+[m]."""
 BRAKE_TIME = 0.3
-"""The contact reflex lets a pedestrian close (gap - CONTACT_MARGIN) toward a disc in no less than this [s] (the
-game step)."""
+"""The contact reflex lets a pedestrian close its part of (gap - CONTACT_MARGIN) toward a disc in no less than this
+[s] (the game step) near the margin (see `approach_cap`)."""
 REFLEX_RANGE = 1.0
 """Discs within this surface distance [m] are checked by the contact reflex."""
 
@@ -115,6 +117,82 @@ def route_lookahead(position: np.ndarray, route: np.ndarray, index: np.ndarray, 
         remaining = np.where(take & ~reach, remaining - length, remaining)
         cur = np.where(take[:, None], route[:, j], cur)
     out[~done] = cur[~done] + last_dir[~done] * remaining[~done, None]
+    return out
+
+
+def approach_cap(x: np.ndarray, max_accel: float, dt: float, brake_time: float = BRAKE_TIME) -> np.ndarray:
+    """The largest speed [m/s] at which an agent may approach a disc with x [m] of (its share of) the gap above the
+    contact margin left, such that it can keep to the cap on every later tick within its acceleration limit.
+
+    cap(x) = min(x / T, sqrt(2 b x + (b dt / 2)^2) - b dt / 2), T = max(brake_time, dt), b = a T / (2 T - dt).
+    Near the margin (x <= a T^2) the linear law: the gap above the margin shrinks by the factor 1 - dt / T per
+    tick, so it is never closed, and the speed drop per tick, v dt / T, is at most a dt because v <= a T there.
+    Farther out the exact discrete braking curve at deceleration b <= a: from v = cap(x), a tick at v leaves
+    x - v dt, where the cap is exactly v - b dt (v^2 + b dt v = 2 b x). The two branches meet at v = a T.
+
+    x (...) [m] >= 0, max_accel a [m/s^2], dt [s] the control period -> (...) [m/s].
+    """
+    t = max(brake_time, dt)
+    b = max_accel * t / (2.0 * t - dt)
+    c = 0.5 * b * dt
+    return np.minimum(x / t, np.sqrt(2.0 * b * x + c * c) - c)
+
+
+def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray,
+                   obstacle_position: np.ndarray, obstacle_radius: np.ndarray, max_speed: float, max_accel: float,
+                   dt: float) -> np.ndarray:
+    """Desired velocities (M, 2) [m/s] of M pedestrians with every approach toward a near disc capped, jointly.
+
+    For pedestrian i and each disc j within REFLEX_RANGE surface distance g_ij (the other pedestrians, sharing
+    the gap half and half, and the obstacles, e.g. a seen robot, whose gap is wholly i's), n_ij the unit vector
+    from i to j: the half-plane v . n_ij <= approach_cap(share_ij max(g_ij - CONTACT_MARGIN, 0)). The caps are >= 0,
+    so standing still satisfies all of them at once. If the velocity the physics would realize from want_i
+    (socnav.physics.clip_velocity: within max_accel dt of velocity_i, then max_speed) is inside every half-plane,
+    want_i is kept. Otherwise the result is the velocity closest to want_i among those inside all half-planes and
+    within max_accel dt of velocity_i (so the physics realizes it as is): a 2D linear program over the constraints
+    of all near discs together (socnav.orca.solve_lp2). If no such velocity exists (a pedestrian already
+    approaching faster than it can brake), the one in that disc with the smallest largest violation
+    (socnav.orca.solve_lp3). The speed limit can only shrink a velocity toward 0, which keeps it inside.
+
+    want, position, velocity (M, 2), radius (M,), obstacle_position (K, 2) [m], obstacle_radius (K,) [m];
+    max_speed [m/s], max_accel [m/s^2], dt [s] the physics' limits and control period -> (M, 2) [m/s].
+    """
+    m = position.shape[0]
+    if m == 0:
+        return want
+    other_pos = np.vstack([position, obstacle_position.reshape(-1, 2)])  # (M + K, 2)
+    other_rad = np.concatenate([radius, obstacle_radius.reshape(-1)])
+    share = np.concatenate([np.full(m, 0.5), np.ones(obstacle_radius.size)])  # (M + K,)
+    d = other_pos[None, :, :] - position[:, None, :]  # (M, M + K, 2): i -> j
+    dist = np.linalg.norm(d, axis=-1)  # (M, M + K)
+    gap = dist - radius[:, None] - other_rad[None, :]
+    near = (gap < REFLEX_RANGE) & (dist > 1e-9)
+    near[np.arange(m), np.arange(m)] = False
+    if not near.any():
+        return want
+    n = d / np.maximum(dist, 1e-9)[..., None]  # (M, M + K, 2)
+    cap = approach_cap(share[None, :] * np.maximum(gap - CONTACT_MARGIN, 0.0), max_accel, dt)  # (M, M + K)
+    realized = clip_velocity(want, velocity, np.full(m, max_speed), np.full(m, max_accel), dt)  # (M, 2)
+    over = near & (np.einsum("mkd,md->mk", n, realized) > cap + 1e-12)  # (M, M + K)
+    rows = np.flatnonzero(over.any(axis=1))
+    if rows.size == 0:
+        return want
+    out = want.copy()
+    reach = max_accel * dt * (1.0 - 1e-9)  # strictly inside the physics' acceleration disc
+    for i in rows:
+        js = np.flatnonzero(near[i])
+        js = js[np.argsort(gap[i, js], kind="stable")]  # nearest first (the LP's order only affects rounding)
+        v0 = velocity[i]
+        lines = []
+        for j in js:  # in w = v - v0: w . n <= cap - v0 . n; the line's permitted side is left of e = (-n_y, n_x)
+            nx, ny = float(n[i, j, 0]), float(n[i, j, 1])
+            c = float(cap[i, j]) - (nx * float(v0[0]) + ny * float(v0[1]))
+            lines.append((c * nx, c * ny, -ny, nx))
+        opt = (float(want[i, 0] - v0[0]), float(want[i, 1] - v0[1]))
+        w, failed = solve_lp2(lines, reach, opt)
+        if failed < len(lines):
+            w = solve_lp3(lines, 0, failed, reach, w)
+        out[i] = v0 + np.asarray(w)
     return out
 
 
@@ -216,11 +294,14 @@ class MairlCrowd:
     Arriving: within goal_tolerance + ARRIVAL_DISTANCE of its final goal a pedestrian walks straight onto it at
     v_pref (as the cv crowd does), and waits there while it may not leave yet (a replayed track's end lies ahead).
 
-    Contact reflex (after the game's actions): a pedestrian's own approach toward a disc within REFLEX_RANGE is
-    capped so that it never closes the surface gap below CONTACT_MARGIN in less than BRAKE_TIME (half and half with
-    another pedestrian, wholly its own toward a seen robot; see _contact_reflex). The game's interaction energies
-    are bounded (a fitted weight times at most ~1 at contact), so without it a walker may accept a contact; with it
-    a standing robot (or person) is never walked into.
+    Contact reflex (after the game's actions; `contact_reflex`): a pedestrian's own approach toward each disc within
+    REFLEX_RANGE is capped so that it never closes the surface gap below CONTACT_MARGIN, and can keep to the cap
+    within the acceleration limit (`approach_cap`; half and half with another pedestrian, wholly its own toward a
+    seen robot). All of a pedestrian's caps hold together: when the velocity the physics would realize breaks one,
+    the reflex takes the realizable velocity nearest the game's that keeps every cap (a small linear program).
+    The game's interaction energies are bounded (a fitted weight times at most ~1 at contact), so without it a
+    walker may accept a contact; with it a standing robot (or person) is never walked into by a pedestrian's own
+    command.
 
     Walls: the game has no wall feature; pedestrians keep off walls through their route waypoints and the physics
     (contacts) only.
@@ -254,6 +335,7 @@ class MairlCrowd:
         self.params = p
         self.dt = float(scenario.dt)
         self.visibility = float(scenario.crowd.robot_visibility)
+        self.max_speed, self.max_accel = float(scenario.crowd.max_speed), float(scenario.crowd.max_accel)
         self.v_pref = pedestrians.preferred_speed
         self.final_goal, self.despawn_after = pedestrians.goal, pedestrians.despawn_after
         self.goal_tolerance = float(scenario.crowd.goal_tolerance)
@@ -354,42 +436,17 @@ class MairlCrowd:
         return self._contact_reflex(out, world, robot)
 
     def _contact_reflex(self, want: np.ndarray, world: WorldState, robot: RobotState) -> np.ndarray:
-        """Desired velocities (N, 2) [m/s] with the approach toward near discs capped (see CONTACT_MARGIN).
-
-        For pedestrian i and a disc j within REFLEX_RANGE (surface distance gap_ij), n the unit vector from i to j:
-        i's speed toward j, want_i . n, is capped at max(gap_ij - CONTACT_MARGIN, 0) / BRAKE_TIME, shared half
-        and half with another pedestrian, wholly i's own toward the robot (when it is seen: visibility > 0). The
-        excess is removed along n (nearest disc first, one pass), so a pedestrian never walks into a standing
-        robot or a standing person; the game's bounded interaction energies alone do not guarantee that.
-        """
+        """Desired velocities (N, 2) [m/s] of the active pedestrians passed through `contact_reflex` (the robot is
+        one of its discs when seen: visibility > 0)."""
         act = np.flatnonzero(world.active)
         if act.size == 0:
             return want
-        pos, rad = world.position[act], world.radius[act]  # (M, 2), (M,)
-        other_pos, other_rad, share = pos, rad, np.full(act.size, 0.5)
-        if self.visibility > 0.0:
-            other_pos = np.vstack([pos, robot.position[None]])
-            other_rad = np.concatenate([rad, [robot.radius]])
-            share = np.concatenate([share, [1.0]])
-        d = other_pos[None, :, :] - pos[:, None, :]  # (M, K, 2): i -> j
-        dist = np.linalg.norm(d, axis=-1)  # (M, K)
-        gap = dist - rad[:, None] - other_rad[None, :]
-        near = (gap < REFLEX_RANGE) & (dist > 1e-9)
-        near[np.arange(act.size), np.arange(act.size)] = False
-        if not near.any():
-            return want
+        seen = self.visibility > 0.0
         out = want.copy()
-        v = out[act]  # (M, 2)
-        cap = share[None, :] * np.maximum(gap - CONTACT_MARGIN, 0.0) / BRAKE_TIME  # (M, K) [m/s]
-        n = d / np.maximum(dist, 1e-9)[..., None]  # (M, K, 2)
-        order = np.argsort(np.where(near, gap, np.inf), axis=1)
-        for k in range(int(near.sum(axis=1).max())):
-            j = order[:, k]  # (M,) the k-th nearest disc of each pedestrian
-            rows = np.flatnonzero(near[np.arange(act.size), j])
-            nj = n[rows, j[rows]]  # (R, 2)
-            excess = np.sum(v[rows] * nj, axis=-1) - cap[rows, j[rows]]
-            v[rows] -= np.maximum(excess, 0.0)[:, None] * nj
-        out[act] = v
+        out[act] = contact_reflex(want[act], world.position[act], world.velocity[act], world.radius[act],
+                                  robot.position[None] if seen else np.zeros((0, 2)),
+                                  np.array([robot.radius]) if seen else np.zeros(0),
+                                  self.max_speed, self.max_accel, self.dt)
         return out
 
     def _stack_plans(self) -> None:
