@@ -72,9 +72,26 @@ def _despawn_arrivals(world: World, peds: Pedestrians, scenario: Scenario) -> No
         world.despawn(int(i))
 
 
+def _braking_distance(world: World, i: int, start: np.ndarray, velocity: np.ndarray | None, robot: RobotState
+                      ) -> float:
+    """Distance [m] pedestrian i, entering at `start` with `velocity`, needs to stop its approach to the robot at
+    the pedestrians' acceleration limit, in ticks of dt (0 when it does not approach)."""
+    if velocity is None:
+        return 0.0
+    d = robot.position - start
+    vn = float(np.dot(np.asarray(velocity, dtype=float) - robot.velocity, d) / max(float(np.linalg.norm(d)), 1e-9))
+    if vn <= 0.0:
+        return 0.0
+    a = float(world.max_accel[i])
+    return vn * vn / (2.0 * a) + 0.5 * vn * world.dt
+
+
 def _spawn_due(world: World, peds: Pedestrians, pending: np.ndarray, clearance: float) -> np.ndarray:
     """Spawn pending pedestrians whose time has come, in index order, where no disc (pedestrian or robot) is within
-    `clearance` surface distance of their start. Returns the (N,) mask of those that were due but had to wait."""
+    `clearance` surface distance of their start, and, for one entering with a velocity that approaches the robot at
+    v_n (relative to the robot's), the robot not within clearance + v_n^2 / (2 a) + v_n dt / 2 (its braking distance
+    at the crowd's max_accel a in ticks of dt: a pedestrian is not put on a course into the robot it cannot brake
+    from). Returns the (N,) mask of those that were due but had to wait."""
     ws, rs = world.state()
     due = pending & (peds.spawn_time <= ws.time + 1e-9)
     waited = np.zeros_like(pending)
@@ -86,7 +103,8 @@ def _spawn_due(world: World, peds: Pedestrians, pending: np.ndarray, clearance: 
     for i in np.flatnonzero(due):
         start = peds.start[i]
         surface = np.linalg.norm(pos - start, axis=1) - rad - peds.radius[i]  # (N+1,)
-        if np.any(present & (surface < clearance)):
+        if np.any(present & (surface < clearance)) or surface[-1] < clearance + _braking_distance(
+                world, i, start, None if peds.start_velocity is None else peds.start_velocity[i], rs):
             waited[i] = True
             continue
         world.spawn(int(i), start, None if peds.start_velocity is None else peds.start_velocity[i])

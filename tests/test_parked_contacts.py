@@ -182,3 +182,22 @@ def test_the_shipped_crowd_does_not_walk_into_a_parked_robot_in_development_epis
     ev = find_collision_events(ep)
     assert ev.count == 0
     assert compute_min_clearance(ep) > 0.0
+
+
+def test_a_pedestrian_is_not_spawned_on_a_course_into_the_robot_it_cannot_brake_from() -> None:
+    # 0.15 m from the parked robot's surface (more than spawn_clearance 0.05), entering at 1.3 m/s: toward the robot
+    # it needs 1.3^2 / (2 x 5) + 1.3 x 0.1 / 2 = 0.23 m to stop, so it waits (here for ever: the robot stays); away
+    # from it, or across at the same distance, it enters at once
+    def scenario(velocity: tuple[float, float]) -> Scenario:
+        return Scenario(robot=RobotSpec(start=(0.0, 0.0), goal=(0.0, -45.0), radius=R_ROBOT),
+                        world=WorldSpec(bounds=(-20.0, 20.0, -50.0, 20.0)), duration=3.0,
+                        crowd=CrowdSpec(model="straight_line"),
+                        pedestrians=(PedestrianSpec(start=(0.0, -0.7), goal=(0.0, 5.0), radius=R_PED,
+                                                    velocity=velocity),))
+
+    toward = run_episode(scenario((0.0, 1.3)), Parked(), make_crowd("straight_line"), 0)
+    assert toward.ped_spawn_tick[0] == -1 and toward.spawn_delayed == 1
+    assert find_collision_events(toward).count == 0
+    for velocity in ((0.0, -1.3), (1.3, 0.0)):
+        ep = run_episode(scenario(velocity), Parked(), make_crowd("straight_line"), 0)
+        assert ep.ped_spawn_tick[0] == 0
