@@ -99,6 +99,19 @@ def test_the_reflex_keeps_a_free_pedestrians_velocity_and_gives_a_realizable_one
     gap = np.linalg.norm(pos[:, None] - others[None], axis=-1) - R_PED - np.r_[rad, R_ROBOT][None]
     gap[np.arange(m), np.arange(m)] = np.inf
     assert not np.any(changed & (gap.min(axis=1) > 1.0))
+    # where the acceleration disc does not bind, a changed row is the nearest velocity keeping all its caps
+    share = np.r_[np.full(m, 0.5), 1.0]
+    checked = 0
+    for i in np.flatnonzero(changed):
+        js = np.flatnonzero(gap[i] < 1.0)
+        d = others[js] - pos[i]
+        normals = d / np.linalg.norm(d, axis=1)[:, None]
+        caps = approach_cap(share[js] * np.maximum(gap[i, js] - CONTACT_MARGIN, 0.0), A, DT)
+        best = _qp_by_active_sets(want[i], normals, caps)
+        if np.linalg.norm(best - vel[i]) < A * DT:
+            np.testing.assert_allclose(out[i], best, atol=1e-9)
+            checked += 1
+    assert checked > 0
 
 
 def _world(starts: list[tuple[float, float]]) -> tuple[World, Scenario]:

@@ -179,7 +179,17 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
         return want
     out = want.copy()
     reach = max_accel * dt * (1.0 - 1e-9)  # strictly inside the physics' acceleration disc
-    for i in rows:
+    # shortcut, exact: if want's projection onto the half-plane it breaks most is inside all the others and the
+    # acceleration disc, it is the nearest point of their intersection (which lies in that half-plane)
+    w_n = np.einsum("rkd,rd->rk", n[rows], want[rows])  # (R, M + K)
+    excess = np.where(near[rows], w_n - cap[rows], -np.inf)
+    worst = np.argmax(excess, axis=1)
+    e = np.maximum(excess[np.arange(rows.size), worst], 0.0)
+    proj = want[rows] - e[:, None] * n[rows, worst]  # (R, 2)
+    inside = np.all(~near[rows] | (np.einsum("rkd,rd->rk", n[rows], proj) <= cap[rows] + 1e-12), axis=1)
+    inside &= np.linalg.norm(proj - velocity[rows], axis=1) <= reach
+    out[rows[inside]] = proj[inside]
+    for i in rows[~inside]:
         js = np.flatnonzero(near[i])
         js = js[np.argsort(gap[i, js], kind="stable")]  # nearest first (the LP's order only affects rounding)
         v0 = velocity[i]
