@@ -197,10 +197,10 @@ def test_the_shipped_crowd_does_not_walk_into_a_parked_robot_in_development_epis
     assert compute_min_clearance(ep) > 0.0
 
 
-def test_a_pedestrian_is_not_spawned_on_a_course_into_the_robot_it_cannot_brake_from() -> None:
+def test_a_pedestrian_is_not_spawned_on_a_course_into_the_robot_within_the_reaction_time() -> None:
     # 0.15 m from the parked robot's surface (more than spawn_clearance 0.05), entering at 1.3 m/s: toward the robot
-    # it needs 1.3^2 / (2 x 5) + 1.3 x 0.1 / 2 = 0.23 m to stop, so it waits (here for ever: the robot stays); away
-    # from it, or across at the same distance, it enters at once
+    # it would touch it in 0.15 / 1.3 = 0.12 s < physics.spawn_reaction_time (1 s), so it waits (here for ever: the
+    # robot stays); away from it, or across at the same distance (closest approach 0.7 m > 0.55 m), it enters at once
     def scenario(velocity: tuple[float, float]) -> Scenario:
         return Scenario(robot=RobotSpec(start=(0.0, 0.0), goal=(0.0, -45.0), radius=R_ROBOT),
                         world=WorldSpec(bounds=(-20.0, 20.0, -50.0, 20.0)), duration=3.0,
