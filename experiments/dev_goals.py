@@ -8,6 +8,7 @@ the scored windows, and prints ADE / FDE of the most-likely forecast for each va
 point forecast, with cv, the keep-going mode alone and the oracle (best hypothesis per agent) as references.
 
     python experiments/dev_goals.py --data-dir ../shared/data [--sets ethucy-dev,dense-dev,small-dev]
+    python experiments/dev_goals.py --data-dir ../shared/data --study sampling    # best-of-20 (third pass)
 """
 
 from __future__ import annotations
@@ -38,20 +39,26 @@ class Cached:
     cv: np.ndarray  # (A, H, 2) constant-velocity mean
     cov: np.ndarray  # (A, H, 2, 2) cv covariance
     dt: float
+    x0: np.ndarray  # (A, 4) start states of the modes
 
 
-def cache(model: GoalMixturePredictor, windows, own_tracks_out: bool, contexts=None) -> Cached:
+def cache(model: GoalMixturePredictor, windows, own_tracks_out: bool, contexts=None, train=None) -> Cached:
+    """Modes of every hypothesis of the windows; goals from ``contexts`` (scored windows) or, for fitting windows
+    (``own_tracks_out``), as the posterior fit sees them (``model.selection_goals``; ``train``: the windows the
+    goal sets were learned from)."""
     g_max = 1 + max((g.n_goals for g in (model.goal_sets or {}).values()), default=0)
-    means, valid, xys, goal_list, truth, cvm, cov = [], [], [], [], [], [], []
+    means, valid, xys, goal_list, truth, cvm, cov, x0s = [], [], [], [], [], [], [], []
+    selection = model.selection_goals(windows, train) if own_tracks_out else None
     for i, w in enumerate(windows):
         obs = w.observation
         if contexts is not None:
             goals = model.scene_goals(contexts[i])
+        elif selection is not None:
+            goals = selection[i]
         else:
             goals = (model.goal_sets or {}).get(frame_key(w.source), GoalSet.empty())
-        if own_tracks_out:
-            goals = goals.without_tracks([f"{w.source}|{a}" for a in w.agent])
         x0, vpref, hyp = model._hypotheses(obs, w.n_pred, goals)
+        x0s.append(x0)
         m = model._mode_means(obs, w.n_pred, x0, vpref, hyp, model.weights)
         n, g1 = m.shape[:2]
         full = np.repeat(m[:, :1], g_max, axis=1)
@@ -67,7 +74,7 @@ def cache(model: GoalMixturePredictor, windows, own_tracks_out: bool, contexts=N
         cvm.append(f.mean)
         cov.append(f.cov)
     return Cached(np.concatenate(means), np.concatenate(valid), xys, goal_list, np.concatenate(truth),
-                  np.concatenate(cvm), np.concatenate(cov), windows[0].dt)
+                  np.concatenate(cvm), np.concatenate(cov), windows[0].dt, np.concatenate(x0s))
 
 
 def terms_of(c: Cached, g_max: int) -> tuple[np.ndarray, np.ndarray]:
@@ -223,6 +230,149 @@ def best_of(w: np.ndarray, means: np.ndarray, cov: np.ndarray, truth: np.ndarray
     return float(e.mean(axis=-1).min(axis=0).mean()), float(e[..., -1].min(axis=0).mean()), float(nll.mean())
 
 
+def _antithetic(mode: np.ndarray, rng) -> np.ndarray:
+    """Antithetic pairs z, -z within each (agent, mode) group (dropped variant)."""
+    from mairl.evaluate import mode_groups
+
+    z = rng.standard_normal(mode.shape + (2,))
+    rank, _ = mode_groups(mode)
+    prev = np.concatenate([z[:1], z[:-1]], axis=0)
+    return np.where((rank % 2 == 1)[..., None], -prev, z)
+
+
+def _polar(mode: np.ndarray, rng) -> np.ndarray:
+    """Polar stratification with a random permutation of the radius strata (dropped variant: the lattice pairs
+    the angles and radii better)."""
+    from mairl.evaluate import mode_groups
+
+    k, n = mode.shape
+    m = int(mode.max()) + 1
+    phi, v = rng.random((n, m)), rng.random((n, m))
+    rank, size = mode_groups(mode)
+    perm, _ = mode_groups(mode, key=rng.random((k, n)))
+    a = np.arange(n)[None]
+    angle = 2 * np.pi * (phi[a, mode] + rank / size)
+    radius = np.sqrt(-2 * np.log1p(-(v[a, mode] + perm) / size))
+    return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
+
+
+def best_of_normals(w, means, cov, truth, normals: str, k: int = 20, seeds: int = 10) -> tuple[float, float]:
+    """minADE, minFDE over k samples of the mixture (weights (A, M), means (A, M, H, 2), covariances
+    (A, M, H, 2, 2)), modes by systematic sampling, the normal pairs ``independent``, ``antithetic``, ``polar`` or
+    ``lattice`` (:func:`mairl.evaluate.lattice_normals`); the mean over ``seeds`` seeds."""
+    from mairl.evaluate import lattice_normals
+
+    out = []
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        a = w.shape[0]
+        u = (rng.random(a)[None] + np.arange(k)[:, None]) / k
+        mode = np.minimum((u[..., None] > np.cumsum(w, axis=1)[None]).sum(axis=-1), w.shape[1] - 1)
+        z = {"independent": lambda m, r: r.standard_normal(m.shape + (2,)), "antithetic": _antithetic,
+             "polar": _polar, "lattice": lattice_normals}[normals](mode, rng)
+        idx = np.arange(a)[None]
+        chol = np.linalg.cholesky(cov[idx, mode] + 1e-12 * np.eye(2))
+        x = means[idx, mode] + np.einsum("kahij,kaj->kahi", chol, z)
+        e = np.linalg.norm(x - truth[None], axis=-1)
+        out.append((e.mean(-1).min(0).mean(), e[..., -1].min(0).mean()))
+    return tuple(float(v) for v in np.mean(out, axis=0))
+
+
+def nll_coverage(w, means, cov, truth, dt) -> tuple[float, float]:
+    """Mixture NLL per step and coverage_90 of the HDR (as ``mairl.evaluate`` scores them)."""
+    from mairl.evaluate import hdr_statistic, mixture_density_nll
+    from mairl.types import GaussianMixtureForecast
+
+    f = GaussianMixtureForecast(w, means, np.ascontiguousarray(cov), dt)
+    stat = hdr_statistic(f, truth, np.random.default_rng(0))
+    return float(mixture_density_nll(f, truth[None])[0].mean()), float(np.mean(stat <= -2 * np.log(0.1)))
+
+
+def top_modes(w_all: np.ndarray, means: np.ndarray, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """The prediction's K modes: weights (A, K) renormalized and means (A, K, H, 2) of the k most probable."""
+    order = np.argsort(-w_all, axis=1, kind="stable")[:, :k]
+    wk = np.take_along_axis(w_all, order, 1)
+    return wk / wk.sum(axis=1, keepdims=True), np.take_along_axis(means, order[..., None, None], 1)
+
+
+def speed_modes(w, means, start, delta, a):
+    """Each mode at speeds 1 - delta, 1, 1 + delta (positions start + s (mean - start)) with weights a, 1 - 2a,
+    a: the mixture mean is unchanged."""
+    ms = [start + s * (means - start) for s in (1 - delta, 1.0, 1 + delta)]
+    return np.concatenate([w * a, w * (1 - 2 * a), w * a], 1), np.concatenate(ms, 1)
+
+
+def along_across_cov(c: Cached, s_along: float, s_across: float) -> np.ndarray:
+    """(A, H, 2, 2) cv covariance with its along-track part (the last velocity's direction, from cv's mean)
+    scaled by s_along and the rest by s_across (standing agents: the geometric mean)."""
+    d = c.cv[:, -1] - np.concatenate([xy[:, -1] for xy in c.xy])
+    nrm = np.linalg.norm(d, axis=-1, keepdims=True)
+    u = np.where(nrm > 1e-6, d / np.maximum(nrm, 1e-9), 0.0)
+    uu = np.einsum("ai,aj->aij", u, u)[:, None]  # (A, 1, 2, 2)
+    along = uu @ c.cov @ uu
+    moving = (nrm[:, 0] > 1e-6)[:, None, None, None]
+    return np.where(moving, s_along * along + s_across * (c.cov - along), np.sqrt(s_along * s_across) * c.cov)
+
+
+def sampling_study(name: str, model: GoalMixturePredictor, fit_c: Cached, test_c: Cached, params, rows) -> None:
+    """Best-of-20 variants (third pass): how the normal pairs are drawn (the forecast unchanged), speed
+    hypotheses per mode and an along-track covariance scale (fitted by the mixture NLL of the fitting windows)."""
+    from scipy.optimize import minimize
+
+    g_max = fit_c.means.shape[1]
+    fit_t, fit_mv = terms_of(fit_c, g_max)
+    test_t, test_mv = terms_of(test_c, g_max)
+    fw, fm = top_modes(posterior_weights(params, fit_t, fit_c.valid, fit_mv), fit_c.means)
+    tw, tm = top_modes(posterior_weights(params, test_t, test_c.valid, test_mv), test_c.means)
+    k = tw.shape[1]
+
+    def row(variant, w, m, cov, normals=("independent", "lattice")):
+        e = np.linalg.norm(np.einsum("am,amhi->ahi", w, m) - test_c.truth, axis=-1)
+        nll, cov90 = nll_coverage(w, m, cov, test_c.truth, test_c.dt)
+        for nm in normals:
+            ma, mf = best_of_normals(w, m, cov, test_c.truth, nm)
+            rows.append({"set": name, "variant": f"{variant}, {nm} normals", "ade": float(e.mean()),
+                         "fde": float(e[:, -1].mean()), "min_ade_20": ma, "min_fde_20": mf, "nll": nll,
+                         "coverage_90": cov90})
+            print(f"| {name} | {variant}, {nm} normals | {e.mean():.3f} / {e[:, -1].mean():.3f} | {ma:.3f} / "
+                  f"{mf:.3f} | {nll:.3f} | {cov90:.3f} |", flush=True)
+
+    base_cov = np.repeat((model.cov_scale * test_c.cov)[:, None], k, axis=1)
+    row("default", tw, tm, base_cov, ("independent", "antithetic", "polar", "lattice"))
+
+    def mix_nll(w, m, cov, truth):
+        d = truth[:, None] - m
+        m2 = np.einsum("amhi,amhij,amhj->amh", d, np.linalg.inv(cov), d)
+        with np.errstate(divide="ignore"):
+            comp = np.log(w)[..., None] - 0.5 * m2 - 0.5 * np.log(np.linalg.det(cov)) - np.log(2 * np.pi)
+        comp = np.where(np.isfinite(comp), comp, -1e300)
+        top = comp.max(axis=1)
+        return float(-(top + np.log(np.exp(comp - top[:, None]).sum(axis=1))).mean())
+
+    def speed_params(x):
+        return 0.8 / (1 + np.exp(-x[0])), 0.5 / (1 + np.exp(-x[1])), float(np.exp(x[2]))
+
+    def speed_obj(x):
+        delta, a, sc = speed_params(x)
+        w, m = speed_modes(fw, fm, fit_c.x0[:, None, None, :2], delta, a)
+        return mix_nll(w, m, np.broadcast_to(sc * fit_c.cov[:, None], m.shape + (2,)), fit_c.truth)
+
+    res = minimize(speed_obj, np.array([-1.0, -1.0, np.log(model.cov_scale)]), method="L-BFGS-B")
+    delta, a, sc = speed_params(res.x)
+    w, m = speed_modes(tw, tm, test_c.x0[:, None, None, :2], delta, a)
+    row(f"speed modes (delta {delta:.2f}, a {a:.3f}, scale {sc:.2f})", w, m,
+        np.broadcast_to(sc * test_c.cov[:, None], m.shape + (2,)))
+
+    def along_obj(x):
+        cov = along_across_cov(fit_c, *np.exp(x))[:, None]
+        return mix_nll(fw, fm, np.broadcast_to(cov, fm.shape + (2,)), fit_c.truth)
+
+    res = minimize(along_obj, np.log([model.cov_scale] * 2), method="L-BFGS-B")
+    s_a, s_c = np.exp(res.x)
+    row(f"along / across scales {s_a:.2f} / {s_c:.2f}", tw, tm,
+        np.broadcast_to(along_across_cov(test_c, s_a, s_c)[:, None], tm.shape + (2,)))
+
+
 def ade_fde(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     e = np.linalg.norm(pred - truth, axis=-1)
     return float(e.mean()), float(e[:, -1].mean())
@@ -241,6 +391,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default="",
                     help="GoalMixtureConfig fields, e.g. speed_gain=none,pref_speed=mean (default: the defaults)")
     ap.add_argument("--cache", type=Path, default=None, help="pickle the fitted model and solved modes here (reused)")
+    ap.add_argument("--study", choices=["all", "sampling"], default="all",
+                    help="sampling: only the best-of-20 study (third pass); all: every study")
     args = ap.parse_args(argv)
     from mairl.evaluate import scene_contexts
 
@@ -269,7 +421,7 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
             rng = np.random.default_rng(model.config.seed + 1)
             sel = np.sort(rng.choice(len(train), size=min(model.config.select_windows, len(train)), replace=False))
-            fit_c = cache(model, [train[int(i)] for i in sel], own_tracks_out=True)
+            fit_c = cache(model, [train[int(i)] for i in sel], own_tracks_out=True, train=train)
             test_c = cache(model, test, own_tracks_out=False, contexts=scene_contexts(test))
             if path is not None:
                 path.parent.mkdir(parents=True, exist_ok=True)
@@ -280,6 +432,12 @@ def main(argv: list[str] | None = None) -> int:
         p = model.posterior
         params = np.array([p.kappa, p.kappa_last, p.prior_power, p.dist_power, p.keep_bias, p.turn_weight,
                            p.local_power])
+
+        if args.study == "sampling":
+            print(f"## {split.name}: cv {ade_fde(test_c.cv, test_c.truth)}; {json.dumps(model.fit_report)}")
+            print("| set | variant | ADE / FDE | minADE / minFDE@20 | NLL | coverage_90 |", flush=True)
+            sampling_study(split.name, model, fit_c, test_c, params, rows)
+            continue
 
         def report(name, pred, s=split.name, truth=test_c.truth):
             a, f = ade_fde(pred, truth)

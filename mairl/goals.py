@@ -42,6 +42,7 @@ __all__ = [
     "online_goal_set",
     "track_end_points",
     "training_goal_sets",
+    "training_goal_set_without",
     "with_track_field",
 ]
 
@@ -255,6 +256,25 @@ def training_goal_sets(train: Sequence[Window], n_goals: int, seed: int = 0) -> 
         goals = fit_goal_set(track_end_points(tracks), n_goals, np.random.default_rng(seed))
         out[key] = with_track_field(goals, tracks)
     return out
+
+
+def training_goal_set_without(frame_tracks: TrackHistory, source: str, agents: Sequence[int], n_goals: int,
+                              seed: int = 0) -> GoalSet:
+    """The goal set of one coordinate frame as :func:`training_goal_sets` builds it from ``frame_tracks`` (that
+    frame's training rows, ``TrackHistory.of_frame_key``), but learned without the tracks of ``agents`` in
+    ``source``: neither their end points (the k-means centres and shares) nor their steps (the field).
+
+    A training window scored with goals learned from its own agents' tracks sees a goal at the end of each
+    agent's own track (with a few tracks per goal, a goal made of that one track, so with a small share):
+    a posterior fitted on such windows learns to trust the goal the agent heads for and its share, which a test
+    window, whose own tracks are in no goal set, cannot repeat. With this set the selection windows see goals
+    as a test window does."""
+    drop = (frame_tracks.source == source) & np.isin(frame_tracks.agent, np.asarray(agents, dtype=np.int64))
+    keep = ~drop
+    rest = TrackHistory(frame_tracks.source[keep], frame_tracks.agent[keep], frame_tracks.frame[keep],
+                        frame_tracks.xy[keep])
+    goals = fit_goal_set(track_end_points(rest), n_goals, np.random.default_rng(seed))
+    return with_track_field(goals, rest)
 
 
 def online_goal_set(history: TrackHistory, source: str, frame: int, n_goals: int, seed: int = 0) -> GoalSet:

@@ -46,8 +46,10 @@ from mairl.features.goal_direction import GOAL_DIRECTION_FEATURES
 from mairl.goals import (
     GoalPosterior,
     GoalSet,
+    TrackHistory,
     frame_key,
     online_goal_set,
+    training_goal_set_without,
     training_goal_sets,
 )
 from mairl.grouping import group_neighbours
@@ -107,6 +109,10 @@ class GoalMixtureConfig:
     """What the posterior's parameters minimise on the selection windows: ``nll`` (the mixture NLL of the futures,
     jointly with the covariance scale) or ``ade`` (the mean displacement error of the mixture mean, the point
     forecast; then the covariance scale by the NLL at that posterior)."""
+    selection_goals: str = "leave_out"
+    """Goals of each selection window (where the posterior is fitted): ``leave_out`` (its frame's training goal
+    set learned without the window's own agents' tracks, :func:`mairl.goals.training_goal_set_without`: as a
+    test window sees goals) or ``shared`` (the frame's goal set, only the field without its own tracks)."""
     posterior_starts: int = 6
     """Seeded random starts of the posterior fit besides the three fixed ones (its NLL has several local minima;
     on the development split the fixed starts alone left ADE varying by 2 % between refits)."""
@@ -119,6 +125,9 @@ class GoalMixtureConfig:
         if self.posterior_objective not in ("nll", "ade"):
             raise ValueError(f"GoalMixtureConfig.posterior_objective must be 'nll' or 'ade', got "
                              f"{self.posterior_objective!r}")
+        if self.selection_goals not in ("leave_out", "shared"):
+            raise ValueError(f"GoalMixtureConfig.selection_goals must be 'leave_out' or 'shared', got "
+                             f"{self.selection_goals!r}")
         if self.speed_gain is not None and not self.speed_gain > 0:
             raise ValueError(f"GoalMixtureConfig.speed_gain must be positive or None, got {self.speed_gain}")
 
@@ -434,7 +443,7 @@ class GoalMixturePredictor:
         gnorm, grad = likelihood_gradient_norm(demos, weights, cfg.irl.solver)
         model = replace(model, weights=weights, posterior=GoalPosterior())
         sel = np.sort(rng.choice(len(train), size=min(cfg.select_windows, len(train)), replace=False))
-        posterior, scale, nll, pgrad = model._select_posterior([train[int(i)] for i in sel])
+        posterior, scale, nll, pgrad = model._select_posterior([train[int(i)] for i in sel], train)
         report = {"weights": dict(zip(self.features, weights.tolist(), strict=True)),
                   "irl_converged": bool(res.converged), "irl_sweeps": int(res.iterations),
                   "irl_mean_nll": float(res.objective[-1]), "gradient_norm": gnorm, "gradient": grad.tolist(),
@@ -444,22 +453,40 @@ class GoalMixturePredictor:
                   "goal_sets": {k: int(v.n_goals) for k, v in (model.goal_sets or {}).items()}}
         return replace(model, posterior=posterior, cov_scale=scale, fit_report=report)
 
-    def _select_posterior(self, windows: Sequence[Window]) -> tuple[GoalPosterior, float, float, np.ndarray]:
+    def selection_goals(self, windows: Sequence[Window], train: Sequence[Window] | None = None) -> list[GoalSet]:
+        """The goal set of each selection window (``GoalMixtureConfig.selection_goals``; ``train``: the training
+        windows the goal sets were learned from, needed by ``leave_out``)."""
+        out = []
+        by_key: dict[str, TrackHistory] = {}
+        history = TrackHistory.from_windows(train) if train is not None else None
+        for w in windows:
+            key = frame_key(w.source)
+            goals = (self.goal_sets or {}).get(key, GoalSet.empty())
+            if self.config.selection_goals == "leave_out" and goals.n_goals and history is not None:
+                if key not in by_key:
+                    by_key[key] = history.of_frame_key(key)
+                out.append(training_goal_set_without(by_key[key], w.source, w.agent, self.config.n_goals,
+                                                     self.config.seed))
+            else:
+                out.append(goals.without_tracks([f"{w.source}|{a}" for a in w.agent]))  # no evidence from them
+        return out
+
+    def _select_posterior(self, windows: Sequence[Window], train: Sequence[Window] | None = None
+                          ) -> tuple[GoalPosterior, float, float, np.ndarray]:
         """(posterior, covariance scale, mean NLL, projected gradient (8,)): the posterior's parameters and the log
         covariance scale that minimise the mixture NLL of the windows' futures (L-BFGS-B, all hypotheses as
         modes). The gradient is the objective's central-difference gradient at the result, with the components
         that point out of the box at an active bound set to 0 (a constrained minimum has it ~0).
 
-        Each window's goals are the training goal set of its frame (as in prediction); the games toward every
-        hypothesis are solved once, so the optimisation costs closed-form scores only."""
+        Each window's goals are the training goal set of its frame without its own agents' tracks
+        (:meth:`selection_goals`); the games toward every hypothesis are solved once, so the optimisation costs
+        closed-form scores only."""
         from scipy.optimize import minimize
 
         g_max = 1 + max((g.n_goals for g in (self.goal_sets or {}).values()), default=0)
         terms, valid, moving, m2, logdet, resid = [], [], [], [], [], []
-        for w in windows:
+        for w, goals in zip(windows, self.selection_goals(windows, train), strict=True):
             obs = w.observation
-            goals = (self.goal_sets or {}).get(frame_key(w.source), GoalSet.empty())
-            goals = goals.without_tracks([f"{w.source}|{a}" for a in w.agent])  # no evidence from their own tracks
             x0, vpref, hyp = self._hypotheses(obs, w.n_pred, goals)
             means = self._mode_means(obs, w.n_pred, x0, vpref, hyp, self.weights)  # (N, 1 + G, H, 2)
             cov = self.cv.predict(obs, w.n_pred, np.random.default_rng(0)).cov  # (N, H, 2, 2)
