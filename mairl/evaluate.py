@@ -86,8 +86,9 @@ error <= 0.025 per point; coverage averages thousands of points)."""
 MIXTURE_NORMALS = "lattice"
 """How best-of-k draws the Gaussian part of a mixture's samples (:func:`stratified_samples`): ``lattice``, each
 draw marginally exact, spread evenly within each mode (on the development split of issue 15 it lowered
-``mairl_goals``'s minADE/minFDE@20 on all three sets, e.g. ETH/UCY dev 0.236 / 0.456 -> 0.219 / 0.414, against
-independent draws). Gaussian (K = 1) forecasts are sampled independently, as before."""
+``mairl_goals``'s minADE/minFDE@20 on all three sets against independent draws, e.g. ETH/UCY dev 0.236 / 0.454 ->
+0.219 / 0.412; ``results/prediction/dev_goals15.md``). Gaussian (K = 1) forecasts are sampled independently, as
+before (their numbers are unchanged)."""
 
 
 # --------------------------------------------------------------------------------------------------------------
