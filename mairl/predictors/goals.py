@@ -26,10 +26,12 @@ Fitting (training windows only): the track filter; ``cv``'s error model; the goa
 demonstrated-action likelihood with each training window's true endpoint as goal (endpoint-trained weights,
 :func:`mairl.irl.fit_mairl`; the gradient norm of the exact likelihood at the result is recorded in
 ``fit_report``); then the posterior's parameters and the covariance scale by the mixture's negative
-log-likelihood of the futures of a second subsample of training windows. The most-likely forecast scored as
-ADE/FDE is the mixture mean (:meth:`~mairl.types.GaussianMixtureForecast.mixture_mean`): it minimises the expected
-squared error, and between two plausible goals it hedges instead of committing to a wrong one (on the development
-split the top mode is the keep-going mode for almost every agent and scores no better than it).
+log-likelihood of the futures of a second subsample of training windows, each window seeing goals learned
+without its own agents' tracks (``GoalMixtureConfig.selection_goals``), as a test window does. The
+most-likely forecast scored as ADE/FDE is the mixture mean
+(:meth:`~mairl.types.GaussianMixtureForecast.mixture_mean`): it minimises the expected squared error, and between
+two plausible goals it hedges instead of committing to a wrong one (on the development split the top mode is the
+keep-going mode for almost every agent and scores no better than it).
 """
 
 from __future__ import annotations
