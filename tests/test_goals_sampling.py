@@ -127,3 +127,11 @@ def test_leave_out_goal_set_has_no_goal_from_the_left_out_track():
     # another recording's agent 9 is not left out
     other = training_goal_set_without(frame_tracks, "elsewhere", [9], 4)
     np.testing.assert_array_equal(other.centers, full.centers)
+
+
+def test_config_rejects_unknown_selection_goals():
+    from mairl.predictors import GoalMixtureConfig
+
+    assert GoalMixtureConfig().selection_goals == "leave_out"
+    with pytest.raises(ValueError, match="selection_goals"):
+        GoalMixtureConfig(selection_goals="own")
