@@ -26,7 +26,7 @@ import numpy as np
 
 from mairl import __version__
 from mairl.data.protocols import SceneSplit
-from mairl.evaluate import MEAN_SCENE, Evaluation, evaluate, metric_units, scene_contexts
+from mairl.evaluate import MEAN_SCENE, MIXTURE_NORMALS, Evaluation, evaluate, metric_units, scene_contexts
 from mairl.predictors import ScenePredictor
 from mairl.report import jsonable
 from mairl.report import write_report as write_experiment_report
@@ -144,7 +144,10 @@ def table_markdown(evaluation: Evaluation, *, dataset: str, command: str) -> str
         f"scenes (counts: totals). Best-of-{k} from {k} trajectory samples of each forecast, seed "
         f"{evaluation.seed}.\n\n",
         table("ADE / FDE [m] (forecast mean)", lambda r: f"{_fmt(r['ade'])} / {_fmt(r['fde'])}"),
-        table(f"minADE / minFDE @{k} [m]", lambda r: f"{_fmt(r[f'min_ade_{k}'])} / {_fmt(r[f'min_fde_{k}'])}"),
+        table(f"minADE / minFDE @{k} [m]: {k} draws per forecast (a single Gaussian's independent; a mixture's modes "
+              f"by systematic sampling and their Gaussian parts by {MIXTURE_NORMALS} draws, each marginally exact: "
+              "mixtures and Gaussians are not drawn alike)",
+              lambda r: f"{_fmt(r[f'min_ade_{k}'])} / {_fmt(r[f'min_fde_{k}'])}"),
         table("NLL of the forecast density (Gaussian, or the Gaussian mixture's) [nats per agent per step, positions "
               "in m]", lambda r: _fmt(r["nll"])),
         table(
