@@ -69,24 +69,9 @@ def test_lattice_normals_spread_each_group_evenly():
             np.testing.assert_array_equal(np.sort(np.floor(u[rows, agent] * n)), np.arange(n))
 
 
-def test_lattice_best_of_k_draws_keep_the_mixture_and_beat_independent_draws_on_a_gaussian():
-    w = np.array([[0.55, 0.3, 0.15], [0.05, 0.05, 0.9]])
-    mean = np.zeros((2, 3, 4, 2))
-    mean[:, :, :, 0] = np.array([0.0, 100.0, 200.0])[None, :, None]  # modes far apart: the sample tells its mode
-    cov = np.broadcast_to(0.01 * np.eye(2), (2, 3, 4, 2, 2))
-    f = GaussianMixtureForecast(w, mean, cov, 0.4)
+def test_lattice_best_of_k_draws_beat_independent_draws_on_a_gaussian():
+    # (the mode shares and spreads of lattice draws: tests/test_mixture_scores.py, parametrized over both schemes)
     rng = np.random.default_rng(0)
-    counts = np.zeros((2, 3))
-    for _ in range(200):
-        s = stratified_samples(f, 20, rng, normals="lattice")
-        mode = np.rint(s[:, :, 0, 0] / 100.0).astype(int)
-        c = np.stack([np.bincount(mode[:, i], minlength=3) for i in range(2)])
-        assert np.all(c >= np.floor(20 * w)) and np.all(c <= np.ceil(20 * w))
-        counts += c
-    np.testing.assert_allclose(counts / counts.sum(axis=1, keepdims=True), w, atol=0.01)
-    s = np.concatenate([stratified_samples(f, 20, rng, normals="lattice") for _ in range(300)])
-    off = s[..., 0, :] - np.rint(s[..., 0, :] / 100.0) * 100.0 * np.array([1.0, 0.0])  # (6000, 2, 2) within mode
-    np.testing.assert_allclose(off.std(axis=0), 0.1, rtol=0.05)  # each mode's own spread (sd 0.1 m)
     # one Gaussian, 20 draws: the expected distance from a point to its nearest draw is smaller with the lattice
     g = GaussianMixtureForecast(np.ones((500, 1)), np.zeros((500, 1, 1, 2)), np.broadcast_to(np.eye(2),
                                 (500, 1, 1, 2, 2)), 0.4)

@@ -2,6 +2,7 @@
 the closed form, and HDR coverage is calibrated when the truth is drawn from the forecast."""
 
 import numpy as np
+import pytest
 
 from mairl.evaluate import hdr_statistic, mixture_density_nll, score_forecast, summarize
 from mairl.types import GaussianForecast, GaussianMixtureForecast
@@ -65,7 +66,8 @@ def test_hdr_statistic_of_two_equal_modes_is_the_mahalanobis_distance():
     np.testing.assert_allclose(mass, -np.expm1(-0.5 * m2), atol=0.02)  # chi2_2 cdf of d^2, 5 binomial sigma
 
 
-def test_stratified_samples_give_each_mode_its_share_and_the_mode_its_spread():
+@pytest.mark.parametrize("normals", ["independent", "lattice"])
+def test_stratified_samples_give_each_mode_its_share_and_the_mode_its_spread(normals: str):
     from mairl.evaluate import stratified_samples
 
     w = np.array([[0.55, 0.3, 0.15], [0.05, 0.05, 0.9]])
@@ -76,12 +78,13 @@ def test_stratified_samples_give_each_mode_its_share_and_the_mode_its_spread():
     rng = np.random.default_rng(0)
     counts = np.zeros((2, 3))
     for _ in range(200):
-        s = stratified_samples(f, 20, rng)  # (20, 2, 4, 2)
+        s = stratified_samples(f, 20, rng, normals=normals)  # (20, 2, 4, 2)
         mode = np.rint(s[:, :, 0, 0] / 100.0).astype(int)  # (20, 2)
         c = np.stack([np.bincount(mode[:, i], minlength=3) for i in range(2)])
         # systematic sampling: every mode gets floor or ceil of k w of the 20 samples
         assert np.all(c >= np.floor(20 * w)) and np.all(c <= np.ceil(20 * w))
         counts += c
     np.testing.assert_allclose(counts / counts.sum(axis=1, keepdims=True), w, atol=0.01)  # unbiased shares
-    s = stratified_samples(f, 2000, rng)
-    np.testing.assert_allclose(np.std(s[:, :, 0, 1]), 0.1, rtol=0.05)  # the mode's own spread (sd 0.1 m)
+    s = np.concatenate([stratified_samples(f, 20, rng, normals=normals) for _ in range(300)])  # (6000, 2, 4, 2)
+    off = s[..., 0, :] - np.rint(s[..., 0, :] / 100.0) * 100.0 * np.array([1.0, 0.0])  # within its mode
+    np.testing.assert_allclose(off.std(axis=0), 0.1, rtol=0.05)  # each mode's own spread (sd 0.1 m)
