@@ -310,7 +310,9 @@ def lattice_normals(mode: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     m = int(mode.max()) + 1
     phi, v, c = rng.random((n, m)), rng.random((n, m)), rng.random((n, m))
     rank, size = mode_groups(mode)
-    table = np.array([1] + [_lattice_generator(i) for i in range(1, k + 1)])
+    table = np.ones(k + 1, np.int64)
+    for i in np.unique(size):  # the group sizes present, not all of 1..k
+        table[i] = _lattice_generator(int(i))
     agent = np.arange(n)[None]
     shift = np.minimum(np.floor(c[agent, mode] * size), size - 1).astype(np.int64)
     u = (v[agent, mode] + (rank * table[size] + shift) % size) / size

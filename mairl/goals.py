@@ -38,6 +38,7 @@ __all__ = [
     "GoalSet",
     "TrackHistory",
     "fit_goal_set",
+    "goal_set_of_tracks",
     "frame_key",
     "online_goal_set",
     "track_end_points",
@@ -95,18 +96,19 @@ class TrackHistory:
         keep = np.concatenate([[True], (np.diff(codes) != 0) | (np.diff(agent) != 0) | (np.diff(frame) != 0)])
         return TrackHistory(names[codes[keep]], agent[keep], frame[keep], pos[keep])
 
+    def rows(self, keep: np.ndarray) -> TrackHistory:
+        """Only the rows where ``keep`` (R,) bool is True, in order."""
+        return TrackHistory(self.source[keep], self.agent[keep], self.frame[keep], self.xy[keep])
+
     def until(self, frame: int) -> TrackHistory:
         """Only the rows at frames <= ``frame`` (the causal past of a window whose last observed frame it is)."""
-        keep = self.frame <= frame
-        return TrackHistory(self.source[keep], self.agent[keep], self.frame[keep], self.xy[keep])
+        return self.rows(self.frame <= frame)
 
     def of_source(self, source: str) -> TrackHistory:
-        keep = self.source == source
-        return TrackHistory(self.source[keep], self.agent[keep], self.frame[keep], self.xy[keep])
+        return self.rows(self.source == source)
 
     def of_frame_key(self, key: str) -> TrackHistory:
-        keep = np.array([frame_key(s) == key for s in self.source], dtype=bool)
-        return TrackHistory(self.source[keep], self.agent[keep], self.frame[keep], self.xy[keep])
+        return self.rows(np.array([frame_key(s) == key for s in self.source], dtype=bool))
 
     @property
     def n_rows(self) -> int:
@@ -247,15 +249,19 @@ def fit_goal_set(points: np.ndarray, n_goals: int, rng: np.random.Generator, ite
     return GoalSet(c[keep], counts[keep] / counts.sum())
 
 
+def goal_set_of_tracks(tracks: TrackHistory, n_goals: int, seed: int = 0, ended_before: int | None = None
+                       ) -> GoalSet:
+    """The goal set of ``tracks`` (of those that ended before ``ended_before``, if given): k-means of their start
+    and end points (:func:`fit_goal_set`, seeded by ``seed``) with their field (:func:`with_track_field`)."""
+    goals = fit_goal_set(track_end_points(tracks, ended_before=ended_before), n_goals, np.random.default_rng(seed))
+    return with_track_field(goals, tracks, ended_before=ended_before)
+
+
 def training_goal_sets(train: Sequence[Window], n_goals: int, seed: int = 0) -> dict[str, GoalSet]:
     """frame key -> goal set from the start and end points of the training tracks in that frame."""
     history = TrackHistory.from_windows(train)
-    out = {}
-    for key in sorted({frame_key(s) for s in history.source}):
-        tracks = history.of_frame_key(key)
-        goals = fit_goal_set(track_end_points(tracks), n_goals, np.random.default_rng(seed))
-        out[key] = with_track_field(goals, tracks)
-    return out
+    return {key: goal_set_of_tracks(history.of_frame_key(key), n_goals, seed)
+            for key in sorted({frame_key(s) for s in history.source})}
 
 
 def training_goal_set_without(frame_tracks: TrackHistory, source: str, agents: Sequence[int], n_goals: int,
@@ -270,18 +276,12 @@ def training_goal_set_without(frame_tracks: TrackHistory, source: str, agents: S
     window, whose own tracks are in no goal set, cannot repeat. With this set the selection windows see goals
     as a test window does."""
     drop = (frame_tracks.source == source) & np.isin(frame_tracks.agent, np.asarray(agents, dtype=np.int64))
-    keep = ~drop
-    rest = TrackHistory(frame_tracks.source[keep], frame_tracks.agent[keep], frame_tracks.frame[keep],
-                        frame_tracks.xy[keep])
-    goals = fit_goal_set(track_end_points(rest), n_goals, np.random.default_rng(seed))
-    return with_track_field(goals, rest)
+    return goal_set_of_tracks(frame_tracks.rows(~drop), n_goals, seed)
 
 
 def online_goal_set(history: TrackHistory, source: str, frame: int, n_goals: int, seed: int = 0) -> GoalSet:
     """Goals from the tracks of ``source`` that ended before ``frame`` (rows after ``frame`` are never read)."""
-    past = history.of_source(source).until(frame)
-    goals = fit_goal_set(track_end_points(past, ended_before=frame), n_goals, np.random.default_rng(seed))
-    return with_track_field(goals, past, ended_before=frame)
+    return goal_set_of_tracks(history.of_source(source).until(frame), n_goals, seed, ended_before=frame)
 
 
 @dataclass(frozen=True)

@@ -149,18 +149,12 @@ class MairlForecaster:
 
     def _goal_set(self):
         """The goals of the tracks that have ended so far (an empty set before any)."""
-        from mairl.goals import GoalSet, fit_goal_set, track_end_points, with_track_field
+        from mairl.goals import GoalSet, goal_set_of_tracks
 
         if not getattr(self, "_ended", None):
             return GoalSet.empty()
-        history, step = self.scene_history()
-        ended = history.agent[np.isin(history.agent, np.asarray(self._ended))]
-        keep = np.isin(history.agent, ended)
-        from mairl.goals import TrackHistory
-
-        done = TrackHistory(history.source[keep], history.agent[keep], history.frame[keep], history.xy[keep])
-        goals = fit_goal_set(track_end_points(done), self.n_goals, np.random.default_rng(0))
-        return with_track_field(goals, done)
+        history, _ = self.scene_history()
+        return goal_set_of_tracks(history.rows(np.isin(history.agent, np.asarray(self._ended))), self.n_goals, 0)
 
     def _predict_mixture(self, obs, horizon: int, robot_row: bool) -> GaussianMixtureForecast:
         """The predictor's forecast of obs as a mixture of exactly ``max_modes`` modes."""
