@@ -605,6 +605,8 @@ _UPPER4 = [(i, j) for i in range(4) for j in range(i, 4)]
 """The upper triangle of a (4, 4) block, row by row (10 entries)."""
 _SYM4 = np.array([[_UPPER4.index((min(i, j), max(i, j))) for j in range(4)] for i in range(4)])
 """(4, 4) index of each entry of a symmetric block in _UPPER4."""
+_UPPER4_I, _UPPER4_J = (np.array(c) for c in zip(*_UPPER4, strict=True))
+"""Row and column (10,) of each _UPPER4 entry."""
 
 
 def _quadratize_batch(b: _Batch, xs: np.ndarray, us: np.ndarray):
@@ -643,8 +645,9 @@ def _quadratize_batch(b: _Batch, xs: np.ndarray, us: np.ndarray):
         hl[..., 2:, 2:] += ws[..., None, None] * (2.0 * (e[..., :, None] * e[..., None, :]))
     if b.od.size:  # agent-obstacle pairs: local terms, summed per (game, agent); component arithmetic
         xa = xs[:, b.od, b.oi]  # (T+1, M2, 4) the agents' states
-        zx, zy, zvx, zvy = (xa[..., k] - b.obs[..., k] for k in range(4))
-        acc = np.zeros(zx.shape + (14,))  # gradient (4) and upper triangle of the Hessian (10) per pair
+        z = np.subtract(xa.transpose(2, 0, 1), b.obs.transpose(2, 0, 1), order="C")  # (4, T+1, M2)
+        zx, zy, zvx, zvy = z
+        acc = np.zeros((14,) + zx.shape)  # gradient (4) and upper triangle of the Hessian (10) per pair
         if "proximity" in col:
             qdist = np.sqrt(zx**2 + zy**2 + DISTANCE_EPS**2)
             ex, ey = zx / qdist, zy / qdist
@@ -655,22 +658,21 @@ def _quadratize_batch(b: _Batch, xs: np.ndarray, us: np.ndarray):
             _, qdf, qd2f = _proximity_kernel(qdist - b.oc, b.rate)
             w = wp[b.od, b.oi]  # (M2,)
             wd, wd2 = w * qdf, w * qd2f
-            acc[..., 0], acc[..., 1] = wd * ex, wd * ey
-            acc[..., 4], acc[..., 5], acc[..., 8] = wd2 * (ex * ex), wd2 * (ex * ey), wd2 * (ey * ey)
+            np.multiply(wd, ex, out=acc[0])
+            np.multiply(wd, ey, out=acc[1])
+            acc[4], acc[5], acc[8] = wd2 * (ex * ex), wd2 * (ex * ey), wd2 * (ey * ey)
         if "ttc" in col:
             oe, dq = ttc_parts(zx, zy, zvx, zvy, b.oc)
             w = wt[b.od, b.oi]
-            we, hw = w * oe, 0.5 * w * oe
-            for k in range(4):
-                acc[..., k] -= we * dq[k]
-            for u, (i, j) in enumerate(_UPPER4):
-                acc[..., 4 + u] += hw * (dq[i] * dq[j])
+            dq = np.stack(dq)  # (4, T+1, M2)
+            acc[:4] -= (w * oe) * dq
+            acc[4:] += (0.5 * w * oe) * (dq[_UPPER4_I] * dq[_UPPER4_J])
         key = b.od * G + b.oi
         starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
         ud, ui = b.od[starts], b.oi[starts]
-        tot = np.add.reduceat(acc, starts, axis=1)  # (T+1, U, 14)
-        gl[:, ud, ui] += tot[..., :4]
-        hl[:, ud, ui] += tot[..., 4 + _SYM4]
+        tot = np.add.reduceat(acc, starts, axis=2)  # (14, T+1, U)
+        gl[:, ud, ui] += tot[:4].transpose(1, 2, 0)
+        hl[:, ud, ui] += tot[4 + _SYM4].transpose(2, 3, 0, 1)
     grad = np.zeros((T1, D, G, G, 4))
     cm, _ = _layout(G)
     players = (np.arange(D)[:, None] * G + np.arange(G)[None, :])[np.arange(G)[None, :] < b.sizes[:, None]]

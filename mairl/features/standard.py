@@ -74,9 +74,13 @@ def effort_feature(x, u, params: FeatureParams, exact_hessian: bool = False, der
 def _proximity_kernel(d: np.ndarray, rate: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """f(d) = (a d + 1)^-10 and its first two derivatives, a = ``rate`` (0.2: the paper's code); d > -1/a [m]."""
     base = rate * d + 1.0
-    f = base**-10
-    df = -10.0 * rate * base**-11
-    d2f = 110.0 * rate * rate * base**-12  # left to right: exactly 4.4 at a = 0.2 (rate**2 is one ulp off)
+    inv = 1.0 / base  # powers by products (about 10x faster than three float powers; equal to rounding)
+    i2 = inv * inv
+    i5 = i2 * i2 * inv
+    f = i5 * i5
+    i11 = f * inv
+    df = -10.0 * rate * i11
+    d2f = 110.0 * rate * rate * (i11 * inv)  # left to right: exactly 4.4 at a = 0.2 (rate**2 is one ulp off)
     return f, df, d2f
 
 

@@ -52,7 +52,8 @@ iterations (with 1.0, all did); a head-on pair closing at 2.6 m/s keeps 87% of i
 def _softplus(x: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
     """scale log(1 + exp(x / scale)) and its derivative sigmoid(x / scale), overflow-safe."""
     y = x / scale
-    return scale * np.logaddexp(0.0, y), 0.5 * (1.0 + np.tanh(0.5 * y))
+    e = np.exp(-np.abs(y))  # one exponential for both: log(1 + exp(y)) = max(y, 0) + log1p(exp(-|y|))
+    return scale * (np.maximum(y, 0.0) + np.log1p(e)), np.where(y >= 0.0, 1.0, e) / (1.0 + e)
 
 
 def ttc_energy(z: np.ndarray, contact: np.ndarray, derivatives: bool = True
@@ -72,12 +73,12 @@ def ttc_energy(z: np.ndarray, contact: np.ndarray, derivatives: bool = True
 def ttc_parts(dpx: np.ndarray, dpy: np.ndarray, dvx: np.ndarray, dvy: np.ndarray, contact: np.ndarray,
               derivatives: bool = True) -> tuple[np.ndarray, list[np.ndarray] | None]:
     """:func:`ttc_energy` on the components of z (each (...)): E and the four components of grad q (None with
-    derivatives=False). Component arithmetic (no length-2 or length-4 inner axes), the same operations in the
-    same order as the vector form, so the values are bit for bit those of the module docstring's formulas."""
+    derivatives=False). Component arithmetic (no length-2 or length-4 inner axes), the module docstring's formulas
+    with the divisions by |dv|^2 + eps_v and by d done once as reciprocals (equal to the direct form to rounding)."""
     a = dvx * dvx + dvy * dvy + TTC_VELOCITY_EPS  # (...)
     b = dpx * dvx + dpy * dvy
-    s = -b / a
-    t, dt_ds = _softplus(s, TTC_TIME_SMOOTHING)
+    ia = 1.0 / a
+    t, dt_ds = _softplus(-b * ia, TTC_TIME_SMOOTHING)
     mx, my = dpx + t * dvx, dpy + t * dvy  # miss vector m = dp + t dv
     d = np.sqrt(mx * mx + my * my + DISTANCE_EPS**2)
     g, dg_dd = _softplus(d - contact, TTC_GAP_SMOOTHING)
@@ -85,17 +86,20 @@ def ttc_parts(dpx: np.ndarray, dpy: np.ndarray, dvx: np.ndarray, dvy: np.ndarray
     energy = np.exp(-q)
     if not derivatives:
         return energy, None
-    # d s / d dp = -dv / a ;  d s / d dv = -dp / a + 2 b dv / a^2
-    c2 = 2.0 * b / a**2
-    ds = (-dvx / a, -dvy / a, -dpx / a + c2 * dvx, -dpy / a + c2 * dvy)
-    dt = [dt_ds * x for x in ds]
+    # s = -b / a: d s / d dp = -dv / a ;  d s / d dv = -dp / a + 2 b dv / a^2 ; dt = dt_ds ds
+    w = dt_ds * ia
+    k = 2.0 * b * ia * w
+    dt = (-w * dvx, -w * dvy, k * dvx - w * dpx, k * dvy - w * dpy)
     # m = dp + t dv: d m / d dp = I + dv dt_dp^T, d m / d dv = t I + dv dt_dv^T ; d d = m^T d m / d
-    ex, ey = mx / d, my / d
+    inv_d = 1.0 / d
+    ex, ey = mx * inv_d, my * inv_d
     edv = ex * dvx + ey * dvy
-    dd = (edv * dt[0] + ex, edv * dt[1] + ey, edv * dt[2] + t * ex, edv * dt[3] + t * ey)
     k1 = 1.0 / TTC_TAU0 + 2.0 / (t + TTC_TAU_S)
     k2 = g * dg_dd / TTC_SIGMA**2
-    return energy, [k1 * dt[j] + k2 * dd[j] for j in range(4)]
+    # grad q = k1 dt + k2 dd, dd = edv dt + (ex, ey, t ex, t ey)
+    c = k1 + k2 * edv
+    k2x, k2y = k2 * ex, k2 * ey
+    return energy, [c * dt[0] + k2x, c * dt[1] + k2y, c * dt[2] + t * k2x, c * dt[3] + t * k2y]
 
 
 FD_STEP = 1e-5
