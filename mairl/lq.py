@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
+from numpy.linalg import _umath_linalg
 from scipy.linalg.lapack import dgesv as _gesv
 
 
@@ -402,6 +403,13 @@ def solve_double_integrator_games(dt: float, Z_T: np.ndarray, q_index: np.ndarra
     return out if out is not None else _double_integrator_pass(*args, check=True)
 
 
+def _batched_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """numpy.linalg.solve's LAPACK kernel (dgesv per matrix) called directly on (D, k, k) and (D, k, m) float
+    arrays, without the wrapper's checks: the same results for regular systems, NaN where a system is singular
+    (instead of a LinAlgError for the whole stack)."""
+    return _umath_linalg.solve(a, b, signature="dd->d")
+
+
 def _pd2(blocks: np.ndarray) -> np.ndarray:
     """(..., 2, 2) -> (...) True where the block is positive definite by its upper triangle (solve_lq_game's
     test: a > 0 and a c - b^2 > 0 with b the upper off-diagonal entry)."""
@@ -460,15 +468,8 @@ def _double_integrator_pass(dt, Z_T, q_index, q_values, l, c, r, temperature: fl
         Sall[t] = S
         rhs[players] = YB.reshape(M, N, d, n + 1)[ar, own_i]
         rhs[players, :, n] += r[t]  # + r_ii
-        try:
-            sol = np.linalg.solve(S, rhs.reshape(D, nd, n + 1))
-        except np.linalg.LinAlgError:  # some game is singular: solve one by one to find it
-            sol = np.zeros((D, nd, n + 1))
-            for k in range(D):
-                try:
-                    sol[k] = np.linalg.solve(S[k], rhs.reshape(D, nd, n + 1)[k])
-                except np.linalg.LinAlgError:
-                    ok[k] = False
+        with np.errstate(all="ignore"):  # numpy.linalg.solve's kernel: a singular game's entries come out NaN
+            sol = _batched_solve(S, rhs.reshape(D, nd, n + 1))  # (that game fails the finiteness test below)
         Pc, ac = sol[..., :n], sol[..., n]  # (D, N d, n), (D, N d)
         P[t], alpha[t] = Pc, ac
         Pg, ag = Pc[game], ac[game]  # (M, N d, n), (M, N d): the gains each player's value sees
