@@ -542,6 +542,12 @@ class MairlCrowd:
             self._counts["newcomer_passes"] += 1
         self.attempted[present] = True
         horizon = p.horizon
+        # who is (or before the next pass will be) within the radius of whom: once per pass for everyone present
+        # (the same closest approaches, element by element, as per group)
+        act = np.flatnonzero(world.active)
+        near = closest_approach(world.position[act], world.velocity[act], contact_time) < p.neighbour_radius
+        robot_near = (closest_approach(robot.position[None], robot.velocity[None], contact_time, world.position[act],
+                                       world.velocity[act])[0] < p.neighbour_radius) if seen else None  # (A,)
         built = []
         for group in groups:
             members = present[group.members]
@@ -563,16 +569,12 @@ class MairlCrowd:
                     warm[:, r] = self._shifted_controls(old_plans[old_plan_of[i]], int(old_row_of[i]), world.tick)
             # everyone else present who is (or before the next pass will be) within the radius of a member:
             # non-reactive obstacles at constant velocity
-            others = np.flatnonzero(world.active)
-            others = others[~np.isin(others, members)]
-            if others.size:
-                gap = closest_approach(world.position[others], world.velocity[others], contact_time,
-                                       world.position[members], world.velocity[members])  # (K, M)
-                others = others[np.any(gap < p.neighbour_radius, axis=1)]
+            cols = np.searchsorted(act, members)  # members' places among the present
+            keep = np.any(near[:, cols], axis=1)
+            keep[cols] = False
+            others = act[keep]
             o_pos, o_vel, o_rad = world.position[others], world.velocity[others], world.radius[others]
-            if seen and not group.with_robot and np.any(closest_approach(
-                    robot.position[None], robot.velocity[None], contact_time, world.position[members],
-                    world.velocity[members]) < p.neighbour_radius):
+            if seen and not group.with_robot and np.any(robot_near[cols]):
                 # a seen robot near the group but not in its game (the game is full): a non-reactive obstacle,
                 # so that nobody walks into it
                 o_pos = np.vstack([o_pos, robot.position[None]])
