@@ -162,42 +162,50 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
         return want
     other_pos = np.vstack([position, obstacle_position.reshape(-1, 2)])  # (M + K, 2)
     other_rad = np.concatenate([radius, obstacle_radius.reshape(-1)])
-    share = np.concatenate([np.full(m, 0.5), np.ones(obstacle_radius.size)])  # (M + K,)
-    d = other_pos[None, :, :] - position[:, None, :]  # (M, M + K, 2): i -> j
-    dist = np.linalg.norm(d, axis=-1)  # (M, M + K)
+    # component arithmetic (the same values as the vector norms and dot products)
+    dx = other_pos[None, :, 0] - position[:, None, 0]  # (M, M + K): i -> j
+    dy = other_pos[None, :, 1] - position[:, None, 1]
+    dist = np.sqrt(dx * dx + dy * dy)  # (M, M + K)
     gap = dist - radius[:, None] - other_rad[None, :]
     near = (gap < REFLEX_RANGE) & (dist > 1e-9)
     near[np.arange(m), np.arange(m)] = False
     if not near.any():
         return want
-    n = d / np.maximum(dist, 1e-9)[..., None]  # (M, M + K, 2)
-    cap = approach_cap(share[None, :] * np.maximum(gap - CONTACT_MARGIN, 0.0), max_accel, dt)  # (M, M + K)
-    realized = clip_velocity(want, velocity, np.full(m, max_speed), np.full(m, max_accel), dt)  # (M, 2)
-    over = near & (np.einsum("mkd,md->mk", n, realized) > cap + 1e-12)  # (M, M + K)
+    safe = np.maximum(dist, 1e-9)
+    nx, ny = dx / safe, dy / safe  # (M, M + K) unit vectors i -> j
+    x = np.maximum(gap - CONTACT_MARGIN, 0.0)
+    x[:, :m] *= 0.5  # the gap to another pedestrian is shared half and half; an obstacle's is wholly i's
+    cap = approach_cap(x, max_accel, dt)  # (M, M + K)
+    realized = clip_velocity(want, velocity, max_speed, max_accel, dt)  # (M, 2)
+    over = near & (nx * realized[:, 0:1] + ny * realized[:, 1:2] > cap + 1e-12)  # (M, M + K)
     rows = np.flatnonzero(over.any(axis=1))
     if rows.size == 0:
         return want
+    n = np.stack([nx[rows], ny[rows]], axis=-1)  # (R, M + K, 2)
+    near_r, cap_r = near[rows], cap[rows]
     out = want.copy()
     reach = max_accel * dt * (1.0 - 1e-9)  # strictly inside the physics' acceleration disc
     # shortcut, exact: if want's projection onto the half-plane it breaks most is inside all the others and the
     # acceleration disc, it is the nearest point of their intersection (which lies in that half-plane)
-    w_n = np.einsum("rkd,rd->rk", n[rows], want[rows])  # (R, M + K)
-    excess = np.where(near[rows], w_n - cap[rows], -np.inf)
+    w_n = np.einsum("rkd,rd->rk", n, want[rows])  # (R, M + K)
+    excess = np.where(near_r, w_n - cap_r, -np.inf)
     worst = np.argmax(excess, axis=1)
-    e = np.maximum(excess[np.arange(rows.size), worst], 0.0)
-    proj = want[rows] - e[:, None] * n[rows, worst]  # (R, 2)
-    inside = np.all(~near[rows] | (np.einsum("rkd,rd->rk", n[rows], proj) <= cap[rows] + 1e-12), axis=1)
+    ar = np.arange(rows.size)
+    e = np.maximum(excess[ar, worst], 0.0)
+    proj = want[rows] - e[:, None] * n[ar, worst]  # (R, 2)
+    inside = np.all(~near_r | (np.einsum("rkd,rd->rk", n, proj) <= cap_r + 1e-12), axis=1)
     inside &= np.linalg.norm(proj - velocity[rows], axis=1) <= reach
     out[rows[inside]] = proj[inside]
-    for i in rows[~inside]:
-        js = np.flatnonzero(near[i])
+    for r in np.flatnonzero(~inside):
+        i = rows[r]
+        js = np.flatnonzero(near_r[r])
         js = js[np.argsort(gap[i, js], kind="stable")]  # nearest first (the LP's order only affects rounding)
         v0 = velocity[i]
         lines = []
         for j in js:  # in w = v - v0: w . n <= cap - v0 . n; the line's permitted side is left of e = (-n_y, n_x)
-            nx, ny = float(n[i, j, 0]), float(n[i, j, 1])
-            c = float(cap[i, j]) - (nx * float(v0[0]) + ny * float(v0[1]))
-            lines.append((c * nx, c * ny, -ny, nx))
+            ex, ey = float(n[r, j, 0]), float(n[r, j, 1])
+            c = float(cap_r[r, j]) - (ex * float(v0[0]) + ey * float(v0[1]))
+            lines.append((c * ex, c * ey, -ey, ex))
         opt = (float(want[i, 0] - v0[0]), float(want[i, 1] - v0[1]))
         w, failed = solve_lp2(lines, reach, opt)
         if failed < len(lines):
