@@ -104,20 +104,21 @@ def group_neighbours(position: np.ndarray, radius: float, max_size: int, robot_p
     urgency = dist if velocity is None else closest_approach(position, vel, horizon_time)  # (M, M)
     ii, jj = np.nonzero(np.triu(soon < radius, k=1))  # candidate pairs i < j, row-major
     order = np.lexsort((jj, ii, dist[ii, jj], urgency[ii, jj]))
-    root = np.arange(m)  # union-find without path compression: groups are small
-    size = np.ones(m, dtype=np.int64)
-    robot = near_robot.copy()  # per root: the group needs the robot
+    # union-find without path compression (groups are small), on Python lists: a loop over the pairs
+    root = list(range(m))
+    size = [1] * m
+    robot = near_robot.tolist()  # per root: the group needs the robot
 
     def find(x: int) -> int:
         while root[x] != x:
-            x = int(root[x])
+            x = root[x]
         return x
 
-    for e in order:
-        a, b = find(int(ii[e])), find(int(jj[e]))
+    for a0, b0 in zip(ii[order].tolist(), jj[order].tolist(), strict=True):
+        a, b = find(a0), find(b0)
         if a == b:
             continue
-        need = bool(robot[a] or robot[b])
+        need = robot[a] or robot[b]
         if size[a] + size[b] + int(need) > max_size:
             continue
         a, b = min(a, b), max(a, b)
@@ -126,7 +127,7 @@ def group_neighbours(position: np.ndarray, radius: float, max_size: int, robot_p
     groups = []
     for r in np.unique(roots):  # ascending = ordered by the lowest member index (roots are the minima)
         members = np.flatnonzero(roots == r)
-        groups.append(NeighbourGroup(members, bool(robot[r]) and members.shape[0] + 1 <= max_size))
+        groups.append(NeighbourGroup(members, robot[r] and members.shape[0] + 1 <= max_size))
     return groups
 
 
