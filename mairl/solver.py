@@ -851,6 +851,11 @@ def _solve_batch(games: list[Game], x0s: list[np.ndarray], thetas: list[np.ndarr
             change[need] = np.max(np.abs(xs[need] - xa[need]), axis=(1, 2))
         xbar[a[rest], :, :na], ubar[a[rest], :, :nda] = xs[rest], us[rest]
         iterations[a[rest]] += 1
+    # coincident_pairs needs a pair closer than DISTANCE_EPS at every step: test the last step for all games at once
+    last = xbar[:, T].reshape(D, G, STATE_DIM)[..., :2]  # (D, G, 2)
+    gap = np.sqrt(np.sum((last[:, :, None] - last[:, None]) ** 2, axis=-1))  # (D, G, G)
+    real = np.arange(G)[None, :] < sizes[:, None]  # (D, G)
+    close = np.any(np.triu((gap < DISTANCE_EPS) & real[:, :, None] & real[:, None, :], 1), axis=(1, 2))  # (D,)
     out: list[GamePolicySolution | None] = []
     for k, g in enumerate(games):
         if failed[k]:
@@ -864,7 +869,7 @@ def _solve_batch(games: list[Game], x0s: list[np.ndarray], thetas: list[np.ndarr
         else:
             message = "iteration budget exhausted"
         conv_k = bool(converged[k])
-        stuck = coincident_pairs(g, thetas[k], states)
+        stuck = coincident_pairs(g, thetas[k], states) if close[k] else []
         if stuck:
             conv_k = False
             message = (f"agents {', '.join(f'{i} and {j}' for i, j in stuck)} stay coincident at every step "

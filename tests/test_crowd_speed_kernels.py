@@ -95,3 +95,32 @@ def test_batched_solve_equals_numpy_solve_and_isolates_a_singular_system():
     assert np.all(np.isnan(x[2]))
     for k in (0, 1, 3):
         np.testing.assert_array_equal(x[k], np.linalg.solve(a[k], b[k]))
+
+
+def _two_games():
+    from mairl.features import DEFAULT_FEATURES
+    from mairl.scenes import DEFAULT_THETA
+    from mairl.solver import Game
+
+    theta = np.array([[DEFAULT_THETA[f] for f in DEFAULT_FEATURES]] * 2)
+    same = Game.create(dt=0.2, horizon=12, goals=[[8.0, 0.0], [8.0, 0.0]], v_pref=1.2, radii=0.3)
+    apart = Game.create(dt=0.2, horizon=12, goals=[[8.0, 0.0], [0.0, 8.0]], v_pref=1.2, radii=0.3)
+    x_same = np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    x_apart = np.array([[0.0, 0.0, 1.0, 0.0], [3.0, 0.0, 0.0, 1.0]])
+    return [same, apart], [x_same, x_apart], [theta, theta]
+
+
+def test_batched_solve_reports_agents_it_could_not_separate_and_only_those(monkeypatch):
+    # without the lateral direction at zero distance the batched quadratization cannot separate coincident agents
+    # (the batch tests the last step of every game at once before the per-game test: it must not skip this one)
+    import mairl.features.standard as features
+    from mairl.solver import solve_games
+
+    games, x0s, thetas = _two_games()
+    ok = solve_games(games, x0s, thetas)
+    assert all(s.converged and "coincident" not in s.message for s in ok)
+    monkeypatch.setattr(features, "_lateral", lambda v: np.zeros_like(v))
+    stuck, apart = solve_games(games, x0s, thetas)
+    assert not stuck.converged and "agents 0 and 1 stay coincident at every step" in stuck.message
+    assert apart.converged and "coincident" not in apart.message
+    np.testing.assert_array_equal(apart.states, ok[1].states)
