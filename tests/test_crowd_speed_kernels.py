@@ -124,3 +124,18 @@ def test_batched_solve_reports_agents_it_could_not_separate_and_only_those(monke
     assert not stuck.converged and "agents 0 and 1 stay coincident at every step" in stuck.message
     assert apart.converged and "coincident" not in apart.message
     np.testing.assert_array_equal(apart.states, ok[1].states)
+
+
+def test_the_reflex_realizes_velocities_bit_for_bit_as_the_physics_clips_them():
+    from socnav.crowds.mairl import _realized_velocity
+    from socnav.physics import clip_velocity
+
+    rng = np.random.default_rng(5)
+    v0 = rng.normal(scale=1.2, size=(400, 2))
+    want = v0 + rng.normal(scale=0.6, size=(400, 2))
+    want[:20] = v0[:20]  # no change
+    want[20:40] = 3.0 * v0[20:40]  # beyond the speed limit
+    for max_speed, max_accel, dt in ((2.0, 3.0, 0.1), (1.5, 1.0, 0.05)):
+        ref = clip_velocity(want, v0, np.full(400, max_speed), np.full(400, max_accel), dt)
+        vx, vy = _realized_velocity(want, v0, max_speed, max_accel, dt)
+        np.testing.assert_array_equal(np.stack([vx, vy], axis=-1), ref)
