@@ -551,7 +551,7 @@ class MairlCrowd:
         groups = group_neighbours(world.position[present], p.neighbour_radius, p.max_game_size,
                                   robot.position if seen else None, world.velocity[present], p.horizon * p.game_dt,
                                   robot.velocity, contact_time)
-        old_plans, old_plan_of, old_row_of = self.plans, self.plan_of, self.row_of
+        old_plan_of, old_row_of = self.plan_of, self.row_of
         if regular:
             self.last_replan = world.tick
             self._counts["replans"] += 1
@@ -569,6 +569,7 @@ class MairlCrowd:
         near = closest_approach(world.position[act], world.velocity[act], contact_time) < p.neighbour_radius
         robot_near = (closest_approach(robot.position[None], robot.velocity[None], contact_time, world.position[act],
                                        world.velocity[act])[0] < p.neighbour_radius) if seen else None  # (A,)
+        shifted = self._shifted_all(old_plan_of, old_row_of, world.tick)  # (T, N, 2) warm starts
         built = []
         for group in groups:
             members = present[group.members]
@@ -585,9 +586,7 @@ class MairlCrowd:
             theta = np.vstack([self.theta[members]] + ([self.robot_theta[None]] if group.with_robot else []))
             x0 = np.vstack([world.states[members]] + ([robot.state[None]] if group.with_robot else []))  # (G, 4)
             warm = np.zeros((horizon, size, 2))
-            for r, i in enumerate(members):
-                if old_plan_of[i] >= 0:
-                    warm[:, r] = self._shifted_controls(old_plans[old_plan_of[i]], int(old_row_of[i]), world.tick)
+            warm[:, :m] = shifted[:, members]
             # everyone else present who is (or before the next pass will be) within the radius of a member:
             # non-reactive obstacles at constant velocity
             cols = np.searchsorted(act, members)  # members' places among the present
@@ -636,13 +635,20 @@ class MairlCrowd:
             self.plans.append(_GamePlan(members=members, with_robot=group.with_robot, solve_tick=int(world.tick),
                                         states=sol.agent_states, controls=sol.controls, gains=sol.P, chol=chol))
 
-    def _shifted_controls(self, plan: _GamePlan, row: int, tick: int) -> np.ndarray:
-        """A member's previous mean controls (T, 2) shifted by the game steps elapsed since that solve, zero-padded
-        (piecewise constant in time)."""
-        horizon = plan.controls.shape[0]
-        shift = (tick - plan.solve_tick) * self.dt / self.params.game_dt
-        src = np.floor(np.arange(horizon) + shift + 1e-9).astype(np.int64)
-        out = np.zeros((horizon, 2))
+    def _shifted_all(self, plan_of: np.ndarray, row_of: np.ndarray, tick: int) -> np.ndarray:
+        """Every pedestrian's previous mean controls (T, N, 2) shifted by the game steps elapsed since its plan's
+        solve, zero-padded (piecewise constant in time), zero for those without a plan; from the stacked plans
+        (`_stack`, the plans that plan_of indexes)."""
+        horizon = self.params.horizon
+        out = np.zeros((horizon, plan_of.shape[0], 2))
+        who = np.flatnonzero(plan_of >= 0)
+        if who.size == 0 or self._stack is None:
+            return out
+        st = self._stack
+        pl, rw = plan_of[who], row_of[who]
+        shift = (tick - st["solve_tick"][pl]) * self.dt / self.params.game_dt  # (Q,)
+        src = np.floor(np.arange(horizon)[None, :] + shift[:, None] + 1e-9).astype(np.int64)  # (Q, T)
         ok = src < horizon
-        out[ok] = plan.controls[src[ok], row]
+        q, t = np.nonzero(ok)
+        out[t, who[q]] = st["controls"][pl[q], src[q, t], rw[q]]
         return out
