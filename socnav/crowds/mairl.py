@@ -18,7 +18,6 @@ from mairl.solver import GamePolicySolution, solve_games
 from socnav.crowds.base import RouteFollower, unit
 from socnav.episode import RobotState, WorldState
 from socnav.orca import solve_lp2, solve_lp3
-from socnav.physics import clip_velocity
 from socnav.scenario import Pedestrians, Scenario
 
 ROBOT_EFFORT_FACTOR = 10.0
@@ -138,6 +137,20 @@ def approach_cap(x: np.ndarray, max_accel: float, dt: float, brake_time: float =
     return np.minimum(x / t, np.sqrt(2.0 * b * x + c * c) - c)
 
 
+def _realized_velocity(want: np.ndarray, velocity: np.ndarray, max_speed: float, max_accel: float, dt: float
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """socnav.physics.clip_velocity(want, velocity, max_speed, max_accel, dt) for scalar limits, in component
+    arithmetic (bit for bit the same values, fewer numpy calls): the x and y components (M,) each."""
+    dvx, dvy = want[:, 0] - velocity[:, 0], want[:, 1] - velocity[:, 1]
+    dv_norm = np.sqrt(dvx * dvx + dvy * dvy)
+    dv_max = max_accel * dt
+    scale = np.where(dv_norm > dv_max, dv_max / np.maximum(dv_norm, 1e-12), 1.0)
+    vx, vy = velocity[:, 0] + dvx * scale, velocity[:, 1] + dvy * scale
+    speed = np.sqrt(vx * vx + vy * vy)
+    scale = np.where(speed > max_speed, max_speed / np.maximum(speed, 1e-12), 1.0)
+    return vx * scale, vy * scale
+
+
 def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray,
                    obstacle_position: np.ndarray, obstacle_radius: np.ndarray, max_speed: float, max_accel: float,
                    dt: float) -> np.ndarray:
@@ -162,42 +175,50 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
         return want
     other_pos = np.vstack([position, obstacle_position.reshape(-1, 2)])  # (M + K, 2)
     other_rad = np.concatenate([radius, obstacle_radius.reshape(-1)])
-    share = np.concatenate([np.full(m, 0.5), np.ones(obstacle_radius.size)])  # (M + K,)
-    d = other_pos[None, :, :] - position[:, None, :]  # (M, M + K, 2): i -> j
-    dist = np.linalg.norm(d, axis=-1)  # (M, M + K)
+    # component arithmetic (the same values as the vector norms and dot products)
+    dx = other_pos[None, :, 0] - position[:, None, 0]  # (M, M + K): i -> j
+    dy = other_pos[None, :, 1] - position[:, None, 1]
+    dist = np.sqrt(dx * dx + dy * dy)  # (M, M + K)
     gap = dist - radius[:, None] - other_rad[None, :]
     near = (gap < REFLEX_RANGE) & (dist > 1e-9)
     near[np.arange(m), np.arange(m)] = False
     if not near.any():
         return want
-    n = d / np.maximum(dist, 1e-9)[..., None]  # (M, M + K, 2)
-    cap = approach_cap(share[None, :] * np.maximum(gap - CONTACT_MARGIN, 0.0), max_accel, dt)  # (M, M + K)
-    realized = clip_velocity(want, velocity, np.full(m, max_speed), np.full(m, max_accel), dt)  # (M, 2)
-    over = near & (np.einsum("mkd,md->mk", n, realized) > cap + 1e-12)  # (M, M + K)
+    safe = np.maximum(dist, 1e-9)
+    nx, ny = dx / safe, dy / safe  # (M, M + K) unit vectors i -> j
+    x = np.maximum(gap - CONTACT_MARGIN, 0.0)
+    x[:, :m] *= 0.5  # the gap to another pedestrian is shared half and half; an obstacle's is wholly i's
+    cap = approach_cap(x, max_accel, dt)  # (M, M + K)
+    rx, ry = _realized_velocity(want, velocity, max_speed, max_accel, dt)  # (M,) each
+    over = near & (nx * rx[:, None] + ny * ry[:, None] > cap + 1e-12)  # (M, M + K)
     rows = np.flatnonzero(over.any(axis=1))
     if rows.size == 0:
         return want
+    n = np.stack([nx[rows], ny[rows]], axis=-1)  # (R, M + K, 2)
+    near_r, cap_r = near[rows], cap[rows]
     out = want.copy()
     reach = max_accel * dt * (1.0 - 1e-9)  # strictly inside the physics' acceleration disc
     # shortcut, exact: if want's projection onto the half-plane it breaks most is inside all the others and the
     # acceleration disc, it is the nearest point of their intersection (which lies in that half-plane)
-    w_n = np.einsum("rkd,rd->rk", n[rows], want[rows])  # (R, M + K)
-    excess = np.where(near[rows], w_n - cap[rows], -np.inf)
+    w_n = np.einsum("rkd,rd->rk", n, want[rows])  # (R, M + K)
+    excess = np.where(near_r, w_n - cap_r, -np.inf)
     worst = np.argmax(excess, axis=1)
-    e = np.maximum(excess[np.arange(rows.size), worst], 0.0)
-    proj = want[rows] - e[:, None] * n[rows, worst]  # (R, 2)
-    inside = np.all(~near[rows] | (np.einsum("rkd,rd->rk", n[rows], proj) <= cap[rows] + 1e-12), axis=1)
+    ar = np.arange(rows.size)
+    e = np.maximum(excess[ar, worst], 0.0)
+    proj = want[rows] - e[:, None] * n[ar, worst]  # (R, 2)
+    inside = np.all(~near_r | (np.einsum("rkd,rd->rk", n, proj) <= cap_r + 1e-12), axis=1)
     inside &= np.linalg.norm(proj - velocity[rows], axis=1) <= reach
     out[rows[inside]] = proj[inside]
-    for i in rows[~inside]:
-        js = np.flatnonzero(near[i])
+    for r in np.flatnonzero(~inside):
+        i = rows[r]
+        js = np.flatnonzero(near_r[r])
         js = js[np.argsort(gap[i, js], kind="stable")]  # nearest first (the LP's order only affects rounding)
         v0 = velocity[i]
         lines = []
         for j in js:  # in w = v - v0: w . n <= cap - v0 . n; the line's permitted side is left of e = (-n_y, n_x)
-            nx, ny = float(n[i, j, 0]), float(n[i, j, 1])
-            c = float(cap[i, j]) - (nx * float(v0[0]) + ny * float(v0[1]))
-            lines.append((c * nx, c * ny, -ny, nx))
+            ex, ey = float(n[r, j, 0]), float(n[r, j, 1])
+            c = float(cap_r[r, j]) - (ex * float(v0[0]) + ey * float(v0[1]))
+            lines.append((c * ex, c * ey, -ey, ex))
         opt = (float(want[i, 0] - v0[0]), float(want[i, 1] - v0[1]))
         w, failed = solve_lp2(lines, reach, opt)
         if failed < len(lines):
@@ -530,7 +551,7 @@ class MairlCrowd:
         groups = group_neighbours(world.position[present], p.neighbour_radius, p.max_game_size,
                                   robot.position if seen else None, world.velocity[present], p.horizon * p.game_dt,
                                   robot.velocity, contact_time)
-        old_plans, old_plan_of, old_row_of = self.plans, self.plan_of, self.row_of
+        old_plan_of, old_row_of = self.plan_of, self.row_of
         if regular:
             self.last_replan = world.tick
             self._counts["replans"] += 1
@@ -542,6 +563,13 @@ class MairlCrowd:
             self._counts["newcomer_passes"] += 1
         self.attempted[present] = True
         horizon = p.horizon
+        # who is (or before the next pass will be) within the radius of whom: once per pass for everyone present
+        # (the same closest approaches, element by element, as per group)
+        act = np.flatnonzero(world.active)
+        near = closest_approach(world.position[act], world.velocity[act], contact_time) < p.neighbour_radius
+        robot_near = (closest_approach(robot.position[None], robot.velocity[None], contact_time, world.position[act],
+                                       world.velocity[act])[0] < p.neighbour_radius) if seen else None  # (A,)
+        shifted = self._shifted_all(old_plan_of, old_row_of, world.tick)  # (T, N, 2) warm starts
         built = []
         for group in groups:
             members = present[group.members]
@@ -558,21 +586,15 @@ class MairlCrowd:
             theta = np.vstack([self.theta[members]] + ([self.robot_theta[None]] if group.with_robot else []))
             x0 = np.vstack([world.states[members]] + ([robot.state[None]] if group.with_robot else []))  # (G, 4)
             warm = np.zeros((horizon, size, 2))
-            for r, i in enumerate(members):
-                if old_plan_of[i] >= 0:
-                    warm[:, r] = self._shifted_controls(old_plans[old_plan_of[i]], int(old_row_of[i]), world.tick)
+            warm[:, :m] = shifted[:, members]
             # everyone else present who is (or before the next pass will be) within the radius of a member:
             # non-reactive obstacles at constant velocity
-            others = np.flatnonzero(world.active)
-            others = others[~np.isin(others, members)]
-            if others.size:
-                gap = closest_approach(world.position[others], world.velocity[others], contact_time,
-                                       world.position[members], world.velocity[members])  # (K, M)
-                others = others[np.any(gap < p.neighbour_radius, axis=1)]
+            cols = np.searchsorted(act, members)  # members' places among the present
+            keep = np.any(near[:, cols], axis=1)
+            keep[cols] = False
+            others = act[keep]
             o_pos, o_vel, o_rad = world.position[others], world.velocity[others], world.radius[others]
-            if seen and not group.with_robot and np.any(closest_approach(
-                    robot.position[None], robot.velocity[None], contact_time, world.position[members],
-                    world.velocity[members]) < p.neighbour_radius):
+            if seen and not group.with_robot and np.any(robot_near[cols]):
                 # a seen robot near the group but not in its game (the game is full): a non-reactive obstacle,
                 # so that nobody walks into it
                 o_pos = np.vstack([o_pos, robot.position[None]])
@@ -613,13 +635,20 @@ class MairlCrowd:
             self.plans.append(_GamePlan(members=members, with_robot=group.with_robot, solve_tick=int(world.tick),
                                         states=sol.agent_states, controls=sol.controls, gains=sol.P, chol=chol))
 
-    def _shifted_controls(self, plan: _GamePlan, row: int, tick: int) -> np.ndarray:
-        """A member's previous mean controls (T, 2) shifted by the game steps elapsed since that solve, zero-padded
-        (piecewise constant in time)."""
-        horizon = plan.controls.shape[0]
-        shift = (tick - plan.solve_tick) * self.dt / self.params.game_dt
-        src = np.floor(np.arange(horizon) + shift + 1e-9).astype(np.int64)
-        out = np.zeros((horizon, 2))
+    def _shifted_all(self, plan_of: np.ndarray, row_of: np.ndarray, tick: int) -> np.ndarray:
+        """Every pedestrian's previous mean controls (T, N, 2) shifted by the game steps elapsed since its plan's
+        solve, zero-padded (piecewise constant in time), zero for those without a plan; from the stacked plans
+        (`_stack`, the plans that plan_of indexes)."""
+        horizon = self.params.horizon
+        out = np.zeros((horizon, plan_of.shape[0], 2))
+        who = np.flatnonzero(plan_of >= 0)
+        if who.size == 0 or self._stack is None:
+            return out
+        st = self._stack
+        pl, rw = plan_of[who], row_of[who]
+        shift = (tick - st["solve_tick"][pl]) * self.dt / self.params.game_dt  # (Q,)
+        src = np.floor(np.arange(horizon)[None, :] + shift[:, None] + 1e-9).astype(np.int64)  # (Q, T)
         ok = src < horizon
-        out[ok] = plan.controls[src[ok], row]
+        q, t = np.nonzero(ok)
+        out[t, who[q]] = st["controls"][pl[q], src[q, t], rw[q]]
         return out
