@@ -47,7 +47,7 @@ from mairl.dynamics import DoubleIntegrator
 from mairl.features import CROWD_FEATURES, FeatureParams
 from mairl.grouping import closest_approach, group_neighbours
 from mairl.irl import NOISE_CRITERION, Demonstration, IRLConfig, estimate_action_noise, fit_shared_weights
-from mairl.population import SimNoise, WeightPopulation
+from mairl.population import DEFAULT_PROXIMITY_RATE, SimNoise, WeightPopulation
 from mairl.solver import Game, GameSolverConfig
 from socnav.crowds.mairl import equilibrium_lookahead_time
 from socnav.scenario.schema import MairlCrowdParams
@@ -199,8 +199,10 @@ def lookahead_time(weights: np.ndarray, params: MairlCrowdParams) -> float:
                                             params.terminal_goal_scale, params.replan_every * 0.1)[0])
 
 
-def demonstrations(games: list[GameData], weights: np.ndarray, params: MairlCrowdParams) -> list[Demonstration]:
-    """The games with each walker's goal tau v_pref ahead toward its track's end, tau from `weights`."""
+def demonstrations(games: list[GameData], weights: np.ndarray, params: MairlCrowdParams,
+                   proximity_rate: float = DEFAULT_PROXIMITY_RATE) -> list[Demonstration]:
+    """The games with each walker's goal tau v_pref ahead toward its track's end, tau from `weights`, the proximity
+    kernel (a d + 1)^-10 at rate a = `proximity_rate` [1/m]."""
     dt, horizon = params.game_dt, params.horizon
     tau = lookahead_time(weights, params)
     out = []
@@ -210,7 +212,7 @@ def demonstrations(games: list[GameData], weights: np.ndarray, params: MairlCrow
         e = e / np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-9)
         goals = p0 + e * (tau * g.v_pref)[:, None]
         fp = FeatureParams.create(goals, g.v_pref, RADIUS, obstacles=g.obstacles, obstacle_radii=RADIUS,
-                                  obstacle_velocities=g.obstacle_velocities)
+                                  proximity_rate=proximity_rate, obstacle_velocities=g.obstacle_velocities)
         game = Game(DoubleIntegrator(dt), horizon, fp, CROWD_FEATURES, params.terminal_goal_scale)
         out.append(Demonstration(game, g.states, g.controls, np.zeros(g.states.shape[1], dtype=int)))
     return out
@@ -240,12 +242,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gtol", type=float, default=1e-3, help="projected gradient norm of convergence")
     p.add_argument("--single-start", action="store_true",
                    help="fit from the first start only (no starts agreement; for a time-bounded run)")
+    p.add_argument("--proximity-rate", type=float, default=DEFAULT_PROXIMITY_RATE,
+                   help="rate a [1/m] of the proximity kernel (a d + 1)^-10 the weights are fitted with and the "
+                        f"crowd plays (0 < a < 1 / (2 r) for discs of radius r = {RADIUS} m; default "
+                        f"{DEFAULT_PROXIMITY_RATE}: the paper's, several metres of range)")
     p.add_argument("--out", type=Path, required=True, help="weights JSON to write (not inside the packages)")
     args = p.parse_args(argv)
     out = args.out.resolve()
     for pkg in ("mairl", "socnav"):
         if (REPO / pkg).resolve() in out.parents:
             p.error(f"argument --out: {args.out} lies inside the {pkg} package; write elsewhere and copy it")
+    if not (0.0 < args.proximity_rate < 0.5 / RADIUS):
+        p.error(f"argument --proximity-rate: {args.proximity_rate:g} must lie in (0, {0.5 / RADIUS:g}) (the kernel "
+                f"(a d + 1)^-10 is singular for overlapping discs of radius {RADIUS} m beyond that)")
     params = MairlCrowdParams()
     t0 = time.perf_counter()
     recs, files = load_recordings(args.dataset, args.data_dir, params.game_dt)
@@ -271,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{r.gradient_norm:.2e} ({r.message}; {r.iterations} it, {time.perf_counter() - t:.0f} s)", flush=True)
         return r
 
-    demos = demonstrations(games, START_A, params)
+    demos = demonstrations(games, START_A, params, args.proximity_rate)
     a = fit(START_A, demos, "start A")
     b = None if args.single_start else fit(START_A * START_B_FACTORS, demos, "start B")
     tau_goals, tau_fit = (float(lookahead_time(w, params)) for w in (START_A, a.weights))
@@ -287,7 +296,8 @@ def main(argv: list[str] | None = None) -> int:
         "command": command,
         "code_version": mairl.__version__,
         "data_files_md5": {_relative(f): _md5(f) for f in files},
-        "dt": params.game_dt, "horizon": params.horizon, "terminal_goal_scale": params.terminal_goal_scale,
+        "proximity_rate": args.proximity_rate, "dt": params.game_dt, "horizon": params.horizon,
+        "terminal_goal_scale": params.terminal_goal_scale,
         "games": len(games), "walker_games": agents, "data": stats,
         "walker_speed_range_mps": [WALKER_MIN_SPEED, WALKER_MAX_SPEED], "radius": RADIUS,
         "objective_nll_per_action": a.objective, "gradient": a.gradient.tolist(),
@@ -308,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     sim_noise = SimNoise(noise.covariance_scale, float(np.sqrt(np.mean(noise.behaviour_var))),
                          float(np.sqrt(np.mean(noise.jitter_var))), noise.dt, NOISE_CRITERION)
     pop = WeightPopulation(CROWD_FEATURES, np.log(a.weights), 1e-4 * np.eye(len(CROWD_FEATURES)), agents,
-                           provenance, sim_noise)
+                           provenance, sim_noise, args.proximity_rate)
     out.parent.mkdir(parents=True, exist_ok=True)
     pop.save(out)
     print(f"wrote {args.out}")

@@ -15,6 +15,10 @@ import numpy as np
 from mairl.features import DEFAULT_FEATURES
 from mairl.scenes import DEFAULT_THETA
 
+DEFAULT_PROXIMITY_RATE = 0.2
+"""The proximity kernel's rate a [1/m], f(d) = (a d + 1)^-10, of a weights file without a ``proximity_rate`` field
+(every file made before it was fitted: the paper's kernel, mairl.features.FeatureParams' default)."""
+
 DEFAULT_SIM_NOISE_SCALE = 1.0
 """The simulation noise scale of a weights file without a ``sim_noise`` field (files made before issue 14): 1, the
 policy covariance at temperature 1, which is how those files were played (their episodes are unchanged)."""
@@ -69,6 +73,8 @@ class WeightPopulation:
     provenance: free-form record of where it came from (data files, command, version, date).
     sim_noise: the fitted action noise of simulated pedestrians (None: DEFAULT_SIM_NOISE_SCALE, see
         :attr:`sim_noise_scale`).
+    proximity_rate: the rate a [1/m] of the proximity kernel (a d + 1)^-10 the weights were fitted with and the
+        crowd plays them with (larger: shorter range; 0.2, the paper's, reaches several metres).
     """
 
     features: tuple[str, ...]
@@ -77,6 +83,7 @@ class WeightPopulation:
     num_agents: int = 0
     provenance: dict | None = None
     sim_noise: SimNoise | None = None
+    proximity_rate: float = DEFAULT_PROXIMITY_RATE
 
     @property
     def sim_noise_scale(self) -> float:
@@ -95,6 +102,8 @@ class WeightPopulation:
             raise ValueError("WeightPopulation: log_mean and log_cov must be finite")
         if np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() < -1e-9:
             raise ValueError("WeightPopulation: log_cov must be positive semi-definite")
+        if not (np.isfinite(self.proximity_rate) and self.proximity_rate > 0):
+            raise ValueError(f"WeightPopulation: proximity_rate must be finite and > 0, got {self.proximity_rate!r}")
         object.__setattr__(self, "log_mean", mean)
         object.__setattr__(self, "log_cov", 0.5 * (cov + cov.T))
 
@@ -140,7 +149,7 @@ class WeightPopulation:
     def to_dict(self) -> dict:
         out = {"features": list(self.features), "log_mean": self.log_mean.tolist(),
                "log_cov": self.log_cov.tolist(), "median": self.median.tolist(), "num_agents": self.num_agents,
-               "provenance": self.provenance or {}}
+               "provenance": self.provenance or {}, "proximity_rate": self.proximity_rate}
         if self.sim_noise is not None:
             out["sim_noise"] = self.sim_noise.to_dict()
         return out
@@ -153,7 +162,8 @@ class WeightPopulation:
             noise = None if d.get("sim_noise") is None else SimNoise.from_dict(d["sim_noise"], source)
             return WeightPopulation(tuple(d["features"]), np.asarray(d["log_mean"], dtype=float),
                                     np.asarray(d["log_cov"], dtype=float), int(d.get("num_agents", 0)),
-                                    d.get("provenance"), noise)
+                                    d.get("provenance"), noise,
+                                    float(d.get("proximity_rate", DEFAULT_PROXIMITY_RATE)))
         except KeyError as err:
             raise ValueError(f"{source}: missing field {err.args[0]!r} of a weight population") from None
         except (TypeError, ValueError) as err:

@@ -352,6 +352,7 @@ class MairlCrowd:
         self.follower = RouteFollower(pedestrians.route, scenario.crowd.waypoint_radius)
         pop = self.weight_population(scenario)
         self.features = tuple(pop.features)
+        self.proximity_rate = float(pop.proximity_rate)  # the kernel the weights were fitted with
         for name in ("goal", "speed", "effort"):
             if name not in self.features:
                 raise ValueError(f"crowd 'mairl': the weight population lacks the '{name}' feature "
@@ -585,6 +586,7 @@ class MairlCrowd:
                 obstacle_velocities = np.broadcast_to(o_vel[None], obstacles.shape)
                 obstacle_radii = o_rad
             params = FeatureParams.create(g, v_pref, radii, pair, obstacles, obstacle_radii,
+                                          proximity_rate=self.proximity_rate,
                                           obstacle_velocities=obstacle_velocities)
             game = Game(DoubleIntegrator(p.game_dt), horizon, params, self.features, p.terminal_goal_scale)
             built.append((group, members, game, x0, theta, warm))
