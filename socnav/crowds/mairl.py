@@ -143,15 +143,17 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
                    dt: float) -> np.ndarray:
     """Desired velocities (M, 2) [m/s] of M pedestrians with every approach toward a near disc capped, jointly.
 
-    For pedestrian i and each disc j within REFLEX_RANGE surface distance g_ij (the other pedestrians, sharing
-    the gap half and half, and the obstacles, e.g. a seen robot, whose gap is wholly i's), n_ij the unit vector
-    from i to j: the half-plane v . n_ij <= approach_cap(share_ij max(g_ij - CONTACT_MARGIN, 0)). The caps are >= 0,
-    so standing still satisfies all of them at once. If the velocity the physics would realize from want_i
-    (socnav.physics.clip_velocity: within max_accel dt of velocity_i, then max_speed) is inside every half-plane,
-    want_i is kept. Otherwise the result is the velocity closest to want_i among those inside all half-planes and
-    within max_accel dt of velocity_i (so the physics realizes it as is): a 2D linear program over the constraints
-    of all near discs together (socnav.orca.solve_lp2). If no such velocity exists (a pedestrian already
-    approaching faster than it can brake), the one in that disc with the smallest largest violation
+    For pedestrian i and each disc j within REFLEX_RANGE surface distance g_ij (the other pedestrians, sharing the
+    gap half and half, and the obstacles, e.g. a seen robot, whose gap is wholly i's), n_ij the unit vector from i
+    to j: the half-plane v . n_ij <= approach_cap(share_ij max(g_ij - CONTACT_MARGIN, 0)) + recede_ij, where
+    recede_ij = max(v_j . n_ij, 0) is the speed at which another pedestrian j walks away from i (0 for an obstacle):
+    a walker may follow another at its pace, while its own approach to a standing or oncoming disc is capped as
+    before. The caps are >= 0, so standing still satisfies all of them at once. If the velocity the physics would
+    realize from want_i (socnav.physics.clip_velocity: within max_accel dt of velocity_i, then max_speed) is inside
+    every half-plane, want_i is kept. Otherwise the result is the velocity closest to want_i among those inside all
+    half-planes and within max_accel dt of velocity_i (so the physics realizes it as is): a 2D linear program over
+    the constraints of all near discs together (socnav.orca.solve_lp2). If no such velocity exists (a pedestrian
+    already approaching faster than it can brake), the one in that disc with the smallest largest violation
     (socnav.orca.solve_lp3). The speed limit can only shrink a velocity toward 0, which keeps it inside.
 
     want, position, velocity (M, 2), radius (M,), obstacle_position (K, 2) [m], obstacle_radius (K,) [m];
@@ -172,6 +174,8 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
         return want
     n = d / np.maximum(dist, 1e-9)[..., None]  # (M, M + K, 2)
     cap = approach_cap(share[None, :] * np.maximum(gap - CONTACT_MARGIN, 0.0), max_accel, dt)  # (M, M + K)
+    # a pedestrian walking away opens the gap at its speed along n: i may follow at that speed on top of its cap
+    cap[:, :m] += np.maximum(np.einsum("mkd,kd->mk", n[:, :m], velocity), 0.0)
     realized = clip_velocity(want, velocity, np.full(m, max_speed), np.full(m, max_accel), dt)  # (M, 2)
     over = near & (np.einsum("mkd,md->mk", n, realized) > cap + 1e-12)  # (M, M + K)
     rows = np.flatnonzero(over.any(axis=1))

@@ -1,0 +1,72 @@
+"""The contact reflex lets a walker follow another at its pace (socnav.crowds.mairl.contact_reflex: the cap toward
+another pedestrian grows by the speed at which that one walks away). Before, a follower 0.9 m behind a walker at
+1.2 m/s was capped at 0.58 m/s whatever the leader did, which spread walking groups apart (issue 14's dispersion)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mairl.population import WeightPopulation
+from socnav.crowds import make_crowd
+from socnav.crowds.mairl import CONTACT_MARGIN, approach_cap, contact_reflex
+from socnav.rollout import Parked, run_episode
+from socnav.scenario import CrowdSpec, MairlCrowdParams, PedestrianSpec, RobotSpec, Scenario, WorldSpec
+
+A, DT, VMAX, R = 5.0, 0.1, 2.5, 0.25
+NONE = (np.zeros((0, 2)), np.zeros(0))
+
+
+def _pair(leader_velocity: tuple[float, float]) -> np.ndarray:
+    """A follower at the origin walking +x at 1.2 m/s, a leader 0.9 m ahead (surface gap 0.4 m) at
+    `leader_velocity`; the follower wants to keep walking at 1.2 m/s. Returns the follower's capped command."""
+    pos = np.array([[0.0, 0.0], [0.9, 0.0]])
+    vel = np.array([[1.2, 0.0], leader_velocity])
+    want = vel.copy()
+    return contact_reflex(want, pos, vel, np.full(2, R), *NONE, VMAX, A, DT)[0]
+
+
+def test_a_follower_keeps_the_pace_of_a_walker_ahead_and_is_capped_behind_a_standing_one() -> None:
+    np.testing.assert_allclose(_pair((1.2, 0.0)), [1.2, 0.0])  # the leader opens the gap as fast as it closes
+    cap = float(approach_cap(np.array(0.5 * (0.4 - CONTACT_MARGIN)), A, DT))  # half of the gap above the margin
+    assert 0.0 < cap < 1.2 - A * DT  # binding, and farther than one tick's braking from the command
+    standing = _pair((0.0, 0.0))
+    # the nearest realizable command to 1.2 m/s that keeps the cap: braking by a whole tick's a dt toward it
+    assert standing[0] < 1.2 and standing[0] >= 1.2 - A * DT - 1e-9
+    slower = _pair((0.6, 0.0))
+    assert standing[0] <= slower[0] <= 1.2
+    oncoming = _pair((-1.0, 0.0))  # walking toward the follower: no credit, the same cap as a standing disc
+    np.testing.assert_allclose(oncoming, standing)
+
+
+def test_the_credit_is_the_leaders_speed_along_the_line_between_them() -> None:
+    """A leader walking at 1.2 m/s at 60 degrees to the line opens the gap at 0.6 m/s: the follower may approach at
+    cap + 0.6 and no faster."""
+    pos = np.array([[0.0, 0.0], [0.9, 0.0]])
+    lead = 1.2 * np.array([np.cos(np.pi / 3), np.sin(np.pi / 3)])
+    vel = np.array([[0.9, 0.0], lead])
+    cap = float(approach_cap(np.array(0.5 * (0.4 - CONTACT_MARGIN)), A, DT))
+    want = np.array([[2.0, 0.0], lead])
+    out = contact_reflex(want, pos, vel, np.full(2, R), *NONE, VMAX, A, DT)
+    assert out[0, 0] <= cap + 0.6 + 1e-9
+    np.testing.assert_allclose(out[0, 0], min(cap + 0.6, 0.9 + A * DT), rtol=1e-9)
+
+
+def test_two_walkers_in_one_lane_keep_their_spacing_and_never_touch(tmp_path) -> None:
+    """In the pymunk world, two walkers 1 m apart in one lane at 1.2 m/s with mean actions walk 8 s at the same
+    pace (the gap stays within 0.15 m of its start) and never touch, also when the leader waits at its goal."""
+    WeightPopulation(("goal", "speed", "effort", "proximity"), np.log([0.01, 0.4, 0.3, 0.01]), 1e-12 * np.eye(4),
+                     proximity_rate=1.0).save(tmp_path / "w.json")
+    peds = (PedestrianSpec(start=(-6.0, 0.0), goal=(6.0, 0.0), preferred_speed=1.2, velocity=(1.2, 0.0),
+                           stay_until=30.0),
+            PedestrianSpec(start=(-7.0, 0.0), goal=(12.0, 0.0), preferred_speed=1.2, velocity=(1.2, 0.0)))
+    scenario = Scenario(robot=RobotSpec(start=(0.0, -40.0), goal=(0.0, -45.0)),
+                        world=WorldSpec(bounds=(-20.0, 20.0, -50.0, 20.0)), pedestrians=peds, duration=20.0,
+                        crowd=CrowdSpec(model="mairl", robot_visibility=0.0,
+                                        mairl=MairlCrowdParams(weights=str(tmp_path / "w.json"), temperature=0.0)))
+    ep = run_episode(scenario, Parked(), make_crowd("mairl"), seed=0)
+    both = ep.ped_active[:, 0] & ep.ped_active[:, 1]
+    gap = np.linalg.norm(ep.ped_states[both, 0, :2] - ep.ped_states[both, 1, :2], axis=1) - 2 * R
+    walking = ep.time[both] <= 8.0
+    assert np.all(np.abs(gap[walking] - 0.5) < 0.15), (gap[walking].min(), gap[walking].max())
+    assert gap.min() > 0.0
+    assert not np.any((ep.contacts.a >= 0) & (ep.contacts.b >= 0))
