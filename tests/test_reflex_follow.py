@@ -1,6 +1,8 @@
-"""The contact reflex lets a walker follow another at its pace (socnav.crowds.mairl.contact_reflex: the cap toward
-another pedestrian grows by the speed at which that one walks away). Before, a follower 0.9 m behind a walker at
-1.2 m/s was capped at 0.58 m/s whatever the leader did, which spread walking groups apart (issue 14's dispersion)."""
+"""The contact reflex lets a walker follow another at its pace (socnav.crowds.mairl.contact_reflex: toward another
+pedestrian walking away at s, the gap counts s^2 / (2 max_accel) more, the least distance that one covers before it
+could stand). Before, a follower 0.9 m behind a walker at 1.2 m/s was capped at 0.58 m/s whatever the leader did,
+which spread walking groups apart (issue 14's dispersion); adding the leader's whole speed to the cap instead let
+followers close in faster than they could brake (37 contacts against social force's 3 in bench_sim at 80)."""
 
 from __future__ import annotations
 
@@ -16,39 +18,45 @@ A, DT, VMAX, R = 5.0, 0.1, 2.5, 0.25
 NONE = (np.zeros((0, 2)), np.zeros(0))
 
 
-def _pair(leader_velocity: tuple[float, float]) -> np.ndarray:
-    """A follower at the origin walking +x at 1.2 m/s, a leader 0.9 m ahead (surface gap 0.4 m) at
-    `leader_velocity`; the follower wants to keep walking at 1.2 m/s. Returns the follower's capped command."""
-    pos = np.array([[0.0, 0.0], [0.9, 0.0]])
+def _pair(leader_velocity: tuple[float, float], spacing: float = 0.9) -> np.ndarray:
+    """A follower at the origin walking +x at 1.2 m/s, a leader `spacing` m ahead (centres) at `leader_velocity`;
+    the follower wants to keep walking at 1.2 m/s. Returns the follower's capped command."""
+    pos = np.array([[0.0, 0.0], [spacing, 0.0]])
     vel = np.array([[1.2, 0.0], leader_velocity])
     want = vel.copy()
     return contact_reflex(want, pos, vel, np.full(2, R), *NONE, VMAX, A, DT)[0]
 
 
-def test_a_follower_keeps_the_pace_of_a_walker_ahead_and_is_capped_behind_a_standing_one() -> None:
-    np.testing.assert_allclose(_pair((1.2, 0.0)), [1.2, 0.0])  # the leader opens the gap as fast as it closes
-    cap = float(approach_cap(np.array(0.5 * (0.4 - CONTACT_MARGIN)), A, DT))  # half of the gap above the margin
-    assert 0.0 < cap < 1.2 - A * DT  # binding, and farther than one tick's braking from the command
+def _cap(spacing: float, recede: float) -> float:
+    """The follower's cap: half the gap above the margin plus the leader's braking distance recede^2 / (2 a)."""
+    return float(approach_cap(np.array(0.5 * (spacing - 2 * R - CONTACT_MARGIN) + recede**2 / (2 * A)), A, DT))
+
+
+def test_a_follower_may_walk_at_the_pace_of_a_walker_ahead_at_a_braking_safe_distance() -> None:
+    # 1.0 m behind a walker at 1.2 m/s: half the gap (0.225 m) plus the leader's 0.144 m of braking allow 1.23 m/s
+    assert _cap(1.0, 1.2) > 1.2
+    np.testing.assert_allclose(_pair((1.2, 0.0), 1.0), [1.2, 0.0])
+    # 0.9 m behind it: capped at the braking-safe speed, still faster than behind a standing walker
+    following = _pair((1.2, 0.0))
+    np.testing.assert_allclose(following, [_cap(0.9, 1.2), 0.0], rtol=1e-9)
     standing = _pair((0.0, 0.0))
-    # the nearest realizable command to 1.2 m/s that keeps the cap: braking by a whole tick's a dt toward it
-    assert standing[0] < 1.2 and standing[0] >= 1.2 - A * DT - 1e-9
-    slower = _pair((0.6, 0.0))
-    assert standing[0] <= slower[0] <= 1.2
+    # behind a standing one the cap (0.58 m/s) is more than a tick's braking below 1.2: it brakes by a whole a dt
+    assert _cap(0.9, 0.0) < 1.2 - A * DT
+    np.testing.assert_allclose(standing, [1.2 - A * DT, 0.0], rtol=1e-9)
+    assert standing[0] < following[0] < 1.2
     oncoming = _pair((-1.0, 0.0))  # walking toward the follower: no credit, the same cap as a standing disc
     np.testing.assert_allclose(oncoming, standing)
 
 
-def test_the_credit_is_the_leaders_speed_along_the_line_between_them() -> None:
-    """A leader walking at 1.2 m/s at 60 degrees to the line opens the gap at 0.6 m/s: the follower may approach at
-    cap + 0.6 and no faster."""
+def test_the_credit_is_the_braking_distance_of_the_leaders_speed_along_the_line_between_them() -> None:
+    """A leader walking at 1.2 m/s at 60 degrees to the line opens the gap at 0.6 m/s: its braking distance
+    0.6^2 / (2 a) is added to the follower's share of the gap, whatever the leader's sideways speed."""
     pos = np.array([[0.0, 0.0], [0.9, 0.0]])
     lead = 1.2 * np.array([np.cos(np.pi / 3), np.sin(np.pi / 3)])
     vel = np.array([[0.9, 0.0], lead])
-    cap = float(approach_cap(np.array(0.5 * (0.4 - CONTACT_MARGIN)), A, DT))
     want = np.array([[2.0, 0.0], lead])
     out = contact_reflex(want, pos, vel, np.full(2, R), *NONE, VMAX, A, DT)
-    assert out[0, 0] <= cap + 0.6 + 1e-9
-    np.testing.assert_allclose(out[0, 0], min(cap + 0.6, 0.9 + A * DT), rtol=1e-9)
+    np.testing.assert_allclose(out[0], [_cap(0.9, 0.6), 0.0], rtol=1e-9)
 
 
 def test_two_walkers_in_one_lane_keep_their_spacing_and_never_touch(tmp_path) -> None:
