@@ -5,8 +5,12 @@ averages are over agent-windows, not per window first — that is how the refere
 
 - ``ade`` [m]: mean over agent-windows and the H predicted steps of the L2 error of the forecast mean.
 - ``fde`` [m]: mean over agent-windows of the L2 error of the mean at the last step.
-- ``min_ade_20`` / ``min_fde_20`` [m]: K = 20 trajectory samples; per agent-window the smallest ADE (FDE) over
-  the samples (each minimum taken on its own), then averaged.
+- ``min_ade_20`` / ``min_fde_20`` [m]: K = 20 independent trajectory samples of the forecast
+  (:func:`independent_samples`: the field's convention, like for like with published best-of-20 numbers); per
+  agent-window the smallest ADE (FDE) over the samples (each minimum taken on its own), then averaged.
+- ``min_ade_20_lattice`` / ``min_fde_20_lattice`` [m]: the same from 20 lattice draws of the same forecast
+  (:func:`lattice_samples`: modes by systematic sampling of the weights, each mode's normal pairs a randomized
+  lattice; every draw still marginally a draw from the forecast, the 20 spread evenly).
 - ``nll`` [nats]: Gaussian negative log-likelihood of the true position under the step's marginal
   N(mean, cov), ``0.5 d^2 + 0.5 log det(cov) + log(2 pi)`` (d^2 the squared Mahalanobis distance), averaged over
   agent-windows and steps. It is the NLL of a 2-D density in m^-2, so it depends on the unit (metres here);
@@ -16,10 +20,8 @@ averages are over agent-windows, not per window first — that is how the refere
 - ``n_windows``, ``n_agent_windows``: counts.
 
 Gaussian-mixture forecasts (:class:`mairl.types.GaussianMixtureForecast`, K modes; a Gaussian is K = 1 and is scored
-exactly as above, bit for bit): ADE/FDE of the mixture mean; best-of-20 from 20 mixture samples (modes drawn by
-systematic sampling of the weights, :func:`stratified_samples`, then a trajectory of that mode, the trajectories of
-one mode spread evenly by a randomized lattice, :func:`lattice_normals`, each still marginally a draw from the
-mixture); NLL of the mixture
+exactly as above, bit for bit): ADE/FDE of the mixture mean; best-of-20 by the same two draw conventions as every
+forecast (:data:`BEST_OF_DRAWS`; a Gaussian and its K = 1 mixture get identical draws); NLL of the mixture
 density -log sum_k w_k N(x; mu_k, S_k); coverage of the highest-density region (HDR): the truth is inside the
 level-p region when the mixture mass of {x : p(x) > p(truth)} is at most p. That mass is estimated per
 (agent-window, step) from ``HDR_SAMPLES`` samples of the step's marginal mixture (the fraction whose density exceeds
@@ -42,7 +44,7 @@ from mairl.data.protocols import SceneSplit
 from mairl.data.windows import Window
 from mairl.goals import TrackHistory
 from mairl.predictors import Predictor, SceneContext, ScenePredictor, get_predictor
-from mairl.types import GaussianForecast, GaussianMixtureForecast
+from mairl.types import GaussianForecast, GaussianMixtureForecast, as_mixture
 
 __all__ = [
     "COVERAGE_LEVELS",
@@ -58,7 +60,10 @@ __all__ = [
     "error_nll",
     "gaussian_nll",
     "hdr_statistic",
+    "BEST_OF_DRAWS",
+    "independent_samples",
     "lattice_normals",
+    "lattice_samples",
     "mode_groups",
     "mahalanobis2",
     "mixture_density_nll",
@@ -83,12 +88,10 @@ HDR_SAMPLES = 400
 error <= 0.025 per point; coverage averages thousands of points)."""
 
 
-MIXTURE_NORMALS = "lattice"
-"""How best-of-k draws the Gaussian part of a mixture's samples (:func:`stratified_samples`): ``lattice``, each
-draw marginally exact, spread evenly within each mode (on the development split of issue 15 it lowered
-``mairl_goals``'s minADE/minFDE@20 on all three sets against independent draws, e.g. ETH/UCY dev 0.236 / 0.454 ->
-0.219 / 0.412; ``results/prediction/dev_goals15.md``). Gaussian (K = 1) forecasts are sampled independently, as
-before (their numbers are unchanged)."""
+BEST_OF_DRAWS = ("independent", "lattice")
+"""The two ways every forecast's best-of-k samples are drawn, both reported: ``independent``
+(:func:`independent_samples`, metrics ``min_ade_K`` / ``min_fde_K``) and ``lattice`` (:func:`lattice_samples`,
+``min_ade_K_lattice`` / ``min_fde_K_lattice``). The same rule for a Gaussian (K = 1) and for a mixture."""
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -196,12 +199,14 @@ class ForecastScores:
     Fields:
         window: (A,) index of the window each row comes from.
         error: (A, H) L2 error of the forecast mean [m].
-        min_ade: (A,) best-of-K ADE [m].
-        min_fde: (A,) best-of-K FDE [m].
+        min_ade: (A,) best-of-K ADE [m], independent draws.
+        min_fde: (A,) best-of-K FDE [m], independent draws.
         mahalanobis2: (A, H) squared Mahalanobis distance of the truth.
         nll: (A, H) Gaussian negative log-likelihood [nats].
         k: number of samples behind min_ade / min_fde.
         n_windows: number of windows scored.
+        min_ade_lattice: (A,) best-of-K ADE [m], lattice draws.
+        min_fde_lattice: (A,) best-of-K FDE [m], lattice draws.
     """
 
     window: np.ndarray
@@ -212,6 +217,8 @@ class ForecastScores:
     nll: np.ndarray
     k: int
     n_windows: int
+    min_ade_lattice: np.ndarray
+    min_fde_lattice: np.ndarray
 
     @property
     def n_agent_windows(self) -> int:
@@ -226,7 +233,8 @@ class ForecastScores:
     def concat(parts: Sequence[ForecastScores], k: int, horizon: int) -> ForecastScores:
         if not parts:
             empty = np.zeros((0, horizon))
-            return ForecastScores(np.zeros(0, dtype=np.int64), empty, np.zeros(0), np.zeros(0), empty, empty, k, 0)
+            return ForecastScores(np.zeros(0, dtype=np.int64), empty, np.zeros(0), np.zeros(0), empty, empty, k, 0,
+                                  np.zeros(0), np.zeros(0))
         offsets = np.cumsum([0] + [p.n_windows for p in parts[:-1]])
         return ForecastScores(
             window=np.concatenate([p.window + o for p, o in zip(parts, offsets, strict=True)]),
@@ -237,34 +245,43 @@ class ForecastScores:
             nll=np.concatenate([p.nll for p in parts]),
             k=k,
             n_windows=int(sum(p.n_windows for p in parts)),
+            min_ade_lattice=np.concatenate([p.min_ade_lattice for p in parts]),
+            min_fde_lattice=np.concatenate([p.min_fde_lattice for p in parts]),
         )
 
 
 def score_forecast(
-    forecast: GaussianForecast | GaussianMixtureForecast, truth: np.ndarray, rng: np.random.Generator, k: int = 20
+    forecast: GaussianForecast | GaussianMixtureForecast, truth: np.ndarray, rng: np.random.Generator, k: int = 20,
+    lattice_rng: np.random.Generator | None = None,
 ) -> ForecastScores:
-    """Score one forecast against the truth (N, H, 2) [m]; ``k`` samples are drawn from ``rng``.
+    """Score one forecast against the truth (N, H, 2) [m].
 
-    A mixture with one mode is scored as its Gaussian (identical numbers and random draws); one with more modes
-    as the module docstring says.
+    Best-of-``k`` under both conventions (:data:`BEST_OF_DRAWS`): ``k`` independent draws from ``rng``, then ``k``
+    lattice draws from ``lattice_rng`` (default: ``rng``, after the independent ones). A Gaussian is scored as its
+    K = 1 mixture (identical draws and numbers); a mixture's HDR coverage then draws from ``rng``.
     """
-    if isinstance(forecast, GaussianMixtureForecast):
-        if forecast.n_modes == 1:
-            forecast = forecast.top_mode()
-        else:
-            return _score_mixture(forecast, truth, rng, k)
-    if forecast.mean.shape != truth.shape:
-        raise ValueError(f"forecast mean {forecast.mean.shape} and truth {truth.shape} differ in shape")
-    min_a, min_f = min_ade_fde(forecast.sample(k, rng), truth)
+    mixture = as_mixture(forecast)
+    mean = mixture.mixture_mean()
+    if mean.shape != truth.shape:
+        raise ValueError(f"forecast mean {mean.shape} and truth {truth.shape} differ in shape")
+    min_a, min_f = min_ade_fde(independent_samples(mixture, k, rng), truth)
+    lat_a, lat_f = min_ade_fde(lattice_samples(mixture, k, rng if lattice_rng is None else lattice_rng), truth)
+    if mixture.n_modes == 1:  # a Gaussian: its HDR is the Mahalanobis ellipse, exact
+        single = mixture.top_mode()
+        m2, nll = mahalanobis2(single, truth), gaussian_nll(single, truth)
+    else:
+        m2, nll = hdr_statistic(mixture, truth, rng), mixture_density_nll(mixture, truth[None])[0]
     return ForecastScores(
         window=np.zeros(truth.shape[0], dtype=np.int64),
-        error=displacement_error(forecast.mean, truth),
+        error=displacement_error(mean, truth),
         min_ade=min_a,
         min_fde=min_f,
-        mahalanobis2=mahalanobis2(forecast, truth),
-        nll=gaussian_nll(forecast, truth),
+        mahalanobis2=m2,
+        nll=nll,
         k=k,
         n_windows=1,
+        min_ade_lattice=lat_a,
+        min_fde_lattice=lat_f,
     )
 
 
@@ -341,27 +358,38 @@ def stratified_samples(forecast: GaussianMixtureForecast, k: int, rng: np.random
         z = lattice_normals(mode, rng)
     else:
         raise ValueError(f"stratified_samples: normals must be 'independent' or 'lattice', got {normals!r}")
-    idx = np.arange(n)[None]
+    return _mode_samples(forecast, mode, z)
+
+
+def _mode_samples(forecast: GaussianMixtureForecast, mode: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """(k, N, H, 2) samples: sample j of agent n is mode ``mode[j, n]``'s mean plus its Cholesky factors times the
+    normal pair ``z[j, n]`` (k, N, 2), shared by all steps."""
+    idx = np.arange(forecast.n_agents)[None]
     chol = np.linalg.cholesky(forecast.cov[idx, mode] + 1e-12 * np.eye(2))  # (k, N, H, 2, 2)
     return forecast.mean[idx, mode] + np.einsum("knhij,knj->knhi", chol, z)
 
 
-def _score_mixture(forecast: GaussianMixtureForecast, truth: np.ndarray, rng: np.random.Generator,
-                   k: int) -> ForecastScores:
-    mean = forecast.mixture_mean()
-    if mean.shape != truth.shape:
-        raise ValueError(f"forecast mean {mean.shape} and truth {truth.shape} differ in shape")
-    min_a, min_f = min_ade_fde(stratified_samples(forecast, k, rng, normals=MIXTURE_NORMALS), truth)
-    return ForecastScores(
-        window=np.zeros(truth.shape[0], dtype=np.int64),
-        error=displacement_error(mean, truth),
-        min_ade=min_a,
-        min_fde=min_f,
-        mahalanobis2=hdr_statistic(forecast, truth, rng),
-        nll=mixture_density_nll(forecast, truth[None])[0],
-        k=k,
-        n_windows=1,
-    )
+def independent_samples(forecast: GaussianMixtureForecast, k: int, rng: np.random.Generator) -> np.ndarray:
+    """(k, N, H, 2) k independent trajectory draws of each agent's forecast (the field's best-of-k convention):
+    per (sample, agent) a mode by weight (inverse CDF of a uniform; a one-mode forecast needs no draw), then one
+    standard normal pair shared by all steps, scaled by the mode's Cholesky factors. A K = 1 mixture draws
+    exactly what :meth:`GaussianForecast.sample` draws."""
+    n = forecast.n_agents
+    if forecast.n_modes == 1:
+        mode = np.zeros((k, n), np.int64)
+    else:
+        u = rng.random((k, n))
+        mode = np.minimum((u[..., None] > np.cumsum(forecast.weights, axis=1)[None]).sum(axis=-1),
+                          forecast.n_modes - 1)  # (k, N)
+    return _mode_samples(forecast, mode, rng.standard_normal((k, n, 2)))
+
+
+def lattice_samples(forecast: GaussianMixtureForecast, k: int, rng: np.random.Generator) -> np.ndarray:
+    """(k, N, H, 2) k lattice draws of each agent's forecast: modes by systematic sampling, normal pairs by
+    :func:`lattice_normals` (:func:`stratified_samples` with ``normals="lattice"``); each draw marginally a draw
+    from the forecast, the k spread evenly (never worse in expectation than independent draws on a Gaussian,
+    ``tests/test_evaluate_best_of.py``)."""
+    return stratified_samples(forecast, k, rng, normals="lattice")
 
 
 def scene_contexts(windows: Sequence[Window]) -> list[SceneContext]:
@@ -383,8 +411,13 @@ def score_windows(
     *,
     k: int = 20,
     progress: Callable[[int], None] | None = None,
+    lattice_rng: np.random.Generator | None = None,
 ) -> ForecastScores:
     """Predict every window from its observation only and score it against its future.
+
+    ``rng`` drives the predictor and the independent best-of-k draws; ``lattice_rng`` the lattice draws (default
+    ``rng``; :func:`evaluate` passes a generator of its own, so that adding the lattice column left every earlier
+    independent-draw number unchanged).
 
     ``progress`` (if given) is called with 1 after each window. A :class:`ScenePredictor` is given each
     window's :class:`SceneContext` (:func:`scene_contexts`: nothing after the window's last observed frame).
@@ -396,7 +429,7 @@ def score_windows(
             forecast = predictor.predict_in_scene(w.observation, w.n_pred, rng, contexts[i])
         else:
             forecast = predictor.predict(w.observation, w.n_pred, rng)
-        parts.append(score_forecast(forecast, w.future, rng, k))
+        parts.append(score_forecast(forecast, w.future, rng, k, lattice_rng))
         if progress is not None:
             progress(1)
     horizon = windows[0].n_pred if windows else 0
@@ -405,7 +438,8 @@ def score_windows(
 
 def metric_units(k: int = 20) -> dict[str, str]:
     """Metric name -> unit, in report order."""
-    units = {"ade": "m", "fde": "m", f"min_ade_{k}": "m", f"min_fde_{k}": "m", "nll": "nats"}
+    units = {"ade": "m", "fde": "m", f"min_ade_{k}": "m", f"min_fde_{k}": "m", f"min_ade_{k}_lattice": "m",
+             f"min_fde_{k}_lattice": "m", "nll": "nats"}
     units.update({f"coverage_{round(100 * p)}": "fraction" for p in COVERAGE_LEVELS})
     units.update({"n_windows": "count", "n_agent_windows": "count"})
     return units
@@ -422,6 +456,8 @@ def summarize(scores: ForecastScores) -> dict[str, float]:
         "fde": fde(scores.error),
         f"min_ade_{scores.k}": float(np.mean(scores.min_ade)),
         f"min_fde_{scores.k}": float(np.mean(scores.min_fde)),
+        f"min_ade_{scores.k}_lattice": float(np.mean(scores.min_ade_lattice)),
+        f"min_fde_{scores.k}_lattice": float(np.mean(scores.min_fde_lattice)),
         "nll": float(np.mean(scores.nll)),
     }
     for p in COVERAGE_LEVELS:
@@ -519,7 +555,8 @@ def evaluate(
             model = predictor.fit(scene.train.windows)
             t1 = time.perf_counter()
             scores[name, scene.name] = score_windows(
-                model, scene.test.windows, _scene_rng(seed, name, scene.name), k=k, progress=progress
+                model, scene.test.windows, _scene_rng(seed, name, scene.name), k=k, progress=progress,
+                lattice_rng=_scene_rng(seed, f"{name}|lattice", scene.name),
             )
             fit_s[name, scene.name] = t1 - t0
             pred_s[name, scene.name] = time.perf_counter() - t1

@@ -26,7 +26,7 @@ import numpy as np
 
 from mairl import __version__
 from mairl.data.protocols import SceneSplit
-from mairl.evaluate import MEAN_SCENE, MIXTURE_NORMALS, Evaluation, evaluate, metric_units, scene_contexts
+from mairl.evaluate import MEAN_SCENE, Evaluation, evaluate, metric_units, scene_contexts
 from mairl.predictors import ScenePredictor
 from mairl.report import jsonable
 from mairl.report import write_report as write_experiment_report
@@ -38,8 +38,14 @@ DEFINITIONS = {
     "ade": "mean over agent-windows and predicted steps of the L2 error of the forecast mean (of a mixture: the "
     "mixture mean)",
     "fde": "mean over agent-windows of the L2 error of the forecast mean at the last step",
-    "min_ade_K": "per agent-window, the smallest ADE over K trajectory samples; averaged over agent-windows",
-    "min_fde_K": "per agent-window, the smallest FDE over K trajectory samples; averaged over agent-windows",
+    "min_ade_K": "per agent-window, the smallest ADE over K independent trajectory samples of the forecast (mode by "
+    "weight, then a trajectory); averaged over agent-windows",
+    "min_fde_K": "per agent-window, the smallest FDE over K independent trajectory samples; averaged over "
+    "agent-windows",
+    "min_ade_K_lattice": "as min_ade_K from K lattice draws of the same forecast: modes by systematic sampling of "
+    "the weights, each mode's normal pairs a randomly shifted polar rank-1 lattice (each draw marginally exact); "
+    "the same rule for a Gaussian (K = 1) and a mixture",
+    "min_fde_K_lattice": "as min_fde_K from the K lattice draws",
     "nll": "Gaussian negative log-likelihood of the true position under each step's marginal, "
     "0.5 d^2 + 0.5 log det(cov) + log(2 pi), nats, positions in metres; averaged over agent-windows and steps "
     "(of a mixture: -log sum_k w_k N(x; mu_k, S_k))",
@@ -144,10 +150,13 @@ def table_markdown(evaluation: Evaluation, *, dataset: str, command: str) -> str
         f"scenes (counts: totals). Best-of-{k} from {k} trajectory samples of each forecast, seed "
         f"{evaluation.seed}.\n\n",
         table("ADE / FDE [m] (forecast mean)", lambda r: f"{_fmt(r['ade'])} / {_fmt(r['fde'])}"),
-        table(f"minADE / minFDE @{k} [m]: {k} draws per forecast (a single Gaussian's independent; a mixture's modes "
-              f"by systematic sampling and their Gaussian parts by {MIXTURE_NORMALS} draws, each marginally exact: "
-              "mixtures and Gaussians are not drawn alike)",
+        table(f"minADE / minFDE @{k} [m], independent draws: {k} independent draws of every forecast (modes by "
+              "weight, then a trajectory; the field's convention)",
               lambda r: f"{_fmt(r[f'min_ade_{k}'])} / {_fmt(r[f'min_fde_{k}'])}"),
+        table(f"minADE / minFDE @{k} [m], lattice draws: {k} draws of every forecast, modes by systematic sampling "
+              "and each mode's normal pairs a randomized lattice (each draw marginally exact, the draws spread "
+              "evenly; a Gaussian and a mixture drawn alike)",
+              lambda r: f"{_fmt(r[f'min_ade_{k}_lattice'])} / {_fmt(r[f'min_fde_{k}_lattice'])}"),
         table("NLL of the forecast density (Gaussian, or the Gaussian mixture's) [nats per agent per step, positions "
               "in m]", lambda r: _fmt(r["nll"])),
         table(

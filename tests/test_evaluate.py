@@ -169,7 +169,8 @@ def test_coverage_of_no_scores_is_nan():
 def test_summarize_reports_every_metric_and_mean_scene_averages_and_sums_counts():
     s = score_forecast(forecast(np.ones((2, 12, 2))), np.zeros((2, 12, 2)), np.random.default_rng(0))
     row = summarize(s)
-    expected = {"ade", "fde", "min_ade_20", "min_fde_20", "nll", "coverage_50", "coverage_90", "coverage_95",
+    expected = {"ade", "fde", "min_ade_20", "min_fde_20", "min_ade_20_lattice", "min_fde_20_lattice", "nll",
+                "coverage_50", "coverage_90", "coverage_95",
                 "n_windows", "n_agent_windows"}
     assert set(row) == expected
     assert row["ade"] == pytest.approx(np.sqrt(2))

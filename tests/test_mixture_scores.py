@@ -20,7 +20,7 @@ def test_one_mode_mixture_scores_exactly_as_the_gaussian():
     truth = rng.normal(size=g.mean.shape)
     a = score_forecast(g, truth, np.random.default_rng(5))
     b = score_forecast(GaussianMixtureForecast.from_gaussian(g), truth, np.random.default_rng(5))
-    for field in ("error", "min_ade", "min_fde", "mahalanobis2", "nll"):
+    for field in ("error", "min_ade", "min_fde", "mahalanobis2", "nll", "min_ade_lattice", "min_fde_lattice"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
 
 
