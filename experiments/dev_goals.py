@@ -9,11 +9,13 @@ point forecast, with cv, the keep-going mode alone and the oracle (best hypothes
 
     python experiments/dev_goals.py --data-dir ../shared/data [--sets ethucy-dev,dense-dev,small-dev]
     python experiments/dev_goals.py --data-dir ../shared/data --study sampling    # best-of-20 (third pass)
+    python experiments/dev_goals.py --data-dir ../shared/data --study posterior   # multi-start fit (fourth pass)
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pickle
 import time
@@ -373,6 +375,55 @@ def sampling_study(name: str, model: GoalMixturePredictor, fit_c: Cached, test_c
         np.broadcast_to(along_across_cov(test_c, s_a, s_c)[:, None], tm.shape + (2,)))
 
 
+def posterior_study(name: str, model: GoalMixturePredictor, train, test_c: Cached, rows,
+                    seeds: tuple[int, ...] = (0, 1, 2)) -> None:
+    """Fourth pass: the posterior refitted with the third pass's starts (``random``: three fixed and six seeded
+    uniform ones, finite differences) and with the fixed ``grid`` design (exact gradient), on the selection
+    subsample of each seed in ``seeds`` (drawn as ``GoalMixturePredictor.fit`` draws it; seed 0 is the
+    predictor's own), the game weights and goal sets held at the fitted model's. Each refit is scored on the
+    scored windows (top-5 mixture mean, mixture NLL, coverage_90) with the spread over the seeds."""
+    from mairl.predictors.goals import fit_posterior, posterior_starts
+    cfg = model.config
+    subsamples = {}
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        rng.choice(len(train), size=min(cfg.fit_windows, len(train)), replace=False)  # the weights' windows
+        subsamples[seed] = np.sort(rng.choice(len(train), size=min(cfg.select_windows, len(train)), replace=False))
+    pool = np.unique(np.concatenate(list(subsamples.values())))
+    t0 = time.perf_counter()
+    data = model.selection_data([train[int(i)] for i in pool], train)
+    print(f"## {name}: selection data of {pool.size} windows in {time.perf_counter() - t0:.0f} s", flush=True)
+    g_max = test_c.means.shape[1]
+    test_t, test_mv = terms_of(test_c, g_max)
+    print("| set | design | seed | selection NLL | starts at best / starts | |grad| | keep_bias | ADE / FDE | NLL | "
+          "cov_90 | s |", flush=True)
+    for design in ("random", "grid"):
+        out = []
+        for seed in seeds:
+            sub = data.rows(np.searchsorted(pool, subsamples[seed]))
+            t1 = time.perf_counter()
+            post, scale, nll, grad, rep = fit_posterior(sub, "nll", posterior_starts(design, cfg.posterior_starts,
+                                                                                      seed), exact=design == "grid")
+            secs = time.perf_counter() - t1
+            params = np.array([post.kappa, post.kappa_last, post.prior_power, post.dist_power, post.keep_bias,
+                               post.turn_weight, post.local_power])
+            w, m = top_modes(posterior_weights(params, test_t, test_c.valid, test_mv), test_c.means)
+            a, f = ade_fde(point(w, m), test_c.truth)
+            tnll, cov90 = nll_coverage(w, m, np.repeat((scale * test_c.cov)[:, None], w.shape[1], axis=1),
+                                       test_c.truth, test_c.dt)
+            out.append((a, f, tnll))
+            rows.append({"set": name, "design": design, "seed": seed, "selection_nll": nll, "ade": a, "fde": f,
+                         "nll": tnll, "coverage_90": cov90, "posterior": dataclasses.asdict(post), "scale": scale,
+                         "gradient_norm": float(np.linalg.norm(grad)), **rep})
+            print(f"| {name} | {design} | {seed} | {nll:.5f} | {rep['posterior_starts_at_best']} / "
+                  f"{rep['posterior_n_starts']} | {np.linalg.norm(grad):.1e} | {post.keep_bias:.2f} | {a:.3f} / "
+                  f"{f:.3f} | {tnll:.3f} | {cov90:.3f} | {secs:.0f} |", flush=True)
+        o = np.array(out)
+        print(f"| {name} | {design} | mean (range) over seeds | | | | | {o[:, 0].mean():.3f} / {o[:, 1].mean():.3f} "
+              f"({np.ptp(o[:, 0]):.3f} / {np.ptp(o[:, 1]):.3f}) | {o[:, 2].mean():.3f} ({np.ptp(o[:, 2]):.3f}) | | |",
+              flush=True)
+
+
 def ade_fde(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     e = np.linalg.norm(pred - truth, axis=-1)
     return float(e.mean()), float(e[:, -1].mean())
@@ -391,8 +442,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default="",
                     help="GoalMixtureConfig fields, e.g. speed_gain=none,pref_speed=mean (default: the defaults)")
     ap.add_argument("--cache", type=Path, default=None, help="pickle the fitted model and solved modes here (reused)")
-    ap.add_argument("--study", choices=["all", "sampling"], default="all",
-                    help="sampling: only the best-of-20 study (third pass); all: every study")
+    ap.add_argument("--study", choices=["all", "sampling", "posterior"], default="all",
+                    help="sampling: only the best-of-20 study (third pass); posterior: the multi-start posterior "
+                         "fit (fourth pass); all: the first and second passes' studies")
     args = ap.parse_args(argv)
     from mairl.evaluate import scene_contexts
 
@@ -421,11 +473,16 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
             rng = np.random.default_rng(model.config.seed + 1)
             sel = np.sort(rng.choice(len(train), size=min(model.config.select_windows, len(train)), replace=False))
-            fit_c = cache(model, [train[int(i)] for i in sel], own_tracks_out=True, train=train)
+            fit_c = None if args.study == "posterior" else cache(model, [train[int(i)] for i in sel],
+                                                                 own_tracks_out=True, train=train)
             test_c = cache(model, test, own_tracks_out=False, contexts=scene_contexts(test))
             if path is not None:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_bytes(pickle.dumps((model, fit_c, test_c)))
+        if args.study == "posterior":
+            print(f"## {split.name}: cv {ade_fde(test_c.cv, test_c.truth)}; {json.dumps(model.fit_report)}")
+            posterior_study(split.name, model, train, test_c, rows)
+            continue
         g_max = fit_c.means.shape[1]
         fit_t, fit_mv = terms_of(fit_c, g_max)
         test_t, test_mv = terms_of(test_c, g_max)

@@ -62,8 +62,9 @@ from mairl.predictors.game import GamePredictorConfig, _demo_arrays, companion_p
 from mairl.solver import Game, GameSolverConfig, solve_game
 from mairl.types import GaussianMixtureForecast, Observation, Window
 
-__all__ = ["DECOUPLED_FEATURES", "GoalMixtureConfig", "GoalMixturePredictor", "likelihood_gradient_norm", "mode_goals",
-           "solve_decoupled_games"]
+__all__ = ["DECOUPLED_FEATURES", "POSTERIOR_BOUNDS", "POSTERIOR_TOLERANCE", "GoalMixtureConfig", "GoalMixturePredictor",
+           "SelectionData", "fit_posterior", "likelihood_gradient_norm", "mode_goals", "posterior_log_weights",
+           "posterior_mean_error", "posterior_nll", "posterior_starts", "solve_decoupled_games"]
 
 DECOUPLED_FEATURES: tuple[str, ...] = ("goal_direction", "speed", "effort")
 """Features of the decoupled goal games (``interaction=False``): the goal-direction game without proximity."""
@@ -115,9 +116,13 @@ class GoalMixtureConfig:
     """Goals of each selection window (where the posterior is fitted): ``leave_out`` (its frame's training goal
     set learned without the window's own agents' tracks, :func:`mairl.goals.training_goal_set_without`: as a
     test window sees goals) or ``shared`` (the frame's goal set, only the field without its own tracks)."""
+    posterior_design: str = "grid"
+    """Starts of the posterior fit (:func:`posterior_starts`; its NLL has several local minima): ``grid``, a fixed
+    design over the keep-going odds and the two powers, fitted with the exact gradient; ``random``, three fixed
+    and ``posterior_starts`` seeded uniform starts with finite differences (the third pass)."""
     posterior_starts: int = 6
-    """Seeded random starts of the posterior fit besides the three fixed ones (its NLL has several local minima;
-    on the development split the fixed starts alone left ADE varying by 2 % between refits)."""
+    """Seeded random starts of the ``random`` design besides the three fixed ones (on the development split the
+    fixed starts alone left ADE varying by 2 % between refits)."""
     seed: int = 0
     """Seed of the subsamples and of k-means."""
 
@@ -127,6 +132,9 @@ class GoalMixtureConfig:
         if self.posterior_objective not in ("nll", "ade"):
             raise ValueError(f"GoalMixtureConfig.posterior_objective must be 'nll' or 'ade', got "
                              f"{self.posterior_objective!r}")
+        if self.posterior_design not in ("grid", "random"):
+            raise ValueError(f"GoalMixtureConfig.posterior_design must be 'grid' or 'random', got "
+                             f"{self.posterior_design!r}")
         if self.selection_goals not in ("leave_out", "shared"):
             raise ValueError(f"GoalMixtureConfig.selection_goals must be 'leave_out' or 'shared', got "
                              f"{self.selection_goals!r}")
@@ -445,13 +453,13 @@ class GoalMixturePredictor:
         gnorm, grad = likelihood_gradient_norm(demos, weights, cfg.irl.solver)
         model = replace(model, weights=weights, posterior=GoalPosterior())
         sel = np.sort(rng.choice(len(train), size=min(cfg.select_windows, len(train)), replace=False))
-        posterior, scale, nll, pgrad = model._select_posterior([train[int(i)] for i in sel], train)
+        posterior, scale, nll, pgrad, starts = model._select_posterior([train[int(i)] for i in sel], train)
         report = {"weights": dict(zip(self.features, weights.tolist(), strict=True)),
                   "irl_converged": bool(res.converged), "irl_sweeps": int(res.iterations),
                   "irl_mean_nll": float(res.objective[-1]), "gradient_norm": gnorm, "gradient": grad.tolist(),
                   "n_demonstrations": len(demos), "posterior": dataclasses.asdict(posterior),
                   "cov_scale": scale, "selection_nll": nll, "posterior_gradient_norm": float(np.linalg.norm(pgrad)),
-                  "posterior_gradient": pgrad.tolist(), "n_selection_windows": int(sel.size),
+                  "posterior_gradient": pgrad.tolist(), **starts, "n_selection_windows": int(sel.size),
                   "goal_sets": {k: int(v.n_goals) for k, v in (model.goal_sets or {}).items()}}
         return replace(model, posterior=posterior, cov_scale=scale, fit_report=report)
 
@@ -473,21 +481,13 @@ class GoalMixturePredictor:
                 out.append(goals.without_tracks([f"{w.source}|{a}" for a in w.agent]))  # no evidence from them
         return out
 
-    def _select_posterior(self, windows: Sequence[Window], train: Sequence[Window] | None = None
-                          ) -> tuple[GoalPosterior, float, float, np.ndarray]:
-        """(posterior, covariance scale, mean NLL, projected gradient (8,)): the posterior's parameters and the log
-        covariance scale that minimise the mixture NLL of the windows' futures (L-BFGS-B, all hypotheses as
-        modes). The gradient is the objective's central-difference gradient at the result, with the components
-        that point out of the box at an active bound set to 0 (a constrained minimum has it ~0).
-
-        Each window's goals are the training goal set of its frame without its own agents' tracks
-        (:meth:`selection_goals`); the games toward every hypothesis are solved once, so the optimisation costs
-        closed-form scores only."""
-        from scipy.optimize import minimize
-
+    def selection_data(self, windows: Sequence[Window], train: Sequence[Window] | None = None) -> SelectionData:
+        """The closed-form inputs of the posterior fit on these windows (:class:`SelectionData`): each window's goals
+        are the training goal set of its frame without its own agents' tracks (:meth:`selection_goals`), and the
+        games toward every hypothesis are solved once here, so the fit itself costs closed-form scores only."""
         g_max = 1 + max((g.n_goals for g in (self.goal_sets or {}).values()), default=0)
-        terms, valid, moving, m2, logdet, resid = [], [], [], [], [], []
-        for w, goals in zip(windows, self.selection_goals(windows, train), strict=True):
+        terms, valid, moving, m2, logdet, resid, win = [], [], [], [], [], [], []
+        for i, (w, goals) in enumerate(zip(windows, self.selection_goals(windows, train), strict=True)):
             obs = w.observation
             x0, vpref, hyp = self._hypotheses(obs, w.n_pred, goals)
             means = self._mode_means(obs, w.n_pred, x0, vpref, hyp, self.weights)  # (N, 1 + G, H, 2)
@@ -510,59 +510,188 @@ class GoalMixturePredictor:
             moving.append(np.linalg.norm(obs.xy[:, -1] - obs.xy[:, -2], axis=-1) / obs.dt > GoalPosterior().v_min)
             m2.append(d2)
             logdet.append(np.log(np.linalg.det(cov)))
-        terms_a = np.concatenate(terms, axis=1)  # (4, A, G)
-        valid_a, moving_a = np.concatenate(valid), np.concatenate(moving)  # (A, M), (A,)
-        m2_a, logdet_a = np.concatenate(m2), np.concatenate(logdet)  # (A, M, H), (A, H)
-        resid_a = np.concatenate(resid)  # (A, M, H, 2) truth minus each hypothesis' mode mean
-        standing = np.zeros_like(valid_a)
-        standing[:, 0] = True
+            win.append(np.full(n, i, np.int64))
+        return SelectionData(np.concatenate(terms, axis=1), np.concatenate(valid), np.concatenate(moving),
+                             np.concatenate(m2), np.concatenate(logdet), np.concatenate(resid), np.concatenate(win))
 
-        def log_weights(params):
-            kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local = params[:7]
-            s_goal = (kappa * terms_a[0] + kappa_last * terms_a[1] + prior_power * terms_a[2]
-                      + dist_power * terms_a[3] + turn * terms_a[4] + local * terms_a[5])
-            s = np.concatenate([np.full((s_goal.shape[0], 1), kappa + kappa_last + keep_bias), s_goal], axis=1)
-            s = np.where(valid_a & (moving_a[:, None] | standing), s, -np.inf)
-            logw = s - s.max(axis=1, keepdims=True)
-            return logw - np.log(np.exp(logw).sum(axis=1, keepdims=True))  # (A, M)
+    def _select_posterior(self, windows: Sequence[Window], train: Sequence[Window] | None = None
+                          ) -> tuple[GoalPosterior, float, float, np.ndarray, dict]:
+        """(posterior, covariance scale, mean NLL, projected gradient (8,), multi-start report): the posterior's
+        parameters and the log covariance scale that minimise the mixture NLL of the windows' futures
+        (:func:`fit_posterior` on :meth:`selection_data`)."""
+        cfg = self.config
+        return fit_posterior(self.selection_data(windows, train), cfg.posterior_objective,
+                             posterior_starts(cfg.posterior_design, cfg.posterior_starts, cfg.seed),
+                             exact=cfg.posterior_design == "grid")
 
-        def mean_error(params):
-            """Mean displacement error [m] of the mixture mean (the point forecast) over agents and steps."""
-            d = np.einsum("am,amhi->ahi", np.exp(log_weights(params)), resid_a)
-            return float(np.mean(np.sqrt(np.sum(d * d, axis=-1) + 1e-8)))
 
-        def nll(params):
-            log_scale = params[7]
-            logw = log_weights(params)
-            comp = logw[..., None] - 0.5 * m2_a * np.exp(-log_scale) - log_scale - 0.5 * logdet_a[:, None] \
-                - np.log(2 * np.pi)  # (A, M, H)
-            top = comp.max(axis=1)
-            return float(-np.mean(top + np.log(np.exp(comp - top[:, None]).sum(axis=1))))
+@dataclass(frozen=True, eq=False)
+class SelectionData:
+    """Closed-form inputs of the posterior fit; A agent-windows, M = 1 + G_max hypotheses (keep going first),
+    G_max - 1 goal columns (unused ones invalid), H steps.
 
-        bounds = [(0.0, 50.0), (0.0, 50.0), (-3.0, 3.0), (-3.0, 3.0), (-10.0, 10.0), (-20.0, 20.0), (0.0, 5.0),
-                  (-4.0, 2.0)]
-        # the objective has several local minima (keep going vs a goal straight ahead trade off): three fixed
-        # starts and ``posterior_starts`` seeded uniform ones in the box (capped at +-5), the lowest NLL wins
-        starts = [[2.0, 2.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0], [2.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0],
-                  [0.0, 2.0, 0.0, 1.0, 4.0, 0.0, 1.5, 0.0]]
-        rng = np.random.default_rng(self.config.seed)
-        for _ in range(self.config.posterior_starts):
-            starts.append([*(rng.uniform(max(lo, -5.0), min(hi, 5.0)) for lo, hi in bounds[:-1]), 0.0])
-        if self.config.posterior_objective == "nll":
-            res = min((minimize(nll, np.array(x0), method="L-BFGS-B", bounds=bounds, options={"maxiter": 300})
-                       for x0 in starts), key=lambda r: r.fun)
-            x, grad = res.x, projected_gradient(nll, res.x, bounds)
-        else:  # the point forecast's error, then the covariance scale by the NLL at that posterior
-            res = min((minimize(mean_error, np.array(x0[:7]), method="L-BFGS-B", bounds=bounds[:7],
-                                options={"maxiter": 300}) for x0 in starts), key=lambda r: r.fun)
-            sc = minimize(lambda v: nll(np.append(res.x, v)), np.zeros(1), method="L-BFGS-B", bounds=bounds[7:])
-            x = np.append(res.x, sc.x)
-            grad = np.append(projected_gradient(mean_error, res.x, bounds[:7]),
-                             projected_gradient(lambda v: nll(np.append(res.x, v)), sc.x, bounds[7:]))
-        kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local, log_scale = (float(v) for v in x)
-        post = GoalPosterior(kappa=kappa, kappa_last=kappa_last, prior_power=prior_power, dist_power=dist_power,
-                             keep_bias=keep_bias, turn_weight=turn, local_power=local)
-        return post, float(np.exp(log_scale)), nll(x), grad
+    Fields:
+        terms: (6, A, G_max - 1) the :meth:`mairl.goals.GoalPosterior.terms` of each goal.
+        valid: (A, M) the hypothesis exists.
+        moving: (A,) the agent's present speed exceeds ``GoalPosterior.v_min`` (standing agents keep going).
+        m2: (A, M, H) squared Mahalanobis distance of the truth from each hypothesis' mode under cv's covariance.
+        logdet: (A, H) log det of cv's covariance.
+        resid: (A, M, H, 2) truth minus each hypothesis' mode mean [m].
+        window: (A,) index of each row's window.
+    """
+
+    terms: np.ndarray
+    valid: np.ndarray
+    moving: np.ndarray
+    m2: np.ndarray
+    logdet: np.ndarray
+    resid: np.ndarray
+    window: np.ndarray
+
+    def rows(self, windows: np.ndarray) -> SelectionData:
+        """The rows of the given window indices (a subsample of the selection windows)."""
+        keep = np.isin(self.window, windows)
+        return SelectionData(self.terms[:, keep], self.valid[keep], self.moving[keep], self.m2[keep],
+                             self.logdet[keep], self.resid[keep], self.window[keep])
+
+
+POSTERIOR_BOUNDS = ((0.0, 50.0), (0.0, 50.0), (-3.0, 3.0), (-3.0, 3.0), (-10.0, 10.0), (-20.0, 20.0), (0.0, 5.0),
+                    (-4.0, 2.0))
+"""Box of the posterior fit's parameters (kappa, kappa_last, prior_power, dist_power, keep_bias, turn_weight,
+local_power, log covariance scale)."""
+
+POSTERIOR_TOLERANCE = 1e-4
+"""A start "reached the best" when its final objective is within this [nats per step, or m for ``ade``] of the
+lowest (``fit_report['posterior_starts_at_best']``)."""
+
+
+def posterior_starts(design: str, n_random: int = 6, seed: int = 0) -> list[np.ndarray]:
+    """Starts of the posterior fit, (8,) each in the order of :data:`POSTERIOR_BOUNDS`.
+
+    ``grid``: the three fixed starts of the earlier fit and a factorial design over the keep-going odds
+    keep_bias in {-6, -2, 2, 6} and the goal-share and distance powers in {-2, 0, 2} each (kappa 2, kappa_last 2,
+    turning 0, field power 1, log scale 0): 39 starts, independent of the seed. ``random``: the three fixed starts
+    and ``n_random`` uniform ones in the box (capped at +-5) drawn with ``seed`` (the third pass)."""
+    fixed = [[2.0, 2.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0], [2.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+             [0.0, 2.0, 0.0, 1.0, 4.0, 0.0, 1.5, 0.0]]
+    if design == "grid":
+        grid = [[2.0, 2.0, prior, dist, keep, 0.0, 1.0, 0.0] for keep in (-6.0, -2.0, 2.0, 6.0)
+                for prior in (-2.0, 0.0, 2.0) for dist in (-2.0, 0.0, 2.0)]
+        return [np.array(x) for x in fixed + grid]
+    if design == "random":
+        rng = np.random.default_rng(seed)
+        for _ in range(n_random):
+            fixed.append([*(rng.uniform(max(lo, -5.0), min(hi, 5.0)) for lo, hi in POSTERIOR_BOUNDS[:-1]), 0.0])
+        return [np.array(x) for x in fixed]
+    raise ValueError(f"posterior_starts: design must be 'grid' or 'random', got {design!r}")
+
+
+def posterior_log_weights(params: np.ndarray, data: SelectionData) -> np.ndarray:
+    """(A, M) log posterior of the hypotheses under params (:data:`POSTERIOR_BOUNDS` order; the first 7 used):
+    the softmax of :class:`mairl.goals.GoalPosterior`'s score over the valid hypotheses; standing agents keep
+    going (invalid and excluded hypotheses -inf)."""
+    kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local = params[:7]
+    t = data.terms
+    s_goal = kappa * t[0] + kappa_last * t[1] + prior_power * t[2] + dist_power * t[3] + turn * t[4] + local * t[5]
+    s = np.concatenate([np.full((s_goal.shape[0], 1), kappa + kappa_last + keep_bias), s_goal], axis=1)
+    standing = np.zeros_like(data.valid)
+    standing[:, 0] = True
+    s = np.where(data.valid & (data.moving[:, None] | standing), s, -np.inf)
+    logw = s - s.max(axis=1, keepdims=True)
+    return logw - np.log(np.exp(logw).sum(axis=1, keepdims=True))
+
+
+def posterior_nll(params: np.ndarray, data: SelectionData, gradient: bool = False):
+    """Mean mixture NLL [nats per agent and step] of the truths under the posterior ``params`` with every
+    hypothesis a mode of cv's covariance times exp(params[7]); with ``gradient`` also its exact (8,) gradient.
+
+    The gradient: with r_amh the responsibility of hypothesis m for step h and p_am the posterior weight,
+    d NLL / d s_am = -(1 / A H) sum_h (r_amh - p_am) for the softmax score s, chained through the score's linear
+    terms, and d NLL / d log scale = -(1 / A H) sum r_amh (m2_amh / (2 scale) - 1)."""
+    log_scale = params[7]
+    logw = posterior_log_weights(params, data)
+    comp = logw[..., None] - 0.5 * data.m2 * np.exp(-log_scale) - log_scale - 0.5 * data.logdet[:, None] \
+        - np.log(2 * np.pi)  # (A, M, H)
+    top = comp.max(axis=1)
+    lse = top + np.log(np.exp(comp - top[:, None]).sum(axis=1))  # (A, H)
+    value = float(-np.mean(lse))
+    if not gradient:
+        return value
+    a, _, h = comp.shape
+    r = np.exp(comp - lse[:, None])  # (A, M, H) responsibilities
+    p = np.exp(logw)  # (A, M), 0 where invalid
+    g_s = -(r.sum(axis=2) - h * p) / (a * h)  # (A, M)
+    g_goal = g_s[:, 1:]
+    t = np.nan_to_num(data.terms, nan=0.0, posinf=0.0, neginf=0.0)
+    lin = np.einsum("tag,ag->t", t, g_goal)  # (6,) kappa, kappa_last, prior, dist, turn, local
+    keep = float(g_s[:, 0].sum())
+    grad = np.array([lin[0] + keep, lin[1] + keep, lin[2], lin[3], keep, lin[4], lin[5],
+                     float(-np.sum(r * (0.5 * data.m2 * np.exp(-log_scale) - 1.0)) / (a * h))])
+    return value, grad
+
+
+def posterior_mean_error(params: np.ndarray, data: SelectionData) -> float:
+    """Mean displacement error [m] of the all-hypotheses mixture mean (the point forecast) over agents and
+    steps."""
+    d = np.einsum("am,amhi->ahi", np.exp(posterior_log_weights(params, data)), data.resid)
+    return float(np.mean(np.sqrt(np.sum(d * d, axis=-1) + 1e-8)))
+
+
+def fit_posterior(data: SelectionData, objective: str, starts: Sequence[np.ndarray], exact: bool = True
+                  ) -> tuple[GoalPosterior, float, float, np.ndarray, dict]:
+    """(posterior, covariance scale, mean NLL, projected gradient (8,), report) of the posterior fit by L-BFGS-B
+    in :data:`POSTERIOR_BOUNDS` from every start, the lowest final objective kept (the objective has several
+    local minima: keep going and a goal straight ahead trade off).
+
+    objective ``nll``: the mixture NLL jointly with the log covariance scale (:func:`posterior_nll`; ``exact``:
+    with its exact gradient, else scipy's finite differences, as the third pass); ``ade``: the mean error of the
+    mixture mean (:func:`posterior_mean_error`), then the scale by the NLL at that posterior. The projected
+    gradient is the objective's central-difference gradient at the result with the components pointing out of
+    the box at an active bound set to 0. The report lists each start's final objective and projected gradient
+    norm and how many starts ended within :data:`POSTERIOR_TOLERANCE` of the best."""
+    from scipy.optimize import minimize
+
+    bounds = list(POSTERIOR_BOUNDS)
+
+    def nll(x):
+        return posterior_nll(x, data)
+
+    if objective == "nll":
+        if exact:
+            runs = [minimize(lambda x: posterior_nll(x, data, gradient=True), np.array(x0, float), jac=True,
+                             method="L-BFGS-B", bounds=bounds, options={"maxiter": 1000}) for x0 in starts]
+        else:
+            runs = [minimize(nll, np.array(x0, float), method="L-BFGS-B", bounds=bounds, options={"maxiter": 300})
+                    for x0 in starts]
+        finals = [float(nll(r.x)) for r in runs]
+        grads = [float(np.linalg.norm(projected_gradient(nll, r.x, bounds))) for r in runs]
+        best = int(np.argmin(finals))
+        x, grad = runs[best].x, projected_gradient(nll, runs[best].x, bounds)
+    elif objective == "ade":
+        def err(v):
+            return posterior_mean_error(v, data)
+
+        runs = [minimize(err, np.array(x0[:7], float), method="L-BFGS-B", bounds=bounds[:7],
+                         options={"maxiter": 300}) for x0 in starts]
+        finals = [float(err(r.x)) for r in runs]
+        grads = [float(np.linalg.norm(projected_gradient(err, r.x, bounds[:7]))) for r in runs]
+        best = int(np.argmin(finals))
+        xb = runs[best].x
+        sc = minimize(lambda v: nll(np.append(xb, v)), np.zeros(1), method="L-BFGS-B", bounds=bounds[7:])
+        x = np.append(xb, sc.x)
+        grad = np.append(projected_gradient(err, xb, bounds[:7]),
+                         projected_gradient(lambda v: nll(np.append(xb, v)), sc.x, bounds[7:]))
+    else:
+        raise ValueError(f"fit_posterior: objective must be 'nll' or 'ade', got {objective!r}")
+    kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local, log_scale = (float(v) for v in x)
+    post = GoalPosterior(kappa=kappa, kappa_last=kappa_last, prior_power=prior_power, dist_power=dist_power,
+                         keep_bias=keep_bias, turn_weight=turn, local_power=local)
+    report = {"posterior_objective": objective, "posterior_n_starts": len(runs),
+              "posterior_start_objectives": finals, "posterior_start_gradient_norms": grads,
+              "posterior_best_start": best,
+              "posterior_starts_at_best": int(sum(f <= finals[best] + POSTERIOR_TOLERANCE for f in finals)),
+              "posterior_tolerance": POSTERIOR_TOLERANCE}
+    return post, float(np.exp(log_scale)), nll(x), grad, report
 
 
 def projected_gradient(f, x: np.ndarray, bounds: Sequence[tuple[float, float]], step: float = 1e-5) -> np.ndarray:
