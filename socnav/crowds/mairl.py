@@ -158,18 +158,18 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
 
     For pedestrian i and each disc j within REFLEX_RANGE surface distance g_ij (the other pedestrians, sharing the
     gap half and half, and the obstacles, e.g. a seen robot, whose gap is wholly i's), n_ij the unit vector from i
-    to j: the half-plane v . n_ij <= approach_cap(share_ij max(g_ij - CONTACT_MARGIN, 0) + s_ij^2 / (2 max_accel)),
-    where s_ij = max(v_j . n_ij, 0) is the speed at which another pedestrian j walks away from i (0 for an
-    obstacle), so s_ij^2 / (2 max_accel) is the least distance j covers before it could stand (braking as hard as
-    the physics lets it): a walker may follow another at a braking-safe distance, its approach to a standing or
-    oncoming disc is capped as before. The caps are >= 0, so standing still satisfies all of them at once. If the
-    velocity the physics would realize from want_i (socnav.physics.clip_velocity: within max_accel dt of velocity_i,
-    then max_speed) is inside every half-plane, want_i is kept. Otherwise the result is the velocity closest to
-    want_i among those inside all half-planes and within max_accel dt of velocity_i (so the physics realizes it as
-    is): a 2D linear program over the constraints of all near discs together (socnav.orca.solve_lp2). If no such
-    velocity exists (a pedestrian already approaching faster than it can brake), the one in that disc with the
-    smallest largest violation (socnav.orca.solve_lp3). The speed limit can only shrink a velocity toward 0, which
-    keeps it inside.
+    to j: the half-plane v . n_ij <= approach_cap(share_ij (max(g_ij - CONTACT_MARGIN, 0) + s_ij^2 / (2
+    max_accel))), where s_ij = max(v_j . n_ij, 0) is the speed at which another pedestrian j walks away from i (0
+    for an obstacle): s_ij^2 / (2 max_accel) is the least distance j covers before it could stand, so the gap
+    counted is the gap to j's stopping point, which j's braking leaves unchanged. A walker may follow another at a
+    braking-safe distance; its approach to a standing or oncoming disc is capped as before. The caps are >= 0, so
+    standing still satisfies all of them at once. If the velocity the physics would realize from want_i
+    (socnav.physics.clip_velocity: within max_accel dt of velocity_i, then max_speed) is inside every half-plane,
+    want_i is kept. Otherwise the result is the velocity closest to want_i among those inside all half-planes and
+    within max_accel dt of velocity_i (so the physics realizes it as is): a 2D linear program over the constraints
+    of all near discs together (socnav.orca.solve_lp2). If no such velocity exists (a pedestrian already approaching
+    faster than it can brake), the one in that disc with the smallest largest violation (socnav.orca.solve_lp3). The
+    speed limit can only shrink a velocity toward 0, which keeps it inside.
 
     want, position, velocity (M, 2), radius (M,), obstacle_position (K, 2) [m], obstacle_radius (K,) [m];
     max_speed [m/s], max_accel [m/s^2], dt [s] the physics' limits and control period -> (M, 2) [m/s].
@@ -191,10 +191,11 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
     safe = np.maximum(dist, 1e-9)
     nx, ny = dx / safe, dy / safe  # (M, M + K) unit vectors i -> j
     x = np.maximum(gap - CONTACT_MARGIN, 0.0)
-    x[:, :m] *= 0.5  # the gap to another pedestrian is shared half and half; an obstacle's is wholly i's
-    # a pedestrian walking away from i at s along n covers at least s^2 / (2 max_accel) more before it could stand
+    # a pedestrian walking away from i at s along n covers at least s^2 / (2 max_accel) more before it could stand:
+    # the gap to its stopping point, which its braking leaves unchanged
     recede = np.maximum(nx[:, :m] * velocity[None, :, 0] + ny[:, :m] * velocity[None, :, 1], 0.0)  # (M, M)
     x[:, :m] += recede * recede / (2.0 * max_accel)
+    x[:, :m] *= 0.5  # the gap to another pedestrian is shared half and half; an obstacle's is wholly i's
     cap = approach_cap(x, max_accel, dt)  # (M, M + K)
     rx, ry = _realized_velocity(want, velocity, max_speed, max_accel, dt)  # (M,) each
     over = near & (nx * rx[:, None] + ny * ry[:, None] > cap + 1e-12)  # (M, M + K)
