@@ -35,20 +35,22 @@ def _order(code: int) -> tuple[int, int]:
     return (0, code) if code >= 0 else ((1, 0) if code == ROBOT else (2, 0))
 
 
-def clip_velocity(command: np.ndarray, current: np.ndarray, max_speed: np.ndarray, max_accel: np.ndarray,
-                  dt: float) -> np.ndarray:
+def clip_velocity(command: np.ndarray, current: np.ndarray, max_speed: np.ndarray | float,
+                  max_accel: np.ndarray | float, dt: float) -> np.ndarray:
     """Clip desired velocities to an acceleration limit (relative to `current`) and then a speed limit.
 
-    command, current (M, 2) [m/s]; max_speed, max_accel (M,) [m/s, m/s^2]; -> (M, 2) [m/s].
+    command, current (M, 2) [m/s]; max_speed, max_accel (M,) or scalars [m/s, m/s^2]; -> (M, 2) [m/s]. In
+    component arithmetic (the same values as vector norms, fewer numpy calls: the crowd's contact reflex calls it
+    every tick).
     """
-    dv = command - current  # (M, 2)
-    dv_norm = np.linalg.norm(dv, axis=1)
+    dvx, dvy = command[:, 0] - current[:, 0], command[:, 1] - current[:, 1]
+    dv_norm = np.sqrt(dvx * dvx + dvy * dvy)
     dv_max = max_accel * dt
     scale = np.where(dv_norm > dv_max, dv_max / np.maximum(dv_norm, 1e-12), 1.0)
-    v = current + dv * scale[:, None]
-    speed = np.linalg.norm(v, axis=1)
+    vx, vy = current[:, 0] + dvx * scale, current[:, 1] + dvy * scale
+    speed = np.sqrt(vx * vx + vy * vy)
     scale = np.where(speed > max_speed, max_speed / np.maximum(speed, 1e-12), 1.0)
-    return v * scale[:, None]
+    return np.stack([vx * scale, vy * scale], axis=-1)
 
 
 class World:

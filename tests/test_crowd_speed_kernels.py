@@ -126,9 +126,18 @@ def test_batched_solve_reports_agents_it_could_not_separate_and_only_those(monke
     np.testing.assert_array_equal(apart.states, ok[1].states)
 
 
-def test_the_reflex_realizes_velocities_bit_for_bit_as_the_physics_clips_them():
-    from socnav.crowds.mairl import _realized_velocity
+def test_clip_velocity_equals_its_vector_form_bit_for_bit_with_scalar_or_per_agent_limits():
+    """socnav.physics.clip_velocity (component arithmetic; the contact reflex calls it with scalar limits) against
+    the vector form with norms."""
     from socnav.physics import clip_velocity
+
+    def vector_form(command, current, max_speed, max_accel, dt):
+        dv = command - current
+        dv_norm = np.linalg.norm(dv, axis=1)
+        scale = np.where(dv_norm > max_accel * dt, max_accel * dt / np.maximum(dv_norm, 1e-12), 1.0)
+        v = current + dv * scale[:, None]
+        speed = np.linalg.norm(v, axis=1)
+        return v * np.where(speed > max_speed, max_speed / np.maximum(speed, 1e-12), 1.0)[:, None]
 
     rng = np.random.default_rng(5)
     v0 = rng.normal(scale=1.2, size=(400, 2))
@@ -136,6 +145,7 @@ def test_the_reflex_realizes_velocities_bit_for_bit_as_the_physics_clips_them():
     want[:20] = v0[:20]  # no change
     want[20:40] = 3.0 * v0[20:40]  # beyond the speed limit
     for max_speed, max_accel, dt in ((2.0, 3.0, 0.1), (1.5, 1.0, 0.05)):
-        ref = clip_velocity(want, v0, np.full(400, max_speed), np.full(400, max_accel), dt)
-        vx, vy = _realized_velocity(want, v0, max_speed, max_accel, dt)
-        np.testing.assert_array_equal(np.stack([vx, vy], axis=-1), ref)
+        ref = vector_form(want, v0, np.full(400, max_speed), np.full(400, max_accel), dt)
+        np.testing.assert_array_equal(clip_velocity(want, v0, max_speed, max_accel, dt), ref)
+        np.testing.assert_array_equal(clip_velocity(want, v0, np.full(400, max_speed), np.full(400, max_accel), dt),
+                                      ref)

@@ -18,6 +18,7 @@ from mairl.solver import GamePolicySolution, solve_games
 from socnav.crowds.base import RouteFollower, unit
 from socnav.episode import RobotState, WorldState
 from socnav.orca import solve_lp2, solve_lp3
+from socnav.physics import clip_velocity
 from socnav.scenario import Pedestrians, Scenario
 
 ROBOT_EFFORT_FACTOR = 10.0
@@ -137,20 +138,6 @@ def approach_cap(x: np.ndarray, max_accel: float, dt: float, brake_time: float =
     return np.minimum(x / t, np.sqrt(2.0 * b * x + c * c) - c)
 
 
-def _realized_velocity(want: np.ndarray, velocity: np.ndarray, max_speed: float, max_accel: float, dt: float
-                       ) -> tuple[np.ndarray, np.ndarray]:
-    """socnav.physics.clip_velocity(want, velocity, max_speed, max_accel, dt) for scalar limits, in component
-    arithmetic (bit for bit the same values, fewer numpy calls): the x and y components (M,) each."""
-    dvx, dvy = want[:, 0] - velocity[:, 0], want[:, 1] - velocity[:, 1]
-    dv_norm = np.sqrt(dvx * dvx + dvy * dvy)
-    dv_max = max_accel * dt
-    scale = np.where(dv_norm > dv_max, dv_max / np.maximum(dv_norm, 1e-12), 1.0)
-    vx, vy = velocity[:, 0] + dvx * scale, velocity[:, 1] + dvy * scale
-    speed = np.sqrt(vx * vx + vy * vy)
-    scale = np.where(speed > max_speed, max_speed / np.maximum(speed, 1e-12), 1.0)
-    return vx * scale, vy * scale
-
-
 def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray,
                    obstacle_position: np.ndarray, obstacle_radius: np.ndarray, max_speed: float, max_accel: float,
                    dt: float) -> np.ndarray:
@@ -197,8 +184,8 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
     x[:, :m] += recede * recede / (2.0 * max_accel)
     x[:, :m] *= 0.5  # the gap to another pedestrian is shared half and half; an obstacle's is wholly i's
     cap = approach_cap(x, max_accel, dt)  # (M, M + K)
-    rx, ry = _realized_velocity(want, velocity, max_speed, max_accel, dt)  # (M,) each
-    over = near & (nx * rx[:, None] + ny * ry[:, None] > cap + 1e-12)  # (M, M + K)
+    realized = clip_velocity(want, velocity, max_speed, max_accel, dt)  # (M, 2)
+    over = near & (nx * realized[:, None, 0] + ny * realized[:, None, 1] > cap + 1e-12)  # (M, M + K)
     rows = np.flatnonzero(over.any(axis=1))
     if rows.size == 0:
         return want
