@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 
 from experiments.parked_robot import parked
+from mairl.grouping import closest_approach
 from socnav.crowds import make_crowd
 from socnav.crowds.mairl import BRAKE_TIME, CONTACT_MARGIN, approach_cap, contact_reflex
 from socnav.episode import ROBOT, Observation, PlanOutput
 from socnav.metrics.safety import compute_min_clearance, find_collision_events
-from socnav.physics import World
+from socnav.physics import World, clip_velocity
 from socnav.rollout import EpisodeStop, Parked, run_episode
 from socnav.scenario import CrowdSpec, PedestrianSpec, RobotSpec, Scenario, WorldSpec
 
@@ -80,38 +81,66 @@ def test_the_reflex_keeps_the_robot_cap_when_avoiding_a_neighbour_would_push_the
 
 def test_the_reflex_keeps_a_free_pedestrians_velocity_and_gives_a_realizable_one_when_it_must_act() -> None:
     rng = np.random.default_rng(4)
-    pos = rng.uniform(-2.0, 2.0, (12, 2))
-    pos = pos[np.all(np.linalg.norm(pos[:, None] - pos[None], axis=-1) + np.eye(12) * 9 > 2 * R_PED, axis=1)]
-    m = pos.shape[0]
-    vel = rng.normal(0.0, 0.8, (m, 2))
-    want = vel + rng.normal(0.0, 0.4, (m, 2))
+    pos = rng.uniform(-2.0, 2.0, (16, 2))
+    pos = pos[np.all(np.linalg.norm(pos[:, None] - pos[None], axis=-1) + np.eye(16) * 9 > 2 * R_PED, axis=1)]
     robot = np.array([[0.0, 0.0]])
-    keep = np.linalg.norm(pos - robot, axis=1) > R_PED + R_ROBOT + 0.01
-    pos, vel, want, m = pos[keep], vel[keep], want[keep], int(keep.sum())
+    pos = pos[np.linalg.norm(pos - robot, axis=1) > R_PED + R_ROBOT + 0.01]
+    m = pos.shape[0]
+    # walking roughly toward the robot at the origin, so that many are on a collision course with it or each other
+    heading = -pos / np.linalg.norm(pos, axis=1)[:, None]
+    vel = 1.0 * heading + rng.normal(0.0, 0.4, (m, 2))
+    want = vel + rng.normal(0.0, 0.3, (m, 2))
     rad = np.full(m, R_PED)
     out = contact_reflex(want, pos, vel, rad, robot, np.array([R_ROBOT]), VMAX, A, DT)
-    # every row either unchanged or within the acceleration disc and inside every cap it can reach
+    # every row either unchanged or within the acceleration disc
     changed = np.any(out != want, axis=1)
     assert changed.any() and not changed.all()
     assert np.all(np.linalg.norm(out[changed] - vel[changed], axis=1) <= A * DT + 1e-12)
     # far from everyone (> 1 m surface distance): never changed
     others = np.vstack([pos, robot])
+    other_vel = np.vstack([vel, np.zeros((1, 2))])
     gap = np.linalg.norm(pos[:, None] - others[None], axis=-1) - R_PED - np.r_[rad, R_ROBOT][None]
     gap[np.arange(m), np.arange(m)] = np.inf
     assert not np.any(changed & (gap.min(axis=1) > 1.0))
-    # where the acceleration disc does not bind, a changed row is the nearest velocity keeping all its caps
     share = np.r_[np.full(m, 0.5), 1.0]
-    checked = 0
-    for i in np.flatnonzero(changed):
+
+    def binding(i: int, v: np.ndarray) -> np.ndarray:
+        """The near discs whose cap binds on i's velocity v: the robot, and the pedestrians on a collision course."""
         js = np.flatnonzero(gap[i] < 1.0)
+        miss = closest_approach(pos[i][None], v[None], np.inf, others[js], other_vel[js])[0]
+        return js[(js == m) | (miss < R_PED + np.r_[rad, R_ROBOT][js] + CONTACT_MARGIN)]
+
+    def caps(i: int, js: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Unit vectors toward discs js and their caps (a receding pedestrian's braking distance counted)."""
         d = others[js] - pos[i]
-        normals = d / np.linalg.norm(d, axis=1)[:, None]
-        caps = approach_cap(share[js] * np.maximum(gap[i, js] - CONTACT_MARGIN, 0.0), A, DT)
-        best = _qp_by_active_sets(want[i], normals, caps)
-        if np.linalg.norm(best - vel[i]) < A * DT:
+        n = d / np.linalg.norm(d, axis=1)[:, None]
+        recede = np.maximum(np.sum(n * other_vel[js], axis=1), 0.0)
+        x = np.maximum(gap[i, js] - CONTACT_MARGIN, 0.0) + recede**2 / (2 * A)
+        return n, approach_cap(share[js] * x, A, DT)
+
+    checked = kept = 0
+    for i in range(m):
+        if np.linalg.norm(out[i] - vel[i]) >= A * DT * (1.0 - 1e-6):
+            continue  # the acceleration disc binds (or a row the physics would clip): not a plain projection
+        # the result keeps the cap of every disc it is on a collision course with
+        js = binding(i, out[i])
+        normals, c = caps(i, js)
+        assert np.all(normals @ out[i] <= c + 1e-9)
+        kept += js.size
+        if changed[i]:
+            # it also keeps the caps that bind on the command, and it is the nearest velocity to want keeping the
+            # caps it is tight against (a projection onto a polygon is the projection onto its active sides)
+            first = binding(i, clip_velocity(want[i][None], vel[i][None], VMAX, A, DT)[0])
+            normals, c = caps(i, first)
+            assert np.all(normals @ out[i] <= c + 1e-9)
+            near = np.flatnonzero(gap[i] < 1.0)
+            normals, c = caps(i, near)
+            tight = near[normals @ out[i] >= c - 1e-9]
+            assert tight.size > 0
+            best = _qp_by_active_sets(want[i], *caps(i, tight))
             np.testing.assert_allclose(out[i], best, atol=1e-9)
             checked += 1
-    assert checked > 0
+    assert checked > 0 and kept > 0
 
 
 def _world(starts: list[tuple[float, float]]) -> tuple[World, Scenario]:

@@ -39,27 +39,33 @@ def test_a_follower_may_walk_at_the_pace_of_a_walker_ahead_at_a_braking_safe_dis
     # braking allow 1.24 m/s
     assert _cap(1.15, 1.2) > 1.2
     np.testing.assert_allclose(_pair((1.2, 0.0), 1.15), [1.2, 0.0])
-    # 0.9 m behind it: capped at the braking-safe speed, still faster than behind a standing walker
-    following = _pair((1.2, 0.0))
-    np.testing.assert_allclose(following, [_cap(0.9, 1.2), 0.0], rtol=1e-9)
+    # 0.9 m behind a walker at the same pace: no collision course (the gap stays), so no cap binds, although the
+    # braking-safe speed is lower
+    assert _cap(0.9, 1.2) < 1.2
+    np.testing.assert_allclose(_pair((1.2, 0.0)), [1.2, 0.0])
+    # 1.0 m behind a slower walker (0.8 m/s): capped at the braking-safe speed with the leader's credit
+    slower = _pair((0.8, 0.0), 1.0)
+    np.testing.assert_allclose(slower, [_cap(1.0, 0.8), 0.0], rtol=1e-9)
+    assert _cap(1.0, 0.0) < slower[0] < 1.2
+    # behind a standing one the cap (0.58 m/s at 0.9 m) is more than a tick's braking below 1.2: it brakes by a
+    # whole a dt
     standing = _pair((0.0, 0.0))
-    # behind a standing one the cap (0.58 m/s) is more than a tick's braking below 1.2: it brakes by a whole a dt
     assert _cap(0.9, 0.0) < 1.2 - A * DT
     np.testing.assert_allclose(standing, [1.2 - A * DT, 0.0], rtol=1e-9)
-    assert standing[0] < following[0] < 1.2
     oncoming = _pair((-1.0, 0.0))  # walking toward the follower: no credit, the same cap as a standing disc
     np.testing.assert_allclose(oncoming, standing)
 
 
 def test_the_credit_is_the_braking_distance_of_the_leaders_speed_along_the_line_between_them() -> None:
     """A leader walking at 1.2 m/s at 60 degrees to the line opens the gap at 0.6 m/s: its braking distance
-    0.6^2 / (2 a) is added to the gap the follower takes half of, whatever the leader's sideways speed."""
+    0.6^2 / (2 a) is added to the gap the follower takes half of, whatever the leader's sideways speed (the
+    follower keeps pace sideways, so the two are on a collision course along the line)."""
     pos = np.array([[0.0, 0.0], [0.9, 0.0]])
     lead = 1.2 * np.array([np.cos(np.pi / 3), np.sin(np.pi / 3)])
-    vel = np.array([[0.9, 0.0], lead])
-    want = np.array([[2.0, 0.0], lead])
+    vel = np.array([[0.9, lead[1]], lead])
+    want = np.array([[2.0, lead[1]], lead])
     out = contact_reflex(want, pos, vel, np.full(2, R), *NONE, VMAX, A, DT)
-    np.testing.assert_allclose(out[0], [_cap(0.9, 0.6), 0.0], rtol=1e-9)
+    np.testing.assert_allclose(out[0], [_cap(0.9, 0.6), lead[1]], rtol=1e-9)
 
 
 def test_two_walkers_in_one_lane_keep_their_spacing_and_never_touch(tmp_path) -> None:

@@ -39,6 +39,10 @@ BRAKE_TIME = 0.3
 REFLEX_RANGE = 1.0
 """Discs within this surface distance [m] are checked by the contact reflex."""
 
+REFLEX_ROUNDS = 3
+"""The contact reflex adds the caps of pedestrians its own correction puts on a collision course for at most this
+many rounds; then every near disc's cap binds (see `contact_reflex`)."""
+
 ARRIVAL_DISTANCE = 1.0
 """Within goal_tolerance + this [m] of its final goal a pedestrian walks straight onto it: the game has no notion
 of leaving, and a noisy walker could otherwise pass its goal just outside the tolerance and circle it."""
@@ -150,12 +154,18 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
     for an obstacle): s_ij^2 / (2 max_accel) is the least distance j covers before it could stand, so the gap
     counted is the gap to j's stopping point, which j's braking leaves unchanged. A walker may follow another at a
     braking-safe distance; its approach to a standing or oncoming disc is capped as before. The caps are >= 0, so
-    standing still satisfies all of them at once. If the velocity the physics would realize from want_i
-    (socnav.physics.clip_velocity: within max_accel dt of velocity_i, then max_speed) is inside every half-plane,
-    want_i is kept. Otherwise the result is the velocity closest to want_i among those inside all half-planes and
-    within max_accel dt of velocity_i (so the physics realizes it as is): a 2D linear program over the constraints
-    of all near discs together (socnav.orca.solve_lp2). If no such velocity exists (a pedestrian already approaching
-    faster than it can brake), the one in that disc with the smallest largest violation (socnav.orca.solve_lp3). The
+    standing still satisfies all of them at once. A cap binds only on a collision course: an obstacle's always;
+    another pedestrian's only while i's velocity against j's current velocity would, kept, bring their centres
+    within r_i + r_j + CONTACT_MARGIN (mairl.grouping.closest_approach, no time limit). Walkers passing each other
+    clear of the margin keep their pace instead of being slowed by the part of their velocity along the line
+    between them. When i's corrected velocity puts another near pedestrian on a collision course, that one's cap
+    is added and the correction is redone, for at most REFLEX_ROUNDS rounds; then every near disc's cap binds.
+    If the velocity the physics would realize from want_i (socnav.physics.clip_velocity: within max_accel dt of
+    velocity_i, then max_speed) is inside every binding half-plane, want_i is kept. Otherwise the result is the
+    velocity closest to want_i among those inside all binding half-planes and within max_accel dt of velocity_i
+    (so the physics realizes it as is): a 2D linear program over the binding constraints together
+    (socnav.orca.solve_lp2). If no such velocity exists (a pedestrian already approaching faster than it can
+    brake), the one in that disc with the smallest largest violation (socnav.orca.solve_lp3). The
     speed limit can only shrink a velocity toward 0, which keeps it inside.
 
     want, position, velocity (M, 2), radius (M,), obstacle_position (K, 2) [m], obstacle_radius (K,) [m];
@@ -184,41 +194,70 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
     x[:, :m] += recede * recede / (2.0 * max_accel)
     x[:, :m] *= 0.5  # the gap to another pedestrian is shared half and half; an obstacle's is wholly i's
     cap = approach_cap(x, max_accel, dt)  # (M, M + K)
+    contact = radius[:, None] + other_rad[None, :] + CONTACT_MARGIN  # (M, M + K) centre distance of the margin
+    other_vel = np.vstack([velocity, np.zeros((obstacle_radius.size, 2))])  # (M + K, 2)
+    obstacle = np.zeros(near.shape, dtype=bool)
+    obstacle[:, m:] = True
+
+    def binding(v: np.ndarray) -> np.ndarray:
+        """(M, M + K): the near discs whose cap binds on velocities v (M, 2): every obstacle, and each pedestrian
+        whose straight-line closest approach at v against its current velocity comes within the margin."""
+        on_course = closest_approach(position, v, np.inf, other_pos, other_vel) < contact
+        return near & (obstacle | on_course)
+
     realized = clip_velocity(want, velocity, max_speed, max_accel, dt)  # (M, 2)
-    over = near & (nx * realized[:, None, 0] + ny * realized[:, None, 1] > cap + 1e-12)  # (M, M + K)
-    rows = np.flatnonzero(over.any(axis=1))
-    if rows.size == 0:
-        return want
-    n = np.stack([nx[rows], ny[rows]], axis=-1)  # (R, M + K, 2)
-    near_r, cap_r = near[rows], cap[rows]
+    active = binding(realized)
+    out = want.copy()
+    for round_ in range(REFLEX_ROUNDS + 1):
+        if round_ == REFLEX_ROUNDS:  # still adding discs: every near disc binds, as without the course test
+            active = near.copy()
+        result = clip_velocity(out, velocity, max_speed, max_accel, dt)
+        over = active & (nx * result[:, None, 0] + ny * result[:, None, 1] > cap + 1e-12)  # (M, M + K)
+        rows = np.flatnonzero(over.any(axis=1))
+        if rows.size == 0:
+            break
+        out[rows] = _keep_caps(want[rows], velocity[rows], nx[rows], ny[rows], active[rows], cap[rows], gap[rows],
+                               max_accel, dt)
+        grown = active | binding(clip_velocity(out, velocity, max_speed, max_accel, dt))
+        if np.array_equal(grown, active):
+            break
+        active = grown
+    return out
+
+
+def _keep_caps(want: np.ndarray, velocity: np.ndarray, nx: np.ndarray, ny: np.ndarray, active: np.ndarray,
+               cap: np.ndarray, gap: np.ndarray, max_accel: float, dt: float) -> np.ndarray:
+    """For R pedestrians: the velocity (R, 2) nearest want (R, 2) inside every active half-plane n . v <= cap
+    and within max_accel dt of velocity (R, 2) (see `contact_reflex`). nx, ny, cap, gap (R, D) per disc; active
+    (R, D) bool, at least one per row."""
+    n = np.stack([nx, ny], axis=-1)  # (R, D, 2)
     out = want.copy()
     reach = max_accel * dt * (1.0 - 1e-9)  # strictly inside the physics' acceleration disc
     # shortcut, exact: if want's projection onto the half-plane it breaks most is inside all the others and the
     # acceleration disc, it is the nearest point of their intersection (which lies in that half-plane)
-    w_n = np.einsum("rkd,rd->rk", n, want[rows])  # (R, M + K)
-    excess = np.where(near_r, w_n - cap_r, -np.inf)
+    w_n = np.einsum("rkd,rd->rk", n, want)  # (R, D)
+    excess = np.where(active, w_n - cap, -np.inf)
     worst = np.argmax(excess, axis=1)
-    ar = np.arange(rows.size)
+    ar = np.arange(want.shape[0])
     e = np.maximum(excess[ar, worst], 0.0)
-    proj = want[rows] - e[:, None] * n[ar, worst]  # (R, 2)
-    inside = np.all(~near_r | (np.einsum("rkd,rd->rk", n, proj) <= cap_r + 1e-12), axis=1)
-    inside &= np.linalg.norm(proj - velocity[rows], axis=1) <= reach
-    out[rows[inside]] = proj[inside]
+    proj = want - e[:, None] * n[ar, worst]  # (R, 2)
+    inside = np.all(~active | (np.einsum("rkd,rd->rk", n, proj) <= cap + 1e-12), axis=1)
+    inside &= np.linalg.norm(proj - velocity, axis=1) <= reach
+    out[inside] = proj[inside]
     for r in np.flatnonzero(~inside):
-        i = rows[r]
-        js = np.flatnonzero(near_r[r])
-        js = js[np.argsort(gap[i, js], kind="stable")]  # nearest first (the LP's order only affects rounding)
-        v0 = velocity[i]
+        js = np.flatnonzero(active[r])
+        js = js[np.argsort(gap[r, js], kind="stable")]  # nearest first (the LP's order only affects rounding)
+        v0 = velocity[r]
         lines = []
         for j in js:  # in w = v - v0: w . n <= cap - v0 . n; the line's permitted side is left of e = (-n_y, n_x)
             ex, ey = float(n[r, j, 0]), float(n[r, j, 1])
-            c = float(cap_r[r, j]) - (ex * float(v0[0]) + ey * float(v0[1]))
+            c = float(cap[r, j]) - (ex * float(v0[0]) + ey * float(v0[1]))
             lines.append((c * ex, c * ey, -ey, ex))
-        opt = (float(want[i, 0] - v0[0]), float(want[i, 1] - v0[1]))
+        opt = (float(want[r, 0] - v0[0]), float(want[r, 1] - v0[1]))
         w, failed = solve_lp2(lines, reach, opt)
         if failed < len(lines):
             w = solve_lp3(lines, 0, failed, reach, w)
-        out[i] = v0 + np.asarray(w)
+        out[r] = v0 + np.asarray(w)
     return out
 
 
@@ -321,8 +360,8 @@ class MairlCrowd:
     v_pref (as the cv crowd does), and waits there while it may not leave yet (a replayed track's end lies ahead).
 
     Contact reflex (after the game's actions; `contact_reflex`): a pedestrian's own approach toward each disc within
-    REFLEX_RANGE is capped so that it never closes the surface gap below CONTACT_MARGIN, and can keep to the cap
-    within the acceleration limit (`approach_cap`; half and half with another pedestrian, wholly its own toward a
+    REFLEX_RANGE that it is on a collision course with (a seen robot: always) is capped so that it never closes
+    the surface gap below CONTACT_MARGIN, and can keep to the cap within the acceleration limit (`approach_cap`; half and half with another pedestrian, wholly its own toward a
     seen robot). All of a pedestrian's caps hold together: when the velocity the physics would realize breaks one,
     the reflex takes the realizable velocity nearest the game's that keeps every cap (a small linear program).
     The game's interaction energies are bounded (a fitted weight times at most ~1 at contact), so without it a
