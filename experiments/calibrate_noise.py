@@ -15,11 +15,14 @@ walkers (real median speed below socnav.realism.measures.WALKING_SPEED_MAX) are 
 dominates), pooled over the recordings and seeds. Before measuring, the simulated positions get the tracker's
 position jitter of the fitting data (N(0, jitter^2) per axis, jitter = the file's sim_noise.jitter_std_m, estimated
 on the same data by mairl.irl.estimate_action_noise), so that jitter in the real tracks is not matched by behaviour
-noise. The chosen scale is the grid point of lowest score. ADE, FDE, W1 speed and W1 NN are reported per scale for
-information only.
+noise. The chosen scale is the smallest grid scale whose score is within ``--tolerance`` (default 5 %) of the
+lowest score: a scale moves off mean actions only where the fitting data clearly prefer it (single-seed scores
+differ by a few % from seed to seed; on the Speedway fit seed 0 chose c = 0.03 and seeds 1 and 2 c = 0). ADE,
+FDE, W1 speed and W1 NN are reported per scale for information only.
 
 Optionally (``--interaction-scales``), at the chosen noise a second grid multiplies the interaction weights
-(proximity and ttc) by s, scored by W1 NN / median real NN on the same walkers; s = 1 is always in the grid.
+(proximity and ttc) by s, scored by W1 NN / median real NN on the same walkers; s = 1 is always in the grid, and
+the chosen s is the one nearest 1 (in log) whose score is within the same tolerance of the lowest.
 
 Inputs are bounded: ``--max-frames`` crops every recording to its first frames (tracks cut by the crop end where
 the crop ends; pieces left shorter than the recording's min_frames are dropped), ``--max-pedestrians`` caps the
@@ -62,9 +65,12 @@ INTERACTION_FEATURES = ("proximity", "ttc")
 MAX_GRID = 12
 MAX_SEEDS = 5
 DEFAULT_SCALES = (0.0, 0.05, 0.15, 0.3, 0.6, 1.0)
-CRITERION = ("simulation-matched on the fitting data's walkers (experiments/calibrate_noise.py): the grid scale "
-             "minimizing W1 accel / median real accel + W1 turn rate / median real turn rate, simulated tracks "
-             "with the fitting data's tracker jitter added")
+DEFAULT_TOLERANCE = 0.05
+"""A grid point is chosen over a simpler one (smaller c; s nearer 1) only if its score is lower by more than this
+share of the lowest score."""
+CRITERION = ("simulation-matched on the fitting data's walkers (experiments/calibrate_noise.py): the smallest grid "
+             "scale within the tolerance of the lowest W1 accel / median real accel + W1 turn rate / median real "
+             "turn rate, simulated tracks with the fitting data's tracker jitter added")
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -187,9 +193,13 @@ def evaluate_point(recordings: Sequence[RealRecording], pop: WeightPopulation, s
 def calibrate(recordings: Sequence[RealRecording], pop: WeightPopulation, scales: Sequence[float],
               seeds: Sequence[int], *, jitter_std: float = 0.0, interaction_scales: Sequence[float] = (1.0,),
               simulate: Simulator = mairl_simulator, log: Callable[[str], None] | None = None,
-              ) -> tuple[float, float, list[GridPoint]]:
+              tolerance: float = DEFAULT_TOLERANCE) -> tuple[float, float, list[GridPoint]]:
     """Grid search of the covariance scale (then, at the chosen one, of the interaction scale when
-    `interaction_scales` holds more than 1). Returns (chosen c, chosen s, every grid point evaluated)."""
+    `interaction_scales` holds more than 1). The choice is the simplest point whose score is at most
+    (1 + tolerance) x the lowest: the smallest c, the s nearest 1 in log (tolerance 0: the lowest score). Returns
+    (chosen c, chosen s, every grid point evaluated)."""
+    if not (0.0 <= tolerance < 1.0):
+        raise ValueError(f"tolerance: a share in [0, 1), got {tolerance!r}")
     if not scales or len(scales) > MAX_GRID or any(not (c >= 0 and math.isfinite(c)) for c in scales):
         raise ValueError(f"scales: 1 to {MAX_GRID} finite values >= 0, got {list(scales)}")
     if not seeds or len(seeds) > MAX_SEEDS:
@@ -203,7 +213,8 @@ def calibrate(recordings: Sequence[RealRecording], pop: WeightPopulation, scales
         if log:
             log(f"c={c:g}: score {points[-1].score:.4f} (W1 accel {m.w1_accel_mps2:.3f}, W1 turn "
                 f"{m.w1_turn_rate_dps:.2f}, ADE {m.ade_m:.3f}, W1 NN {m.w1_nn_m:.3f}) {wall:.0f} s")
-    best_c = min(points, key=lambda p: (p.score, p.covariance_scale)).covariance_scale
+    lowest = min(p.score for p in points)
+    best_c = min(p.covariance_scale for p in points if p.score <= (1.0 + tolerance) * lowest)
     best_s = 1.0
     grid_s = sorted({float(s) for s in interaction_scales} | {1.0})
     if len(grid_s) > 1:
@@ -218,7 +229,9 @@ def calibrate(recordings: Sequence[RealRecording], pop: WeightPopulation, scales
             if log:
                 log(f"c={best_c:g} s={s:g}: W1 NN / median {inter[-1][0]:.4f} (W1 NN {m.w1_nn_m:.3f}, ADE "
                     f"{m.ade_m:.3f}) {wall:.0f} s")
-        best_s = min(inter, key=lambda x: (x[0], abs(math.log(x[1]))))[1]
+        lowest_s = min(score for score, _ in inter)
+        best_s = min((x for x in inter if x[0] <= (1.0 + tolerance) * lowest_s),
+                     key=lambda x: (abs(math.log(x[1])), x[0]))[1]
     return best_c, best_s, points
 
 
@@ -266,6 +279,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--interaction-scales", default="1", help="multipliers of proximity and ttc to try at the "
                         "chosen noise (default: 1 only, no interaction calibration)")
     parser.add_argument("--seeds", default="0", help="comma-separated seeds")
+    parser.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
+                        help="a point is chosen over a simpler one only if its score is lower by more than this share "
+                        f"of the lowest (default {DEFAULT_TOLERANCE:g}; 0: the lowest score)")
     parser.add_argument("--max-frames", type=int, default=300, help="crop every recording to its first frames")
     parser.add_argument("--max-pedestrians", type=int, default=200, help="at most this many tracks per recording")
     parser.add_argument("--jitter", default="file", help="tracker jitter std [m] added to simulated tracks, or "
@@ -286,6 +302,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--interaction-scales: at most {MAX_GRID} values > 0")
     if not 1 <= len(seeds) <= MAX_SEEDS:
         parser.error(f"--seeds: 1 to {MAX_SEEDS} seeds")
+    if not 0.0 <= args.tolerance < 1.0:
+        parser.error(f"--tolerance: a share in [0, 1), got {args.tolerance:g}")
     if args.max_frames < 1 or args.max_pedestrians < 1:
         parser.error("--max-frames and --max-pedestrians must be >= 1")
     try:
@@ -315,12 +333,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r.name}: {r.count} tracks ({int(walking_subset(r.tracks).sum())} walking), "
               f"{r.tracks.present.shape[1]} frames of {r.frame_dt:g} s", file=sys.stderr)
     c, s, points = calibrate(recs, pop, scales, seeds, jitter_std=jitter, interaction_scales=inter,
-                             log=lambda msg: print(msg, file=sys.stderr, flush=True))
+                             log=lambda msg: print(msg, file=sys.stderr, flush=True), tolerance=args.tolerance)
     command = "python experiments/calibrate_noise.py " + " ".join(
         shlex.quote(_relative(a) if Path(a).exists() else a) for a in (argv or sys.argv[1:]))
     record = {"command": command, "weights": _relative(args.weights), "dataset": args.dataset,
               "tracks": [_relative(f) for f in args.tracks], "seeds": seeds, "max_frames": args.max_frames,
-              "max_pedestrians": args.max_pedestrians, "jitter_std_m": jitter,
+              "max_pedestrians": args.max_pedestrians, "jitter_std_m": jitter, "tolerance": args.tolerance,
               "recordings": {r.name: {"tracks": r.count, "walking": int(walking_subset(r.tracks).sum()),
                                       "frames": int(r.tracks.present.shape[1])} for r in recs},
               "previous_covariance_scale": pop.sim_noise_scale, "chosen_covariance_scale": c,

@@ -151,7 +151,8 @@ def test_cli_writes_the_choice_into_the_weights_file(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("argv, message", [
     (["--scales", "a,b"], "--scales"), (["--scales", "-1"], "--scales"), (["--seeds", "0.5"], "--seeds"),
-    (["--interaction-scales", "0"], "--interaction-scales"), (["--max-frames", "0"], "--max-frames")])
+    (["--interaction-scales", "0"], "--interaction-scales"), (["--max-frames", "0"], "--max-frames"),
+    (["--tolerance", "-0.1"], "--tolerance")])
 def test_cli_errors_name_the_argument(tmp_path: Path, capsys: pytest.CaptureFixture, argv: list[str],
                                       message: str) -> None:
     weights = tmp_path / "w.json"
@@ -161,3 +162,30 @@ def test_cli_errors_name_the_argument(tmp_path: Path, capsys: pytest.CaptureFixt
     with pytest.raises(SystemExit) as err:
         cal.main(base + argv)
     assert err.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_a_point_is_chosen_over_a_simpler_one_only_beyond_the_tolerance(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Scores by grid point (c, s): c = 0.1 is 3 % below mean actions, c = 0.3 8 % below; at c = 0.3, s = 2 is 4 %
+    below s = 1 and s = 0.25 7 % below. The choice is the simplest point within 5 % of the lowest score: c = 0.3
+    (0 and 0.1 are farther), then among s = 0.25 and 2 (s = 1 is 7.5 % above) the one nearer 1; with tolerance 0
+    the lowest score."""
+    noise = {0.0: 1.00, 0.1: 0.97, 0.3: 0.92, 1.0: 1.40}
+    inter = {1.0: 0.500, 2.0: 0.480, 0.25: 0.465, 0.5: 0.490}
+
+    def fake_point(recordings, pop, seeds, jitter_std, simulate):
+        return (pop.sim_noise_scale, float(np.exp(pop.log_mean[3] - POP.log_mean[3]))), 0.0
+
+    monkeypatch.setattr(cal, "evaluate_point", fake_point)
+    monkeypatch.setattr(cal, "noise_score", lambda m: noise[round(m[0], 6)])
+    monkeypatch.setattr(cal, "interaction_score", lambda m: inter[round(m[1], 6)])
+    c, s, points = cal.calibrate([], POP, [0.0, 0.1, 0.3, 1.0], [0], interaction_scales=[0.25, 0.5, 2.0])
+    assert (c, s) == (0.3, 2.0) and len(points) == 7
+    assert cal.calibrate([], POP, [0.0, 0.3], [0], interaction_scales=[0.25, 2.0], tolerance=0.0)[:2] == (0.3, 0.25)
+    c, s, _ = cal.calibrate([], POP, [0.0, 0.1, 0.3, 1.0], [0], interaction_scales=[0.5, 2.0])
+    assert (c, s) == (0.3, 1.0)  # s = 2 is only 4 % lower, s = 0.5 2 %
+    c, s, _ = cal.calibrate([], POP, [0.0, 0.1, 1.0], [0], interaction_scales=[2.0])
+    assert (c, s) == (0.0, 1.0)  # c = 0.1 is only 3 % lower
+    c, s, _ = cal.calibrate([], POP, [0.0, 0.1, 1.0], [0], interaction_scales=[2.0], tolerance=0.0)
+    assert (c, s) == (0.1, 2.0)
+    with pytest.raises(ValueError, match="tolerance"):
+        cal.calibrate([], POP, [0.0], [0], tolerance=1.0)

@@ -361,8 +361,9 @@ class MairlCrowd:
 
     Contact reflex (after the game's actions; `contact_reflex`): a pedestrian's own approach toward each disc within
     REFLEX_RANGE that it is on a collision course with (a seen robot: always) is capped so that it never closes
-    the surface gap below CONTACT_MARGIN, and can keep to the cap within the acceleration limit (`approach_cap`; half and half with another pedestrian, wholly its own toward a
-    seen robot). All of a pedestrian's caps hold together: when the velocity the physics would realize breaks one,
+    the surface gap below CONTACT_MARGIN, and can keep to the cap within the acceleration limit (`approach_cap`;
+    half and half with another pedestrian, wholly its own toward a seen robot). All of a pedestrian's caps hold
+    together: when the velocity the physics would realize breaks one,
     the reflex takes the realizable velocity nearest the game's that keeps every cap (a small linear program).
     The game's interaction energies are bounded (a fitted weight times at most ~1 at contact), so without it a
     walker may accept a contact; with it a standing robot (or person) is never walked into by a pedestrian's own
