@@ -10,6 +10,7 @@ point forecast, with cv, the keep-going mode alone and the oracle (best hypothes
     python experiments/dev_goals.py --data-dir ../shared/data [--sets ethucy-dev,dense-dev,small-dev]
     python experiments/dev_goals.py --data-dir ../shared/data --study sampling    # best-of-20 (third pass)
     python experiments/dev_goals.py --data-dir ../shared/data --study posterior   # multi-start fit (fourth pass)
+    python experiments/dev_goals.py --data-dir ../shared/data --study fifth       # best-of-20 levers (fifth pass)
 """
 
 from __future__ import annotations
@@ -375,6 +376,167 @@ def sampling_study(name: str, model: GoalMixturePredictor, fit_c: Cached, test_c
         np.broadcast_to(along_across_cov(test_c, s_a, s_c)[:, None], tm.shape + (2,)))
 
 
+def residual_correlation(w: np.ndarray, m: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(H, H) correlation in time of the whitened residuals u_h = L_h^-1 (truth_h - mu_kh) of a mixture (weights
+    (A, K), means (A, K, H, 2), one covariance per agent and step (A, H, 2, 2), L_h its Cholesky factor), each
+    agent's modes weighted by their responsibility for the whole observed future, averaged over both components."""
+    chol = np.linalg.cholesky(cov + 1e-12 * np.eye(2))
+    e = truth[:, None] - m
+    u = np.linalg.solve(np.broadcast_to(chol[:, None], e.shape + (2,)), e[..., None])[..., 0]  # (A, K, H, 2)
+    with np.errstate(divide="ignore"):
+        ll = np.log(w) - 0.5 * (u ** 2).sum(axis=(-1, -2))
+    ll = np.where(np.isfinite(ll), ll, -1e300)
+    r = np.exp(ll - ll.max(1, keepdims=True))
+    r /= r.sum(1, keepdims=True)
+    c = np.einsum("ak,akhc,akgc->hg", r, u, u) / (2 * len(w))
+    d = np.sqrt(np.diag(c))
+    return c / d[:, None] / d[None]
+
+
+def correlation_factor(corr: np.ndarray, rank: int | None = None) -> np.ndarray:
+    """(H, r) factor A of a time correlation, A A^T = corr (``rank``: its leading ``rank`` eigenvectors, rows
+    rescaled to unit norm so that every step's marginal stays exact)."""
+    lam, vec = np.linalg.eigh(corr)
+    lam, vec = lam[::-1].clip(0.0), vec[:, ::-1]
+    a = vec * np.sqrt(lam)
+    if rank is not None:
+        a = a[:, :rank] / np.linalg.norm(a[:, :rank], axis=1, keepdims=True)
+    return a
+
+
+def best_of_draws(w, m, cov, truth, factor=None, lattice: bool = False, k: int = 20, seeds: int = 10):
+    """minADE, minFDE@k of a mixture (weights (A, K), means (A, K, H, 2), covariances (A, K, H, 2, 2)), the mean
+    over ``seeds`` seeds. Independent draws (the headline, as ``mairl.evaluate.independent_samples``): a mode by
+    weight, then the normals; ``lattice``: as ``mairl.evaluate.lattice_samples``. ``factor`` (H, r): the normals
+    correlated in time as x_h = mu_h + L_h sum_j factor_hj z_j (None: one pair shared by all steps, the default)."""
+    from mairl.evaluate import lattice_normals
+
+    a, out = w.shape[0], []
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        u = (rng.random(a)[None] + np.arange(k)[:, None]) / k if lattice else rng.random((k, a))
+        mode = np.minimum((u[..., None] > np.cumsum(w, 1)[None]).sum(-1), w.shape[1] - 1)
+        idx = np.arange(a)[None]
+        chol = np.linalg.cholesky(cov[idx, mode] + 1e-12 * np.eye(2))  # (k, A, H, 2, 2)
+        if factor is None:
+            z = lattice_normals(mode, rng) if lattice else rng.standard_normal((k, a, 2))
+            x = m[idx, mode] + np.einsum("kahij,kaj->kahi", chol, z)
+        else:
+            z = np.einsum("hj,kajc->kahc", factor, rng.standard_normal((k, a, factor.shape[1], 2)))
+            x = m[idx, mode] + np.einsum("kahij,kahj->kahi", chol, z)
+        e = np.linalg.norm(x - truth[None], axis=-1)
+        out.append((e.mean(-1).min(0).mean(), e[..., -1].min(0).mean()))
+    return tuple(float(v) for v in np.mean(out, axis=0))
+
+
+def geometric_median(w, m, cov, n_r: int = 8, n_t: int = 16, iters: int = 50) -> np.ndarray:
+    """(A, H, 2) per-step spatial median of a mixture with one covariance per agent and step (A, H, 2, 2): the
+    point that minimises the expected distance (the ADE loss) under the forecast; Weiszfeld iterations on a fixed
+    polar quadrature of each mode's Gaussian (n_r Rayleigh-quantile radii x n_t angles)."""
+    q = (np.arange(n_r) + 0.5) / n_r
+    rad = np.sqrt(-2 * np.log1p(-q))
+    ang = 2 * np.pi * (np.arange(n_t) + 0.5 * (np.arange(n_r)[:, None] % 2)) / n_t
+    z = np.stack([rad[:, None] * np.cos(ang), rad[:, None] * np.sin(ang)], -1).reshape(-1, 2)
+    chol = np.linalg.cholesky(cov + 1e-12 * np.eye(2))
+    pts = m[:, :, :, None, :] + np.einsum("ahij,sj->ahsi", chol, z)[:, None]  # (A, K, H, S, 2)
+    wt = np.broadcast_to((w / z.shape[0])[:, :, None, None], pts.shape[:-1])
+    pts = pts.transpose(0, 2, 1, 3, 4).reshape(m.shape[0], m.shape[2], -1, 2)
+    wt = wt.transpose(0, 2, 1, 3).reshape(m.shape[0], m.shape[2], -1)
+    p = np.einsum("ak,akhi->ahi", w, m)
+    for _ in range(iters):
+        c = wt / np.maximum(np.linalg.norm(pts - p[:, :, None], axis=-1), 1e-9)
+        p = np.einsum("ahs,ahsi->ahi", c, pts) / c.sum(-1)[..., None]
+    return p
+
+
+def mixture_nll_modes(w, m, cov, truth) -> float:
+    """Mean mixture NLL per agent and step with a covariance per mode (A, K, H, 2, 2)."""
+    d = truth[:, None] - m
+    m2 = np.einsum("amhi,amhij,amhj->amh", d, np.linalg.inv(cov), d)
+    with np.errstate(divide="ignore"):
+        comp = np.log(w)[..., None] - 0.5 * m2 - 0.5 * np.log(np.linalg.det(cov)) - np.log(2 * np.pi)
+    comp = np.where(np.isfinite(comp), comp, -1e300)
+    top = comp.max(axis=1)
+    return float(-(top + np.log(np.exp(comp - top[:, None]).sum(axis=1))).mean())
+
+
+def fifth_study(name: str, model: GoalMixturePredictor, fit_c: Cached, test_c: Cached, params, rows) -> None:
+    """Fifth pass: what limits best-of-20 with independent draws and the mixture-mean ADE. Everything fitted on the
+    fitting windows (``fit_c``), scored on the scored windows: the point forecast (mixture mean or the per-step
+    spatial median), the time correlation of the samples (one normal pair shared by all steps, or the residuals'
+    fitted correlation, full or of rank 2 / 3; marginals unchanged), a per-step covariance profile (EM),
+    separate covariance scales of keep going and of the goal modes (NLL), the modes' speed (displacement scaled
+    about the start), the within-mode scale (diagnostic only) and the number of modes K."""
+    from scipy.optimize import minimize
+
+    g_max = fit_c.means.shape[1]
+    fit_t, fit_mv = terms_of(fit_c, g_max)
+    test_t, test_mv = terms_of(test_c, g_max)
+    wf_all = posterior_weights(params, fit_t, fit_c.valid, fit_mv)
+    wt_all = posterior_weights(params, test_t, test_c.valid, test_mv)
+    fw, fm = top_modes(wf_all, fit_c.means)
+    tw, tm = top_modes(wt_all, test_c.means)
+    keep_f = np.argsort(-wf_all, 1, kind="stable")[:, :fw.shape[1]] == 0
+    keep_t = np.argsort(-wt_all, 1, kind="stable")[:, :tw.shape[1]] == 0
+    s0 = model.cov_scale
+
+    def per_mode(c: Cached, keep, s_keep, s_goal, base=None):
+        f = np.where(keep, s_keep, s_goal)[:, :, None, None, None]
+        return f * (c.cov if base is None else base)[:, None]
+
+    def row(variant, w, m, cov, pred=None, factor=None):
+        e = np.linalg.norm((point(w, m) if pred is None else pred) - test_c.truth, axis=-1)
+        nll, cov90 = nll_coverage(w, m, np.ascontiguousarray(cov), test_c.truth, test_c.dt)
+        ia, if_ = best_of_draws(w, m, cov, test_c.truth, factor)
+        la, lf = (float("nan"),) * 2 if factor is not None else best_of_draws(w, m, cov, test_c.truth, lattice=True)
+        rows.append({"set": name, "variant": variant, "ade": float(e.mean()), "fde": float(e[:, -1].mean()),
+                     "min_ade_20": ia, "min_fde_20": if_, "min_ade_20_lattice": la, "min_fde_20_lattice": lf,
+                     "nll": nll, "coverage_90": cov90})
+        print(f"| {name} | {variant} | {e.mean():.4f} / {e[:, -1].mean():.4f} | {ia:.4f} / {if_:.4f} | "
+              f"{la:.4f} / {lf:.4f} | {nll:.4f} | {cov90:.3f} |", flush=True)
+
+    print("| set | variant | ADE / FDE | minADE / minFDE@20 independent | lattice | NLL | cov_90 |", flush=True)
+    base = per_mode(test_c, keep_t, s0, s0)
+    row("default (mixture mean, shared normals)", tw, tm, base)
+    row("point forecast: per-step spatial median", tw, tm, base,
+        pred=geometric_median(tw, tm, s0 * test_c.cov))
+    corr = residual_correlation(fw, fm, s0 * fit_c.cov, fit_c.truth)
+    print(f"residual time correlation (fitting windows): first row {np.round(corr[0], 2).tolist()}; "
+          f"eigenvalues {np.round(np.linalg.eigvalsh(corr)[::-1][:4], 2).tolist()}", flush=True)
+    for lab, fac in (("fitted", correlation_factor(corr)), ("fitted, rank 2", correlation_factor(corr, 2)),
+                     ("fitted, rank 3", correlation_factor(corr, 3)), ("independent steps", np.eye(corr.shape[0]))):
+        row(f"normals correlated in time: {lab}", tw, tm, base, factor=fac)
+    prof = np.ones(fit_c.cov.shape[1])
+    for _ in range(30):  # EM for a per-step factor of the covariance, shared by the modes
+        c = s0 * fit_c.cov * prof[None, :, None, None]
+        e = fit_c.truth[:, None] - fm
+        m2 = np.einsum("akhi,ahij,akhj->akh", e, np.linalg.inv(c), e)
+        with np.errstate(divide="ignore"):
+            ll = np.log(fw)[..., None] - 0.5 * m2
+        ll = np.where(np.isfinite(ll), ll, -1e300)
+        r = np.exp(ll - ll.max(1, keepdims=True))
+        r /= r.sum(1, keepdims=True)
+        prof = prof * (r * m2).sum(axis=(0, 1)) / (2 * len(fw))
+    row(f"per-step covariance profile (EM, {np.round(prof[[0, 5, 11]], 2).tolist()} at steps 1/6/12)", tw, tm,
+        per_mode(test_c, keep_t, s0, s0, test_c.cov * prof[None, :, None, None]))
+    res = minimize(lambda x: mixture_nll_modes(fw, fm, per_mode(fit_c, keep_f, *np.exp(x)), fit_c.truth),
+                   np.log([s0, s0]), method="L-BFGS-B")
+    sk, sg = np.exp(res.x)
+    row(f"keep-going / goal-mode scales {sk:.2f} / {sg:.2f} (NLL on fitting windows)", tw, tm,
+        per_mode(test_c, keep_t, sk, sg))
+    x0f, x0t = fit_c.x0[:, None, None, :2], test_c.x0[:, None, None, :2]
+    for gain in (0.95, 1.05):
+        nf = mixture_nll_modes(fw, x0f + gain * (fm - x0f), per_mode(fit_c, keep_f, s0, s0), fit_c.truth)
+        row(f"modes' speed x {gain} (fitting-window NLL {nf:.3f} against "
+            f"{mixture_nll_modes(fw, fm, per_mode(fit_c, keep_f, s0, s0), fit_c.truth):.3f})",
+            tw, x0t + gain * (tm - x0t), base)
+    for f in (0.8, 1.25):
+        row(f"diagnostic: within-mode scale x {f}", tw, tm, f * base)
+    for kk in (1, 3, 8, 13):
+        wk, mk = top_modes(wt_all, test_c.means, kk)
+        row(f"K = {kk} modes", wk, mk, per_mode(test_c, np.zeros(wk.shape, bool), s0, s0))
+
+
 def posterior_study(name: str, model: GoalMixturePredictor, train, test_c: Cached, rows,
                     seeds: tuple[int, ...] = (0, 1, 2)) -> None:
     """Fourth pass: the posterior refitted with the third pass's starts (``random``: three fixed and six seeded
@@ -442,9 +604,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default="",
                     help="GoalMixtureConfig fields, e.g. speed_gain=none,pref_speed=mean (default: the defaults)")
     ap.add_argument("--cache", type=Path, default=None, help="pickle the fitted model and solved modes here (reused)")
-    ap.add_argument("--study", choices=["all", "sampling", "posterior"], default="all",
+    ap.add_argument("--study", choices=["all", "sampling", "posterior", "fifth"], default="all",
                     help="sampling: only the best-of-20 study (third pass); posterior: the multi-start posterior "
-                         "fit (fourth pass); all: the first and second passes' studies")
+                         "fit (fourth pass); fifth: best-of-20 and point-forecast levers (fifth pass); all: the first "
+                         "and second passes' studies")
     args = ap.parse_args(argv)
     from mairl.evaluate import scene_contexts
 
@@ -490,6 +653,10 @@ def main(argv: list[str] | None = None) -> int:
         params = np.array([p.kappa, p.kappa_last, p.prior_power, p.dist_power, p.keep_bias, p.turn_weight,
                            p.local_power])
 
+        if args.study == "fifth":
+            print(f"## {split.name}: cv {ade_fde(test_c.cv, test_c.truth)}; {json.dumps(model.fit_report)}")
+            fifth_study(split.name, model, fit_c, test_c, params, rows)
+            continue
         if args.study == "sampling":
             print(f"## {split.name}: cv {ade_fde(test_c.cv, test_c.truth)}; {json.dumps(model.fit_report)}")
             print("| set | variant | ADE / FDE | minADE / minFDE@20 | NLL | coverage_90 |", flush=True)
