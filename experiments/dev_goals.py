@@ -11,6 +11,7 @@ point forecast, with cv, the keep-going mode alone and the oracle (best hypothes
     python experiments/dev_goals.py --data-dir ../shared/data --study sampling    # best-of-20 (third pass)
     python experiments/dev_goals.py --data-dir ../shared/data --study posterior   # multi-start fit (fourth pass)
     python experiments/dev_goals.py --data-dir ../shared/data --study fifth       # best-of-20 levers (fifth pass)
+    python experiments/dev_goals.py --data-dir ../shared/data --study predictor [--config error_scales=2]
 """
 
 from __future__ import annotations
@@ -586,6 +587,40 @@ def posterior_study(name: str, model: GoalMixturePredictor, train, test_c: Cache
               flush=True)
 
 
+def predictor_scores(name: str, config: GoalMixtureConfig, train, test, label: str) -> dict:
+    """Fifth pass: ``mairl_goals`` with ``config`` fitted on the fitting windows and scored on the scored windows by
+    ``mairl.evaluate.score_windows`` (as ``mairl evaluate`` scores a test scene: ADE / FDE of the mixture mean,
+    best-of-20 from independent and from lattice draws, mixture NLL, HDR coverage_90), seed 0."""
+    from mairl.evaluate import score_windows, summarize
+
+    t0 = time.perf_counter()
+    model = GoalMixturePredictor(config=config).fit(train)
+    m = summarize(score_windows(model, test, np.random.default_rng(0)))
+    mix = model.fit_report.get("error_mix")
+    extra = "" if mix is None else (f"; error mix (weight, scale) {np.round(mix, 3).tolist()}, |grad| "
+                                    f"{model.fit_report['error_mix_gradient_norm']:.1e}")
+    print(f"| {name} | {label} | {m['ade']:.4f} / {m['fde']:.4f} | {m['min_ade_20']:.4f} / {m['min_fde_20']:.4f} | "
+          f"{m['min_ade_20_lattice']:.4f} / {m['min_fde_20_lattice']:.4f} | {m['nll']:.4f} | {m['coverage_90']:.3f} | "
+          f"scale {model.cov_scale:.3f}{extra} ({time.perf_counter() - t0:.0f} s) |", flush=True)
+    return {"set": name, "config": label, **m, "cov_scale": model.cov_scale, "error_mix": mix}
+
+
+def reference_scores(name: str, train, test) -> list[dict]:
+    """cv and mairl fitted on the fitting windows and scored as :func:`predictor_scores` scores (seed 0)."""
+    from mairl.evaluate import score_windows, summarize
+    from mairl.predictors.cv import ConstantVelocity
+    from mairl.predictors.game import MAIRLPredictor
+
+    out = []
+    for label, model in (("cv", ConstantVelocity()), ("mairl", MAIRLPredictor())):
+        m = summarize(score_windows(model.fit(train), test, np.random.default_rng(0)))
+        print(f"| {name} | {label} | {m['ade']:.4f} / {m['fde']:.4f} | {m['min_ade_20']:.4f} / {m['min_fde_20']:.4f} | "
+              f"{m['min_ade_20_lattice']:.4f} / {m['min_fde_20_lattice']:.4f} | {m['nll']:.4f} | "
+              f"{m['coverage_90']:.3f} | |", flush=True)
+        out.append({"set": name, "config": label, **m})
+    return out
+
+
 def ade_fde(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     e = np.linalg.norm(pred - truth, axis=-1)
     return float(e.mean()), float(e[:, -1].mean())
@@ -603,10 +638,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="also write the rows as JSON here")
     ap.add_argument("--config", default="",
                     help="GoalMixtureConfig fields, e.g. speed_gain=none,pref_speed=mean (default: the defaults)")
+    ap.add_argument("--dev-fraction", type=float, default=0.6,
+                    help="Speedway dev sets: the start-frame quantile that splits each recording's training windows "
+                         "(mairl.data.development_splits; fitting windows end before it, scored ones start after it)")
+    ap.add_argument("--references", action="store_true", help="--study predictor: also fit and score cv and mairl")
     ap.add_argument("--cache", type=Path, default=None, help="pickle the fitted model and solved modes here (reused)")
-    ap.add_argument("--study", choices=["all", "sampling", "posterior", "fifth"], default="all",
+    ap.add_argument("--study", choices=["all", "sampling", "posterior", "fifth", "predictor"], default="all",
                     help="sampling: only the best-of-20 study (third pass); posterior: the multi-start posterior "
-                         "fit (fourth pass); fifth: best-of-20 and point-forecast levers (fifth pass); all: the first "
+                         "fit (fourth pass); fifth: best-of-20 and point-forecast levers (fifth pass); predictor: the "
+                         "predictor (with --config) fitted and scored by mairl.evaluate (fifth pass); all: the first "
                          "and second passes' studies")
     args = ap.parse_args(argv)
     from mairl.evaluate import scene_contexts
@@ -620,10 +660,15 @@ def main(argv: list[str] | None = None) -> int:
         old = getattr(config, key)
         config = replace(config, **{key: None if value == "none" else type(old or 1.0)(value)
                                     if not isinstance(old, str) else value})
-    for split in development_splits(args.data_dir):
+    for split in development_splits(args.data_dir, dev_fraction=args.dev_fraction):
         if split.name not in args.sets.split(","):
             continue
         train, test = list(split.train), list(split.test)
+        if args.study == "predictor":
+            rows.append(predictor_scores(split.name, config, train, test, args.config or "default"))
+            if args.references:
+                rows.extend(reference_scores(split.name, train, test))
+            continue
         tag = "" if not args.config else "-" + args.config.replace("=", "").replace(",", "-")
         path = args.cache / f"{split.name}{tag}.pkl" if args.cache else None
         if path is not None and path.exists():

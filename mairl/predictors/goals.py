@@ -20,7 +20,8 @@ development split is 4e-4) and every (agent, hypothesis) pair of the scene is so
 solve (:func:`solve_decoupled_games`); ``interaction=True`` plays the joint game with proximity per group and
 hypothesis instead. A goal closer than the agent can walk in the horizon is moved out along its bearing (track
 ends are where people leave the scene, not where they stop). Each mode's covariance is the fitted ``cv`` error
-covariance (along/across the last velocity, per lead time) times a scale fitted with the posterior's parameters.
+covariance (along/across the last velocity, per lead time) times a scale fitted with the posterior's parameters
+(``GoalMixtureConfig.error_scales = 2``: times a two-scale mixture instead, each mode two components with its mean).
 
 Fitting (training windows only): the track filter; ``cv``'s error model; the goal sets; the game weights by the
 demonstrated-action likelihood with each training window's true endpoint as goal (endpoint-trained weights,
@@ -62,9 +63,10 @@ from mairl.predictors.game import GamePredictorConfig, _demo_arrays, companion_p
 from mairl.solver import Game, GameSolverConfig, solve_game
 from mairl.types import GaussianMixtureForecast, Observation, Window
 
-__all__ = ["DECOUPLED_FEATURES", "POSTERIOR_BOUNDS", "POSTERIOR_TOLERANCE", "GoalMixtureConfig", "GoalMixturePredictor",
-           "SelectionData", "fit_posterior", "likelihood_gradient_norm", "mode_goals", "posterior_log_weights",
-           "posterior_mean_error", "posterior_nll", "posterior_starts", "solve_decoupled_games"]
+__all__ = ["DECOUPLED_FEATURES", "ERROR_SCALE_BOUNDS", "POSTERIOR_BOUNDS", "POSTERIOR_TOLERANCE", "GoalMixtureConfig",
+           "GoalMixturePredictor", "SelectionData", "error_scale_nll", "fit_error_scales", "fit_posterior",
+           "likelihood_gradient_norm", "mode_goals", "posterior_log_weights", "posterior_mean_error", "posterior_nll",
+           "posterior_starts", "solve_decoupled_games"]
 
 DECOUPLED_FEATURES: tuple[str, ...] = ("goal_direction", "speed", "effort")
 """Features of the decoupled goal games (``interaction=False``): the goal-direction game without proximity."""
@@ -125,6 +127,13 @@ class GoalMixtureConfig:
     fixed starts alone left ADE varying by 2 % between refits)."""
     seed: int = 0
     """Seed of the subsamples and of k-means."""
+    error_scales: int = 1
+    """Gaussian scales of each mode's error: 1 (one covariance scale, ``cov_scale``: the default) or 2 (a scale
+    mixture: each mode becomes two components with its mean, covariances s_1 C and s_2 C and weights 1 - q, q,
+    C cv's covariance; s_1, s_2, q fitted by the mixture NLL of the selection windows' futures with the posterior
+    held, :func:`fit_error_scales`). The mixture mean is unchanged. Fifth pass, development split
+    (``results/prediction/dev_goals15.md``): NLL better on all three sets and best-of-20 much better on Speedway,
+    but ETH/UCY dev best-of-20 worse, so it is not the default."""
 
     def __post_init__(self) -> None:
         if self.pref_speed not in ("present", "mean"):
@@ -138,6 +147,8 @@ class GoalMixtureConfig:
         if self.selection_goals not in ("leave_out", "shared"):
             raise ValueError(f"GoalMixtureConfig.selection_goals must be 'leave_out' or 'shared', got "
                              f"{self.selection_goals!r}")
+        if self.error_scales not in (1, 2):
+            raise ValueError(f"GoalMixtureConfig.error_scales must be 1 or 2, got {self.error_scales!r}")
         if self.speed_gain is not None and not self.speed_gain > 0:
             raise ValueError(f"GoalMixtureConfig.speed_gain must be positive or None, got {self.speed_gain}")
 
@@ -309,6 +320,9 @@ class GoalMixturePredictor:
     posterior: GoalPosterior | None = None
     cov_scale: float = 1.0
     fit_report: dict | None = None
+    error_mix: np.ndarray | None = None
+    """(S, 2) rows (weight, scale) of the modes' error scale mixture (``GoalMixtureConfig.error_scales = 2``), weights
+    summing to 1; None: one scale, ``cov_scale``."""
     name: ClassVar[str] = "mairl_goals"
 
     @property
@@ -404,9 +418,18 @@ class GoalMixturePredictor:
         order, w = self._select(probs)
         chosen = np.take_along_axis(hyp, order[..., None], axis=1)  # (N, K, 2)
         mean = self._mode_means(observation, horizon, x0, vpref, chosen, self.weights, active=w > 0)
-        cov = self.cov_scale * self.cv.predict(observation, horizon, np.random.default_rng(0)).cov  # (N, H, 2, 2)
+        base = self.cv.predict(observation, horizon, np.random.default_rng(0)).cov  # (N, H, 2, 2)
         k = w.shape[1]
-        return GaussianMixtureForecast(w, mean, np.repeat(cov[:, None], k, axis=1), observation.dt)
+        if self.error_mix is None:
+            return GaussianMixtureForecast(w, mean, np.repeat((self.cov_scale * base)[:, None], k, axis=1),
+                                           observation.dt)
+        q, sc = self.error_mix[:, 0], self.error_mix[:, 1]  # (S,) each
+        n, ns = w.shape[0], q.size
+        weights = (w[:, :, None] * q[None, None]).reshape(n, k * ns)  # mode k's components k * S .. k * S + S - 1
+        means = np.repeat(mean, ns, axis=1)
+        cov = (sc[None, None, :, None, None, None] * base[:, None, None]).reshape(n, 1, ns, horizon, 2, 2)
+        cov = np.broadcast_to(cov, (n, k, ns, horizon, 2, 2)).reshape(n, k * ns, horizon, 2, 2)
+        return GaussianMixtureForecast(weights / weights.sum(axis=1, keepdims=True), means, cov, observation.dt)
 
     def predict(self, observation: Observation, horizon: int, rng: np.random.Generator
                 ) -> GaussianMixtureForecast:
@@ -453,15 +476,25 @@ class GoalMixturePredictor:
         gnorm, grad = likelihood_gradient_norm(demos, weights, cfg.irl.solver)
         model = replace(model, weights=weights, posterior=GoalPosterior())
         sel = np.sort(rng.choice(len(train), size=min(cfg.select_windows, len(train)), replace=False))
-        posterior, scale, nll, pgrad, starts = model._select_posterior([train[int(i)] for i in sel], train)
+        data = model.selection_data([train[int(i)] for i in sel], train)
+        posterior, scale, nll, pgrad, starts = fit_posterior(
+            data, cfg.posterior_objective, posterior_starts(cfg.posterior_design, cfg.posterior_starts, cfg.seed),
+            exact=cfg.posterior_design == "grid")
+        error_mix, mix_report = None, {}
+        if cfg.error_scales == 2:
+            params = np.array([posterior.kappa, posterior.kappa_last, posterior.prior_power, posterior.dist_power,
+                               posterior.keep_bias, posterior.turn_weight, posterior.local_power])
+            error_mix, mix_nll_value, mix_grad = fit_error_scales(params, data, scale)
+            mix_report = {"error_mix": error_mix.tolist(), "error_mix_selection_nll": mix_nll_value,
+                          "error_mix_gradient_norm": float(np.linalg.norm(mix_grad))}
         report = {"weights": dict(zip(self.features, weights.tolist(), strict=True)),
                   "irl_converged": bool(res.converged), "irl_sweeps": int(res.iterations),
                   "irl_mean_nll": float(res.objective[-1]), "gradient_norm": gnorm, "gradient": grad.tolist(),
                   "n_demonstrations": len(demos), "posterior": dataclasses.asdict(posterior),
                   "cov_scale": scale, "selection_nll": nll, "posterior_gradient_norm": float(np.linalg.norm(pgrad)),
                   "posterior_gradient": pgrad.tolist(), **starts, "n_selection_windows": int(sel.size),
-                  "goal_sets": {k: int(v.n_goals) for k, v in (model.goal_sets or {}).items()}}
-        return replace(model, posterior=posterior, cov_scale=scale, fit_report=report)
+                  "goal_sets": {k: int(v.n_goals) for k, v in (model.goal_sets or {}).items()}, **mix_report}
+        return replace(model, posterior=posterior, cov_scale=scale, fit_report=report, error_mix=error_mix)
 
     def selection_goals(self, windows: Sequence[Window], train: Sequence[Window] | None = None) -> list[GoalSet]:
         """The goal set of each selection window (``GoalMixtureConfig.selection_goals``; ``train``: the training
@@ -692,6 +725,48 @@ def fit_posterior(data: SelectionData, objective: str, starts: Sequence[np.ndarr
               "posterior_starts_at_best": int(sum(f <= finals[best] + POSTERIOR_TOLERANCE for f in finals)),
               "posterior_tolerance": POSTERIOR_TOLERANCE}
     return post, float(np.exp(log_scale)), nll(x), grad, report
+
+
+def error_scale_nll(x: np.ndarray, params: np.ndarray, data: SelectionData) -> float:
+    """Mean mixture NLL [nats per agent and step] of the selection truths with the posterior ``params`` (first 7 of
+    :data:`POSTERIOR_BOUNDS`) held and every hypothesis' error a two-scale Gaussian mixture:
+    x = (log s_1, log s_2, logit q), component weights 1 - q and q, covariances s_j C (C cv's covariance)."""
+    logw = posterior_log_weights(params, data)  # (A, M)
+    log_s = np.array([x[0], x[1]])
+    log_q = np.array([-np.logaddexp(0.0, x[2]), -np.logaddexp(0.0, -x[2])])  # log(1 - q), log q
+    comp = (logw[:, :, None, None] + log_q[None, None, :, None]
+            - 0.5 * data.m2[:, :, None] * np.exp(-log_s)[None, None, :, None] - log_s[None, None, :, None]
+            - 0.5 * data.logdet[:, None, None] - np.log(2 * np.pi))  # (A, M, 2, H)
+    comp = comp.reshape(comp.shape[0], -1, comp.shape[-1])
+    top = comp.max(axis=1)
+    return float(-np.mean(top + np.log(np.exp(comp - top[:, None]).sum(axis=1))))
+
+
+ERROR_SCALE_BOUNDS = ((-6.0, 4.0), (-6.0, 4.0), (-8.0, 8.0))
+"""Box of :func:`fit_error_scales`' parameters (log s_1, log s_2, logit q)."""
+
+
+def fit_error_scales(params: np.ndarray, data: SelectionData, scale: float) -> tuple[np.ndarray, float, np.ndarray]:
+    """((2, 2) rows (weight, scale) sorted by scale, mean NLL, projected gradient (3,)) of the two-scale error
+    mixture minimising :func:`error_scale_nll` on the selection data, by L-BFGS-B from three starts about the
+    single fitted ``scale`` (narrow / wide pairs), the lowest final objective kept."""
+    from scipy.optimize import minimize
+
+    ls = float(np.log(scale))
+    starts = [[ls - np.log(2.0), ls + np.log(2.0), 0.0], [ls - np.log(5.0), ls + np.log(3.0), -1.0],
+              [ls - np.log(1.5), ls + np.log(5.0), -2.5]]
+    bounds = list(ERROR_SCALE_BOUNDS)
+
+    def f(x):
+        return error_scale_nll(x, params, data)
+
+    runs = [minimize(f, np.clip(np.array(x0), [b[0] for b in bounds], [b[1] for b in bounds]), method="L-BFGS-B",
+                     bounds=bounds, options={"maxiter": 500}) for x0 in starts]
+    best = runs[int(np.argmin([r.fun for r in runs]))]
+    x = best.x
+    q = 1.0 / (1.0 + np.exp(-x[2]))
+    mix = np.array([[1.0 - q, np.exp(x[0])], [q, np.exp(x[1])]])
+    return mix[np.argsort(mix[:, 1])], f(x), projected_gradient(f, x, bounds)
 
 
 def projected_gradient(f, x: np.ndarray, bounds: Sequence[tuple[float, float]], step: float = 1e-5) -> np.ndarray:
