@@ -537,6 +537,49 @@ def fifth_study(name: str, model: GoalMixturePredictor, fit_c: Cached, test_c: C
         wk, mk = top_modes(wt_all, test_c.means, kk)
         row(f"K = {kk} modes", wk, mk, per_mode(test_c, np.zeros(wk.shape, bool), s0, s0))
 
+    def two_scales(w, m, c: Cached, x):  # each mode two components: weights 1 - q, q; covariances s_1 C, s_2 C
+        q = 1.0 / (1.0 + np.exp(-x[2]))
+        cov = np.repeat(c.cov[:, None], w.shape[1], axis=1)
+        return (np.concatenate([w * (1 - q), w * q], 1), np.concatenate([m, m], 1),
+                np.concatenate([np.exp(x[0]) * cov, np.exp(x[1]) * cov], 1))
+
+    ls = np.log(s0)
+    fits = [minimize(lambda x: mixture_nll_modes(*two_scales(fw, fm, fit_c, x), fit_c.truth), np.array(x0),
+                     method="L-BFGS-B")
+            for x0 in ([ls - np.log(2), ls + np.log(2), 0.0], [ls - np.log(5), ls + np.log(3), -1.0],
+                       [ls - np.log(1.5), ls + np.log(5), -2.5])]
+    x = min(fits, key=lambda r: r.fun).x
+    q = 1.0 / (1.0 + np.exp(-x[2]))
+    row(f"two-scale error mixture ({1 - q:.2f} x {np.exp(x[0]):.3f}, {q:.2f} x {np.exp(x[1]):.3f}; NLL on fitting "
+        f"windows)", *two_scales(tw, tm, test_c, x))
+
+
+def joint_study(name: str, model: GoalMixturePredictor, train, test_c: Cached, rows) -> None:
+    """Fifth pass: the posterior's 7 parameters refitted jointly with the two-scale error mixture
+    (:func:`mairl.predictors.goals.error_scale_nll`, L-BFGS-B from the sequential fit: the predictor's posterior, then
+    :func:`mairl.predictors.goals.fit_error_scales`) on the predictor's own selection windows, and the top-5 mixture
+    mean of both posteriors scored on the scored windows (does a heavy-tailed error model move the posterior?)."""
+    from scipy.optimize import minimize
+
+    from mairl.predictors.goals import ERROR_SCALE_BOUNDS, POSTERIOR_BOUNDS, error_scale_nll, fit_error_scales
+    cfg = model.config
+    rng = np.random.default_rng(cfg.seed)
+    rng.choice(len(train), size=min(cfg.fit_windows, len(train)), replace=False)  # the weights' windows
+    sel = np.sort(rng.choice(len(train), size=min(cfg.select_windows, len(train)), replace=False))
+    data = model.selection_data([train[int(i)] for i in sel], train)
+    p = model.posterior
+    params = np.array([p.kappa, p.kappa_last, p.prior_power, p.dist_power, p.keep_bias, p.turn_weight, p.local_power])
+    mix, nll_seq, _ = fit_error_scales(params, data, model.cov_scale)
+    x0 = np.concatenate([params, np.log(mix[:, 1]), [np.log(mix[1, 0] / mix[0, 0])]])
+    res = minimize(lambda x: error_scale_nll(x[7:], x[:7], data), x0, method="L-BFGS-B",
+                   bounds=list(POSTERIOR_BOUNDS[:7]) + list(ERROR_SCALE_BOUNDS), options={"maxiter": 300})
+    test_t, test_mv = terms_of(test_c, test_c.means.shape[1])
+    for label, pr, nll in (("sequential", params, nll_seq), ("joint", res.x[:7], float(res.fun))):
+        w, m = top_modes(posterior_weights(pr, test_t, test_c.valid, test_mv), test_c.means)
+        a, f = ade_fde(point(w, m), test_c.truth)
+        rows.append({"set": name, "fit": label, "selection_nll": nll, "ade": a, "fde": f, "params": pr.tolist()})
+        print(f"| {name} | {label} | {nll:.4f} | {a:.4f} / {f:.4f} | {np.round(pr, 2).tolist()} |", flush=True)
+
 
 def posterior_study(name: str, model: GoalMixturePredictor, train, test_c: Cached, rows,
                     seeds: tuple[int, ...] = (0, 1, 2)) -> None:
@@ -597,7 +640,8 @@ def predictor_scores(name: str, config: GoalMixtureConfig, train, test, label: s
     model = GoalMixturePredictor(config=config).fit(train)
     m = summarize(score_windows(model, test, np.random.default_rng(0)))
     mix = model.fit_report.get("error_mix")
-    extra = "" if mix is None else (f"; error mix (weight, scale) {np.round(mix, 3).tolist()}, |grad| "
+    extra = f"; keep_bias {model.posterior.keep_bias:.2f}"
+    extra += "" if mix is None else (f"; error mix (weight, scale) {np.round(mix, 3).tolist()}, |grad| "
                                     f"{model.fit_report['error_mix_gradient_norm']:.1e}")
     print(f"| {name} | {label} | {m['ade']:.4f} / {m['fde']:.4f} | {m['min_ade_20']:.4f} / {m['min_fde_20']:.4f} | "
           f"{m['min_ade_20_lattice']:.4f} / {m['min_fde_20_lattice']:.4f} | {m['nll']:.4f} | {m['coverage_90']:.3f} | "
@@ -643,10 +687,11 @@ def main(argv: list[str] | None = None) -> int:
                          "(mairl.data.development_splits; fitting windows end before it, scored ones start after it)")
     ap.add_argument("--references", action="store_true", help="--study predictor: also fit and score cv and mairl")
     ap.add_argument("--cache", type=Path, default=None, help="pickle the fitted model and solved modes here (reused)")
-    ap.add_argument("--study", choices=["all", "sampling", "posterior", "fifth", "predictor"], default="all",
+    ap.add_argument("--study", choices=["all", "sampling", "posterior", "fifth", "predictor", "joint"], default="all",
                     help="sampling: only the best-of-20 study (third pass); posterior: the multi-start posterior "
                          "fit (fourth pass); fifth: best-of-20 and point-forecast levers (fifth pass); predictor: the "
-                         "predictor (with --config) fitted and scored by mairl.evaluate (fifth pass); all: the first "
+                         "predictor (with --config) fitted and scored by mairl.evaluate (fifth pass); joint: the "
+                         "posterior refitted with the two-scale error mixture (fifth pass); all: the first "
                          "and second passes' studies")
     args = ap.parse_args(argv)
     from mairl.evaluate import scene_contexts
@@ -698,6 +743,9 @@ def main(argv: list[str] | None = None) -> int:
         params = np.array([p.kappa, p.kappa_last, p.prior_power, p.dist_power, p.keep_bias, p.turn_weight,
                            p.local_power])
 
+        if args.study == "joint":
+            joint_study(split.name, model, train, test_c, rows)
+            continue
         if args.study == "fifth":
             print(f"## {split.name}: cv {ade_fde(test_c.cv, test_c.truth)}; {json.dumps(model.fit_report)}")
             fifth_study(split.name, model, fit_c, test_c, params, rows)
