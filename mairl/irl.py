@@ -685,13 +685,44 @@ class SharedFit:
     history: np.ndarray
 
 
+MAX_LOG_STEP = float(np.log(10.0))
+"""fit_shared_weights moves each log-weight by at most this per L-BFGS-B run (a factor of 10), see there."""
+
+
+def minimize_in_steps(fun, x0: np.ndarray, lo: float, hi: float, max_step: float, max_iterations: int, gtol: float,
+                      callback=None):
+    """L-BFGS-B on fun (value and gradient) within [lo, hi] per coordinate, in runs that each stay within
+    ``max_step`` of the run's start: when a run ends on that box (not on [lo, hi]), the next run starts there. A
+    single run's first line search may otherwise leap many orders of magnitude in one weight, into a region
+    where the games do not converge and the objective is the noise of unconverged solves (the Speedway fit's
+    second start went from effort 1.25 to 0.00025 in its first step, every game unconverged there, and stopped).
+    Returns (x, total iterations, the last run's message)."""
+    x = np.asarray(x0, dtype=float).copy()
+    total = 0
+    message = ""
+    while True:
+        box_lo, box_hi = np.maximum(lo, x - max_step), np.minimum(hi, x + max_step)
+        res = minimize(fun, x, jac=True, method="L-BFGS-B", bounds=list(zip(box_lo, box_hi, strict=True)),
+                       callback=callback, options={"maxiter": max(max_iterations - total, 1), "gtol": gtol,
+                                                   "ftol": 1e-12})
+        total += int(res.nit)
+        message = str(res.message)
+        on_box = ((res.x <= box_lo + 1e-9) & (box_lo > lo + 1e-9)) | ((res.x >= box_hi - 1e-9) & (box_hi < hi - 1e-9))
+        moved = bool(np.any(np.abs(res.x - x) > 1e-12))
+        x = res.x
+        if not on_box.any() or not moved or total >= max_iterations:
+            return x, total, message
+
+
 def fit_shared_weights(demos: Sequence[Demonstration], init_weights: np.ndarray, config: IRLConfig = IRLConfig(),
-                       max_iterations: int = 60, gtol: float = 1e-4, fd_step: float = 1e-3) -> SharedFit:
+                       max_iterations: int = 60, gtol: float = 1e-4, fd_step: float = 1e-3,
+                       max_log_step: float = MAX_LOG_STEP) -> SharedFit:
     """Maximize the exact demonstrated-action likelihood over one shared weight vector (F,) by L-BFGS-B on
     log theta, the gradient by central differences of step ``fd_step`` in log-weight (each evaluation re-solves
     every game, warm-started from the last solution at the current point). Every agent plays with the same weights
-    (``Demonstration.roles`` are ignored). Converged when the projected gradient norm is below ``gtol``
-    [nats per action per unit log-weight]; the returned gradient is recomputed at the final weights.
+    (``Demonstration.roles`` are ignored). Each L-BFGS-B run moves a log-weight by at most ``max_log_step``
+    (`minimize_in_steps`). Converged when the projected gradient norm is below ``gtol`` [nats per action per unit
+    log-weight] and the last solves converged; the returned gradient is recomputed at the final weights.
     """
     if not demos:
         raise ValueError("fit_shared_weights: no demonstrations")
@@ -733,15 +764,14 @@ def fit_shared_weights(demos: Sequence[Demonstration], init_weights: np.ndarray,
 
     lo, hi = np.log(config.min_weight), np.log(config.max_weight)
     history = [nll(np.log(w0), keep=True)]
-    res = minimize(fun, np.log(w0), jac=True, method="L-BFGS-B", bounds=[(lo, hi)] * F,
-                   callback=lambda xk: history.append(nll(xk)),
-                   options={"maxiter": max_iterations, "gtol": gtol, "ftol": 1e-12})
-    f_end, g_end = fun(res.x)
-    free = (res.x > lo + 1e-9) & (res.x < hi - 1e-9)
+    x, iterations, message = minimize_in_steps(fun, np.log(w0), lo, hi, max_log_step, max_iterations, gtol,
+                                               callback=lambda xk: history.append(nll(xk)))
+    f_end, g_end = fun(x)
+    free = (x > lo + 1e-9) & (x < hi - 1e-9)
     gnorm = float(np.linalg.norm(g_end[free]))
-    return SharedFit(weights=np.exp(res.x), features=tuple(features), objective=float(f_end), gradient=g_end,
+    return SharedFit(weights=np.exp(x), features=tuple(features), objective=float(f_end), gradient=g_end,
                      gradient_norm=gnorm, converged=bool(gnorm < gtol and count["unconverged"] == 0),
-                     iterations=int(res.nit), evaluations=count["evaluations"], message=str(res.message),
+                     iterations=iterations, evaluations=count["evaluations"], message=message,
                      history=np.asarray(history))
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mairl import Game, GameSolverConfig, solve_game
-from mairl.irl import Demonstration, IRLConfig, estimate_action_noise, fit_shared_weights
+from mairl.irl import Demonstration, IRLConfig, estimate_action_noise, fit_shared_weights, minimize_in_steps
 from mairl.policy import sample_rollouts
 from mairl.population import DEFAULT_SIM_NOISE_SCALE, SimNoise, WeightPopulation
 
@@ -44,6 +44,30 @@ def test_shared_fit_from_two_starts_agrees_within_five_percent_and_recovers_the_
     # the actions were sampled at temperature 1)
     assert np.all(np.abs(np.log(a.weights[:3] / TRUE[:3])) < np.log(2.0))
     assert a.history[-1] <= a.history[0]
+
+
+def test_the_fit_moves_a_log_weight_by_at_most_the_step_per_run_and_still_reaches_a_distant_optimum():
+    """A convex quadratic whose minimum lies 8 log-units from the start in one coordinate (and at a global bound in
+    another): with steps of log 10 the runs stay each within the box of their start, at least 4 runs are needed,
+    and the end is the minimum (the bound held) with a vanishing projected gradient."""
+    target = np.array([8.0, -1.0, 0.5])
+    evaluated: list[np.ndarray] = []
+
+    def fun(x):
+        evaluated.append(x.copy())
+        return float(np.sum((x - target) ** 2 * [1.0, 3.0, 10.0])), 2.0 * (x - target) * [1.0, 3.0, 10.0]
+
+    lo, hi, step = -0.5, 20.0, np.log(10.0)
+    x, iterations, message = minimize_in_steps(fun, np.zeros(3), lo, hi, step, 200, 1e-10)
+    np.testing.assert_allclose(x, [8.0, -0.5, 0.5], atol=1e-6)
+    assert iterations >= 4
+    # the first coordinate never leaps: every evaluated point lies within `step` of one of the run starts before it
+    starts = [0.0]
+    for e in evaluated:
+        if e[0] - starts[-1] > step + 1e-9:
+            starts.append(starts[-1] + step)  # a new run starts where the last one hit its box
+        assert e[0] - starts[-1] <= step + 1e-9 and e[0] >= -1e-9
+    assert len(starts) >= 4
 
 
 @pytest.mark.parametrize("scale", [0.25, 1.0])
