@@ -692,26 +692,30 @@ MAX_LOG_STEP = float(np.log(10.0))
 def minimize_in_steps(fun, x0: np.ndarray, lo: float, hi: float, max_step: float, max_iterations: int, gtol: float,
                       callback=None):
     """L-BFGS-B on fun (value and gradient) within [lo, hi] per coordinate, in runs that each stay within
-    ``max_step`` of the run's start: when a run ends on that box (not on [lo, hi]), the next run starts there. A
-    single run's first line search may otherwise leap many orders of magnitude in one weight, into a region
-    where the games do not converge and the objective is the noise of unconverged solves (the Speedway fit's
-    second start went from effort 1.25 to 0.00025 in its first step, every game unconverged there, and stopped).
-    Returns (x, total iterations, the last run's message)."""
+    ``max_step`` of the run's start. A single run's first line search may otherwise leap many orders of magnitude
+    in one weight, into a region where the games do not converge and the objective is the noise of unconverged
+    solves (the Speedway fit's second start went from effort 1.25 to 0.00025 in its first step, every game
+    unconverged there, and stopped). A run that ends on its box, or stops short of the gradient test (L-BFGS-B's
+    "relative reduction of f" on an objective with solver noise), is followed by a fresh run from its end, as long
+    as each run lowers the objective; the last ends when the projected gradient (on [lo, hi]) is below gtol, a run
+    no longer lowers the objective, or max_iterations are spent. Returns (x, total iterations, the last message).
+    """
     x = np.asarray(x0, dtype=float).copy()
     total = 0
-    message = ""
+    f_prev = np.inf
     while True:
         box_lo, box_hi = np.maximum(lo, x - max_step), np.minimum(hi, x + max_step)
         res = minimize(fun, x, jac=True, method="L-BFGS-B", bounds=list(zip(box_lo, box_hi, strict=True)),
                        callback=callback, options={"maxiter": max(max_iterations - total, 1), "gtol": gtol,
                                                    "ftol": 1e-12})
         total += int(res.nit)
-        message = str(res.message)
-        on_box = ((res.x <= box_lo + 1e-9) & (box_lo > lo + 1e-9)) | ((res.x >= box_hi - 1e-9) & (box_hi < hi - 1e-9))
-        moved = bool(np.any(np.abs(res.x - x) > 1e-12))
-        x = res.x
-        if not on_box.any() or not moved or total >= max_iterations:
-            return x, total, message
+        g = np.asarray(res.jac, dtype=float)
+        held = ((res.x <= lo + 1e-9) & (g > 0)) | ((res.x >= hi - 1e-9) & (g < 0))  # at a bound of [lo, hi]
+        converged = float(np.linalg.norm(g[~held])) < gtol
+        improved = not np.isfinite(f_prev) or float(res.fun) < f_prev - 1e-12 * max(1.0, abs(f_prev))
+        x, f_prev = res.x, min(f_prev, float(res.fun))
+        if converged or not improved or total >= max_iterations:
+            return x, total, str(res.message)
 
 
 def fit_shared_weights(demos: Sequence[Demonstration], init_weights: np.ndarray, config: IRLConfig = IRLConfig(),
