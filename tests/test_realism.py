@@ -275,7 +275,7 @@ def test_realism_command_writes_metrics_table_and_figure(tmp_path: Path) -> None
     table = (out / "table.md").read_text()
     assert "| mairl (all) | 3 |" in table and "MAIRL closer to real than social_force" in table
     assert "closer than orca on every recording" in table
-    assert "issue 14's target (closer than social_force and orca on at least 5 of the 6 measures)" in table
+    assert "issue 14's target (closer than social_force and orca on the same measure, on at least 5 of the 6" in table
     assert (out / "realism.png").stat().st_size > 1000
 
 
@@ -293,3 +293,30 @@ def test_ethucy_scene_loads_with_its_test_file() -> None:
 def test_speedway_small_recording_loads_its_tracks() -> None:
     rec = load_speedway_recording(DATA / "speedway" / REALISM_RECORDINGS[1])
     assert rec.count == 23 and rec.dropped == 23  # as in results/realism before the change
+
+
+def test_the_target_counts_measures_closer_than_both_baselines_at_once() -> None:
+    """MAIRL closer than social force on five measures and than ORCA on five others (four shared): each baseline
+    alone is beaten on 5 of 6, both together on 4 only, so the target is not met; better on one more, it is."""
+    from types import SimpleNamespace
+
+    from socnav.realism.benchmark import MEASURES, closer_than_all, summary_lines
+
+    keys = [k for k, _ in MEASURES]  # ade, fde, speed, nn, accel, turn
+
+    def metrics(values):
+        return SimpleNamespace(**dict(zip(keys, values, strict=True)))
+
+    def result(mairl):
+        models = {"mairl": mairl, "social_force": metrics([2, 2, 2, 2, 0.5, 2]),
+                  "orca": metrics([2, 2, 2, 0.5, 2, 2])}
+        return SimpleNamespace(rec=SimpleNamespace(name="rec"), metrics={m: {"all": v, "walking": v}
+                                                                         for m, v in models.items()})
+
+    r = result(metrics([1, 1, 1, 1, 1, 1]))  # loses W1 accel to social force and W1 NN to ORCA
+    assert closer_than_all(r, "all", ["social_force"]) == [label for k, label in MEASURES if k != "w1_accel_mps2"]
+    assert len(closer_than_all(r, "all", ["social_force", "orca"])) == 4
+    assert "met on 0 of 1 recordings" in summary_lines([r], "toy")[-1]
+    better = result(metrics([1, 1, 1, 0.1, 1, 1]))  # now closer than ORCA on W1 NN too
+    assert len(closer_than_all(better, "all", ["social_force", "orca"])) == 5
+    assert "met on 1 of 1 recordings (rec)" in summary_lines([better], "toy")[-1]

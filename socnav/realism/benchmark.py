@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -65,7 +66,8 @@ MEASURES = (("ade_m", "ADE [m]"), ("fde_m", "FDE [m]"), ("w1_speed_mps", "W1 spe
             ("w1_nn_m", "W1 NN [m]"), ("w1_accel_mps2", "W1 accel [m/s^2]"), ("w1_turn_rate_dps", "W1 turn [deg/s]"))
 """The six closeness measures (lower is closer to the real tracks)."""
 TARGET_BASELINES = ("social_force", "orca")
-"""Issue 14's target: MAIRL closer than each of these on at least TARGET_WINS of the MEASURES, on every recording."""
+"""Issue 14's target: MAIRL closer than all of these on the same measure, on at least TARGET_WINS of the MEASURES,
+on every recording."""
 TARGET_WINS = 5
 
 
@@ -271,6 +273,12 @@ def closer_measures(a: RealismMetrics, b: RealismMetrics) -> list[str]:
             if math.isfinite(getattr(a, k)) and math.isfinite(getattr(b, k)) and getattr(a, k) < getattr(b, k)]
 
 
+def closer_than_all(result: RecordingResult, subset: str, baselines: Sequence[str]) -> list[str]:
+    """The measures (labels) on which MAIRL is closer to the real tracks than every one of `baselines`."""
+    sets = [set(closer_measures(result.metrics["mairl"][subset], result.metrics[b][subset])) for b in baselines]
+    return [label for _, label in MEASURES if all(label in s for s in sets)]
+
+
 def summary_lines(results: list[RecordingResult], dataset: str) -> list[str]:
     """Per subset and baseline: on how many recordings MAIRL is closer, per measure (the data set's summary)."""
     if not results or "mairl" not in results[0].metrics:
@@ -288,12 +296,10 @@ def summary_lines(results: list[RecordingResult], dataset: str) -> list[str]:
                          f"{', '.join(every) or 'no measure'} ({counts}).")
         target = [b for b in TARGET_BASELINES if b in baselines]
         if target:
-            met = [r.rec.name for r in results
-                   if all(len(closer_measures(r.metrics["mairl"][sub], r.metrics[b][sub])) >= TARGET_WINS
-                          for b in target)]
-            lines.append(f"- {dataset} ({sub}): issue 14's target (closer than {' and '.join(target)} on at least "
-                         f"{TARGET_WINS} of the {len(MEASURES)} measures) met on {len(met)} of {n} recordings"
-                         + (f" ({', '.join(met)})." if met else "."))
+            met = [r.rec.name for r in results if len(closer_than_all(r, sub, target)) >= TARGET_WINS]
+            lines.append(f"- {dataset} ({sub}): issue 14's target (closer than {' and '.join(target)} on the same "
+                         f"measure, on at least {TARGET_WINS} of the {len(MEASURES)} measures) met on {len(met)} of "
+                         f"{n} recordings" + (f" ({', '.join(met)})." if met else "."))
     return lines
 
 
