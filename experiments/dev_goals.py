@@ -344,22 +344,13 @@ def sampling_study(name: str, model: GoalMixturePredictor, fit_c: Cached, test_c
     base_cov = np.repeat((model.cov_scale * test_c.cov)[:, None], k, axis=1)
     row("default", tw, tm, base_cov, ("independent", "antithetic", "polar", "lattice"))
 
-    def mix_nll(w, m, cov, truth):
-        d = truth[:, None] - m
-        m2 = np.einsum("amhi,amhij,amhj->amh", d, np.linalg.inv(cov), d)
-        with np.errstate(divide="ignore"):
-            comp = np.log(w)[..., None] - 0.5 * m2 - 0.5 * np.log(np.linalg.det(cov)) - np.log(2 * np.pi)
-        comp = np.where(np.isfinite(comp), comp, -1e300)
-        top = comp.max(axis=1)
-        return float(-(top + np.log(np.exp(comp - top[:, None]).sum(axis=1))).mean())
-
     def speed_params(x):
         return 0.8 / (1 + np.exp(-x[0])), 0.5 / (1 + np.exp(-x[1])), float(np.exp(x[2]))
 
     def speed_obj(x):
         delta, a, sc = speed_params(x)
         w, m = speed_modes(fw, fm, fit_c.x0[:, None, None, :2], delta, a)
-        return mix_nll(w, m, np.broadcast_to(sc * fit_c.cov[:, None], m.shape + (2,)), fit_c.truth)
+        return mixture_nll_modes(w, m, np.broadcast_to(sc * fit_c.cov[:, None], m.shape + (2,)), fit_c.truth)
 
     res = minimize(speed_obj, np.array([-1.0, -1.0, np.log(model.cov_scale)]), method="L-BFGS-B")
     delta, a, sc = speed_params(res.x)
@@ -369,7 +360,7 @@ def sampling_study(name: str, model: GoalMixturePredictor, fit_c: Cached, test_c
 
     def along_obj(x):
         cov = along_across_cov(fit_c, *np.exp(x))[:, None]
-        return mix_nll(fw, fm, np.broadcast_to(cov, fm.shape + (2,)), fit_c.truth)
+        return mixture_nll_modes(fw, fm, np.broadcast_to(cov, fm.shape + (2,)), fit_c.truth)
 
     res = minimize(along_obj, np.log([model.cov_scale] * 2), method="L-BFGS-B")
     s_a, s_c = np.exp(res.x)

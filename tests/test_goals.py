@@ -80,13 +80,7 @@ def test_online_goals_and_forecasts_do_not_depend_on_data_after_the_last_observe
     goals = model.scene_goals(ctx)
     assert goals.n_goals >= 4  # exits on every side from the tracks that ended before the window's present
     # perturb every position of every window after the last observed frame (the window's own future included)
-    rng = np.random.default_rng(9)
-    perturbed = []
-    for v in windows:
-        xy = v.xy.copy()
-        late = v.frame > last
-        xy[:, late] += rng.normal(0, 5.0, xy[:, late].shape)
-        perturbed.append(type(v)(xy, v.agent, v.frame, v.dt, v.n_obs, v.source))
+    perturbed = _perturbed_after(windows, last, np.random.default_rng(9))
     ctx2 = scene_contexts(perturbed)[i]
     goals2 = model.scene_goals(ctx2)
     np.testing.assert_array_equal(goals.centers, goals2.centers)
@@ -193,3 +187,14 @@ def test_config_rejects_unknown_preferred_speed_and_nonpositive_gain():
         GoalMixtureConfig(pref_speed="max")
     with pytest.raises(ValueError, match="speed_gain"):
         GoalMixtureConfig(speed_gain=0.0)
+
+
+def _perturbed_after(windows: list, last: int, rng: np.random.Generator) -> list:
+    """The windows with every position after frame `last` moved by N(0, 5 m) per axis (their futures included)."""
+    out = []
+    for v in windows:
+        xy = v.xy.copy()
+        late = v.frame > last
+        xy[:, late] += rng.normal(0, 5.0, xy[:, late].shape)
+        out.append(type(v)(xy, v.agent, v.frame, v.dt, v.n_obs, v.source))
+    return out

@@ -12,7 +12,7 @@ from mairl.evaluate import independent_samples, scene_contexts
 from mairl.goals import GoalPosterior
 from mairl.predictors import ConstantVelocity, GoalMixturePredictor
 from mairl.predictors.goals import GoalMixtureConfig, SelectionData, error_scale_nll, fit_error_scales
-from tests.test_goals import _scene
+from tests.test_goals import _perturbed_after, _scene
 
 PARAMS = np.array([2.0, 2.0, 1.0, 0.0, 0.0, 0.0, 0.0])
 
@@ -88,13 +88,7 @@ def test_forecast_with_error_mixture_does_not_depend_on_data_after_the_present(t
     i = len(windows) - 15
     w = windows[i]
     last = int(w.frame[w.n_obs - 1])
-    rng = np.random.default_rng(9)
-    perturbed = []
-    for v in windows:
-        xy = v.xy.copy()
-        late = v.frame > last
-        xy[:, late] += rng.normal(0, 5.0, xy[:, late].shape)
-        perturbed.append(type(v)(xy, v.agent, v.frame, v.dt, v.n_obs, v.source))
+    perturbed = _perturbed_after(windows, last, np.random.default_rng(9))
     model = _model(windows, np.array([[0.6, 0.3], [0.4, 2.0]]))
     f1 = model.predict_in_scene(w.observation, w.n_pred, np.random.default_rng(0), scene_contexts(windows)[i])
     f2 = model.predict_in_scene(perturbed[i].observation, w.n_pred, np.random.default_rng(0),
