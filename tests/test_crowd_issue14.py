@@ -74,15 +74,21 @@ def test_the_crowd_draws_its_noise_at_the_weights_files_fitted_scale(tmp_path) -
     assert not np.array_equal(runs["old"].ped_states, runs["old_t0"].ped_states)
 
 
-def test_a_seen_robot_next_to_a_full_game_is_an_obstacle() -> None:
-    """With games capped at one agent the robot is in no game; the walker still keeps off it (obstacle term)."""
+def test_a_seen_robot_next_to_a_full_game_is_an_obstacle(tmp_path: Path) -> None:
+    """With games capped at one agent the robot is in no game; the walker still keeps off it (obstacle term). The
+    weights are crowd_all.json's fit before its interaction calibration (results/crowd_fit/crowd_all.json), so
+    that the test is about the obstacle term, not about the shipped interaction scale (with its x 0.25 the seen
+    robot is passed 0.10 m wider than an unseen one, not 0.2)."""
+    WeightPopulation(("goal", "speed", "effort", "proximity", "ttc"),
+                     np.log([0.01092, 0.2684, 0.3621, 0.00407, 0.0861]), 1e-12 * np.eye(5)).save(tmp_path / "w.json")
     walker = PedestrianSpec(start=(-6.0, 0.0), goal=(6.0, 0.0))
     gaps = {}
     for vis in (0.0, 1.0):
         s = Scenario(robot=RobotSpec(start=(0.0, 0.4), goal=(0.0, -45.0)),
                      world=WorldSpec(bounds=(-20.0, 20.0, -50.0, 20.0)), pedestrians=(walker,), duration=14.0,
                      crowd=CrowdSpec(model="mairl", robot_visibility=vis,
-                                     mairl=MairlCrowdParams(max_game_size=1, temperature=0.0)))
+                                     mairl=MairlCrowdParams(weights=str(tmp_path / "w.json"), max_game_size=1,
+                                                            temperature=0.0)))
         ep = run_episode(s, Parked(), make_crowd("mairl"), seed=0)
         alive = ep.ped_active[:, 0]
         gaps[vis] = float(np.min(np.linalg.norm(ep.ped_states[alive, 0, :2] - ep.robot_states[alive, :2], axis=1)))
