@@ -205,20 +205,20 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
         on_course = closest_approach(position, v, np.inf, other_pos, other_vel) < contact
         return near & (obstacle | on_course)
 
-    realized = clip_velocity(want, velocity, max_speed, max_accel, dt)  # (M, 2)
-    active = binding(realized)
     out = want.copy()
+    result = clip_velocity(out, velocity, max_speed, max_accel, dt)  # (M, 2) what the physics would realize
+    active = binding(result)
     for round_ in range(REFLEX_ROUNDS + 1):
         if round_ == REFLEX_ROUNDS:  # still adding discs: every near disc binds, as without the course test
             active = near.copy()
-        result = clip_velocity(out, velocity, max_speed, max_accel, dt)
         over = active & (nx * result[:, None, 0] + ny * result[:, None, 1] > cap + 1e-12)  # (M, M + K)
         rows = np.flatnonzero(over.any(axis=1))
         if rows.size == 0:
             break
         out[rows] = _keep_caps(want[rows], velocity[rows], nx[rows], ny[rows], active[rows], cap[rows], gap[rows],
                                max_accel, dt)
-        grown = active | binding(clip_velocity(out, velocity, max_speed, max_accel, dt))
+        result = clip_velocity(out, velocity, max_speed, max_accel, dt)
+        grown = active | binding(result)
         if np.array_equal(grown, active):
             break
         active = grown
