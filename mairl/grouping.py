@@ -20,7 +20,10 @@ from enum import StrEnum
 
 import numpy as np
 
-__all__ = ["GroupSplit", "NeighbourGroup", "closest_approach", "group_neighbours"]
+__all__ = ["COMPANION_MIN_SPEED", "GroupSplit", "NeighbourGroup", "closest_approach", "companions", "group_neighbours"]
+
+COMPANION_MIN_SPEED = 0.3
+"""Both agents of a companion pair walk at least this fast [m/s] (see `companions`)."""
 
 
 class GroupSplit(StrEnum):
@@ -64,6 +67,27 @@ def closest_approach(position: np.ndarray, velocity: np.ndarray, horizon_time: f
     vv = np.sum(dv * dv, axis=-1)  # (M, K)
     tau = np.clip(-np.sum(dp * dv, axis=-1) / np.maximum(vv, 1e-12), 0.0, horizon_time)  # (M, K)
     return np.linalg.norm(dp + dv * tau[..., None], axis=-1)
+
+
+def companions(position: np.ndarray, velocity: np.ndarray, distance: float, speed_difference: float,
+               min_speed: float = COMPANION_MIN_SPEED) -> np.ndarray:
+    """Pairs walking together (M, M) bool, symmetric, False on the diagonal: both walk at least `min_speed`
+    [m/s], their centres are closer than `distance` [m] and their velocities differ by less than
+    `speed_difference` [m/s] (a walking group in the sense of Moussaid et al. 2010: near each other, same
+    velocity). Such a pair has nothing to resolve: at constant velocity it keeps its distance (|dv| small), so the
+    MAIRL crowd takes it out of its members' interaction terms (`distance` 0: no pair is a companion pair).
+
+    position, velocity (M, 2) [m, m/s].
+    """
+    m = position.shape[0]
+    if distance <= 0.0 or m < 2:
+        return np.zeros((m, m), dtype=bool)
+    dp = np.linalg.norm(position[:, None, :] - position[None, :, :], axis=-1)  # (M, M)
+    dv = np.linalg.norm(velocity[:, None, :] - velocity[None, :, :], axis=-1)  # (M, M)
+    walking = np.linalg.norm(velocity, axis=-1) >= min_speed  # (M,)
+    out = (dp < distance) & (dv < speed_difference) & walking[:, None] & walking[None, :]
+    np.fill_diagonal(out, False)
+    return out
 
 
 def group_neighbours(position: np.ndarray, radius: float, max_size: int, robot_position: np.ndarray | None = None,

@@ -302,6 +302,12 @@ class MairlCrowdParams:
     """Game solver convergence: trajectory change below this [m or m/s] (GameSolverConfig.tol)."""
     max_iterations: int = 8
     """Game solver iteration budget per solve (GameSolverConfig.max_iterations); unconverged solves are counted."""
+    companion_distance: float = 2.0
+    """Companions (mairl.grouping.companions: both walking, centres closer than this [m], velocities differing by
+    less than companion_speed_difference) do not avoid each other in their game (pair weight 0: a walking group
+    keeps together; nothing is on a collision course); the contact reflex still keeps them apart. 0: off."""
+    companion_speed_difference: float = 0.4
+    """See companion_distance [m/s]."""
     weights: str = ""
     """Path of a weights JSON (mairl fit); empty: the weights shipped with the package. A relative path is taken
     from the scenario file's directory; outside it and the data directory only with --allow-outside-paths."""
@@ -316,6 +322,8 @@ class MairlCrowdParams:
         require(self.terminal_goal_scale >= 0.0, "terminal_goal_scale", "must be >= 0")
         require(self.solver_tol > 0.0, "solver_tol", "must be > 0")
         require(self.max_iterations >= 1, "max_iterations", "must be >= 1")
+        require(self.companion_distance >= 0.0, "companion_distance", "must be >= 0")
+        require(self.companion_speed_difference >= 0.0, "companion_speed_difference", "must be >= 0")
 
 
 @dataclass(frozen=True)
