@@ -188,7 +188,8 @@ FINITE_KEYS = [
         "tau", "ped_strength", "ped_range", "anisotropy", "wall_strength", "wall_range", "robot_strength",
         "robot_range", "max_speed_factor", "cutoff")],
     *[(("crowd", "mairl", k), f"crowd.mairl.{k}") for k in (
-        "neighbour_radius", "game_dt", "temperature", "terminal_goal_scale", "solver_tol")],
+        "neighbour_radius", "game_dt", "temperature", "terminal_goal_scale", "solver_tol", "companion_distance",
+        "companion_speed_difference")],
     (("physics", "wall_radius"), "physics.wall_radius"),
     (("physics", "pedestrian_mass"), "physics.pedestrian_mass"),
     (("physics", "robot_mass"), "physics.robot_mass"),

@@ -52,13 +52,15 @@ def test_the_rate_round_trips_and_old_files_get_the_papers_kernel(tmp_path):
 
 
 def _side_by_side(weights: str) -> Scenario:
-    """Two walkers abreast, centres 1.0 m apart, both walking +x at 1.2 m/s to goals 16 m ahead, mean actions."""
+    """Two walkers abreast, centres 1.0 m apart, both walking +x at 1.2 m/s to goals 16 m ahead, mean actions; the
+    companion rule off (with it they walk together and no kernel acts between them: tests/test_companions.py)."""
     peds = (PedestrianSpec(start=(-8.0, 0.5), goal=(8.0, 0.5), preferred_speed=1.2, velocity=(1.2, 0.0)),
             PedestrianSpec(start=(-8.0, -0.5), goal=(8.0, -0.5), preferred_speed=1.2, velocity=(1.2, 0.0)))
     return Scenario(robot=RobotSpec(start=(0.0, -40.0), goal=(0.0, -45.0)),
                     world=WorldSpec(bounds=(-20.0, 20.0, -50.0, 20.0)), pedestrians=peds, duration=10.0,
                     crowd=CrowdSpec(model="mairl", robot_visibility=0.0,
-                                    mairl=MairlCrowdParams(weights=weights, temperature=0.0)))
+                                    mairl=MairlCrowdParams(weights=weights, temperature=0.0,
+                                                           companion_distance=0.0)))
 
 
 def test_the_crowd_plays_the_files_kernel_and_a_short_range_one_keeps_walkers_abreast(tmp_path):
