@@ -1,21 +1,27 @@
-"""Fit the simulator calibration of the shipped mairl forecaster's covariance (``sim_cov_scale`` in the weights file).
+"""Fit the simulator calibration of the shipped mairl forecaster: the gains of its mean (``sim_mean_gain``) and the
+scales of its covariance (``sim_cov_scale``) in the weights file.
 
     python experiments/calibrate_sim_cov.py --seeds 20:25 --out scales.json [--out-weights weights.json]
 
-Runs the given scenarios (default the four intersections; the shipped scales: all eight campaign scenarios, see
+Runs the given scenarios (default the four intersections; the shipped values: all eight campaign scenarios, see
 results/planners/README.md) x the given seeds (the planner comparisons report seeds 0:20 and 400:420, so the shipped
-scales were fitted on seeds 20:25, which they do not report), ``--jobs`` episodes at a time, with mpc + mairl
-forecasts among the mairl crowd, the forecaster using the game's unscaled max-ent covariance
-(``with_default_weights(calibration="none")``), and fits per-lead-time scales with the estimator of
-``GamePredictor._fit_cov_scale``: in each forecast's track frame (the forecaster's raw velocity estimate, the
-backward difference over one 0.4 s step), along and across mean(r^2 / C) for moving pedestrians (estimated speed >=
-0.1 m/s), mean(r^T C^-1 r) / 2 for standing ones, r the realized position minus the forecast mean at each lead.
-Every tick's forecast counts (the planner uses the shifted ones between game solves too).
+values were fitted on seeds 20:25, which they do not report), ``--jobs`` episodes at a time, with mpc + mairl
+forecasts among the mairl crowd, the forecaster uncalibrated (``with_default_weights(calibration="none")``: the
+game's nominal mean and unscaled max-ent covariance). Every tick's forecast counts (the planner uses the shifted
+ones between game solves too). Then, per lead time:
 
-Makes ``--out`` (the (3, H) scales and the first-lead counts) and, with ``--out-weights PATH``, a copy of the
-shipped weights file (mairl/weights/speedway_dense.json, or ``--weights``) whose provenance holds the scales as
-``sim_cov_scale`` (the population, which the crowd samples, is not touched). Nothing is written into the installed
-packages: a path inside mairl/ or socnav/ is refused. Shipping the result is a copy
+- the mean gain g_h: the least-squares gain of the forecast's displacement from the present position
+  (``mairl.predictors.game.ls_displacement_gains``: sum d . r / sum |d|^2, d the forecast mean minus the present
+  position, r the realized position minus it; the calibrated mean is p + g_h d);
+- the covariance scales, with the estimator of ``GamePredictor._fit_cov_scale`` on the residuals of the gained
+  means, r - g_h d: in each forecast's track frame (the forecaster's raw velocity estimate, the backward difference
+  over one 0.4 s step), along and across mean(e^2 / C) for moving pedestrians (estimated speed >= 0.1 m/s),
+  mean(e^T C^-1 e) / 2 for standing ones.
+
+Makes ``--out`` (the (H,) gains, the (3, H) scales and the first-lead counts) and, with ``--out-weights PATH``, a
+copy of the shipped weights file (mairl/weights/speedway_dense.json, or ``--weights``) whose provenance holds them
+as ``sim_mean_gain`` and ``sim_cov_scale`` (the population, which the crowd samples, is not touched). Nothing is
+written into the installed packages: a path inside mairl/ or socnav/ is refused. Shipping the result is a copy
 (``cp weights.json mairl/weights/speedway_dense.json``).
 """
 
@@ -34,7 +40,7 @@ import mairl
 import socnav
 from mairl.estimate import track_frames
 from mairl.population import shipped_weights_path
-from mairl.predictors.game import MAIRLPredictor, ml_scale_terms, pooled_ml_scales
+from mairl.predictors.game import MAIRLPredictor, ls_displacement_gains, ml_scale_terms, pooled_ml_scales
 from socnav.crowds import make_crowd
 from socnav.planners.base import make_planner
 from socnav.predictors import ForecastSetup, MairlForecaster
@@ -45,9 +51,12 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ["intersection_wes", "intersection_wen", "intersection_snw", "intersection_sne"]
 
 
-def residual_terms(ep, terms: list[list[list[np.ndarray]]], static_speed: float = 0.1) -> None:
-    """Append one episode's ML terms (:func:`mairl.predictors.game.ml_scale_terms`) to terms[row][h]: rows along and
-    across (moving pedestrians), standing, and all (the pooled isotropic fallback)."""
+def forecast_samples(ep, static_speed: float = 0.1) -> list[dict[str, np.ndarray]]:
+    """One episode's pedestrian-forecast pairs per lead h (a list of H dicts of arrays over the pairs): the forecast
+    mean's displacement d from the present position and the realized one r (n, 2) [m], the forecast covariance
+    (n, 2, 2), the track frame of the raw velocity estimate (n, 2, 2: rows along, across) and moving (n,) (that
+    estimate's speed >= static_speed). A pair counts if the pedestrian was present one forecast step before the
+    forecast tick, at it and at the lead's tick."""
     fc = ep.forecasts
     step = int(round(fc.dt / ep.dt))
     pos, act = ep.ped_states[:, :, :2], ep.ped_active
@@ -57,32 +66,47 @@ def residual_terms(ep, terms: list[list[list[np.ndarray]]], static_speed: float 
     seen = act[t] & act[t - step]
     frame = np.stack(track_frames(vel.reshape(-1, 2)), axis=1)  # (T' N, 2, 2)
     moving = np.linalg.norm(vel, axis=-1).reshape(-1) >= static_speed
+    out = []
     for h in range(horizon):
         tf = t + step * (h + 1)
         ok_t = tf < pos.shape[0]  # a prefix of the ticks, so the first n rows of frame and moving are theirs
         tt, ff = t[ok_t], tf[ok_t]
         n = tt.size * pos.shape[1]
         ok = (seen[ok_t] & act[ff]).reshape(-1)
-        r = (pos[ff] - fc.mean[tt, :, h]).reshape(n, 1, 2)
-        c = fc.cov[tt, :, h].reshape(n, 1, 2, 2) + 1e-9 * np.eye(2)
-        along, across, iso = ml_scale_terms(r, c, frame[:n])
-        for row, part in enumerate((along[ok & moving[:n]], across[ok & moving[:n]], iso[ok & ~moving[:n]],
-                                    iso[ok])):
-            terms[row][h].append(part)
+        now = pos[tt].reshape(n, 2)
+        out.append({"d": (fc.mean[tt, :, h].reshape(n, 2) - now)[ok], "r": (pos[ff].reshape(n, 2) - now)[ok],
+                    "cov": fc.cov[tt, :, h].reshape(n, 2, 2)[ok], "frame": frame[:n][ok], "moving": moving[:n][ok]})
+    return out
 
 
-def episode_terms(job: tuple[str, int]) -> tuple[str, list[list[list[np.ndarray]]]]:
-    """One episode (scenario name, seed) of mpc + unscaled mairl forecasts among the mairl crowd: its outcome and
-    its ML terms (terms[row][h], see :func:`residual_terms`)."""
+def pooled_calibration(samples: list[dict[str, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """From the pooled pairs of every lead (`forecast_samples`, concatenated): the mean gains (H,)
+    (:func:`mairl.predictors.game.ls_displacement_gains`), then the (3, H) maximum-likelihood covariance scales
+    (:func:`mairl.predictors.game.ml_scale_terms`, rows along, across, standing) of the residuals of the gained
+    means, and the pair counts (along, across, standing) at the first lead."""
+    horizon = len(samples)
+    gains = np.array([ls_displacement_gains(s["d"][:, None], s["r"][:, None])[0] for s in samples])  # (H,)
+    scales = []
+    for h, s in enumerate(samples):
+        resid = (s["r"] - gains[h] * s["d"]).reshape(-1, 1, 2)
+        along, across, iso = ml_scale_terms(resid, s["cov"].reshape(-1, 1, 2, 2) + 1e-9 * np.eye(2), s["frame"])
+        m = s["moving"]
+        scales.append(pooled_ml_scales([along[m]], [across[m]], [iso[~m]], [iso]))
+    first = samples[0]["moving"] if horizon else np.zeros(0, dtype=bool)
+    counts = [int(first.sum()), int(first.sum()), int((~first).sum())]
+    return gains, np.concatenate(scales, axis=1), counts
+
+
+def episode_samples(job: tuple[str, int]) -> tuple[str, list[dict[str, np.ndarray]]]:
+    """One episode (scenario name, seed) of mpc + uncalibrated mairl forecasts (the game's nominal mean and
+    max-ent covariance) among the mairl crowd: its outcome and its pairs (`forecast_samples`)."""
     name, seed = job
     predictor = MAIRLPredictor.with_default_weights(calibration="none")
     forecaster = MairlForecaster("mairl", ForecastSetup(crowd="mairl", predictor=predictor))
     scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml")
     ep = run_episode(scenario, make_planner("mpc"), make_crowd("mairl"), seed, predictor=forecaster,
                      planner_name="mpc", crowd_name="mairl", predictor_name="mairl")
-    terms: list[list[list[np.ndarray]]] = [[[] for _ in range(ForecastSetup().horizon)] for _ in range(4)]
-    residual_terms(ep, terms)
-    return ep.outcome.value, terms
+    return ep.outcome.value, forecast_samples(ep)
 
 
 PACKAGE_DIRS = tuple(Path(p.__file__).resolve().parent for p in (mairl, socnav))
@@ -121,10 +145,17 @@ def parse_seeds(parser: argparse.ArgumentParser, text: str) -> tuple[int, int]:
 
 
 def weights_document(base: dict, scale: list, counts: list[int], seeds: str, scenarios: list[str],
-                     command: str) -> dict:
-    """A copy of the weights document ``base`` with ``sim_cov_scale`` and how it was fitted in its provenance."""
+                     command: str, gain: list | None = None) -> dict:
+    """A copy of the weights document ``base`` with ``sim_cov_scale`` (and ``sim_mean_gain``) and how they were
+    fitted in its provenance."""
     data = json.loads(json.dumps(base))
     data["provenance"]["sim_cov_scale"] = scale
+    if gain is not None:
+        data["provenance"]["sim_mean_gain"] = gain
+        data["provenance"]["sim_mean_gain_fit"] = (
+            f"{command}: least-squares per-lead gains of the game forecast's displacement from the present "
+            f"position (mairl.predictors.game.ls_displacement_gains) on the same episodes; sim_cov_scale is "
+            f"fitted on the residuals of the gained means")
     data["provenance"]["sim_cov_scale_fit"] = (
         f"{command}: maximum-likelihood per-lead scales (rows along, across, standing) of the game's max-ent "
         f"covariance on socnav episodes ({len(scenarios)} scenarios {', '.join(scenarios)}, mpc + mairl among the "
@@ -155,26 +186,27 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError, KeyError, TypeError) as exc:
         ap.error(f"argument --weights: {base_path}: not a weights file ({exc})")
     horizon = ForecastSetup().horizon
-    terms: list[list[list[np.ndarray]]] = [[[] for _ in range(horizon)] for _ in range(4)]
+    parts: list[list[dict[str, np.ndarray]]] = [[] for _ in range(horizon)]
     jobs = [(name, seed) for name in scenarios for seed in range(a, b)]
     with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        results = map(episode_terms, jobs) if args.jobs == 1 else pool.map(episode_terms, jobs)
-        # in job order, so the pooled scales do not depend on --jobs
-        for (name, seed), (outcome, ep_terms) in zip(jobs, results, strict=True):
-            for row in range(4):
-                for h in range(horizon):
-                    terms[row][h].extend(ep_terms[row][h])
+        results = map(episode_samples, jobs) if args.jobs == 1 else pool.map(episode_samples, jobs)
+        # in job order, so the pooled values do not depend on --jobs
+        for (name, seed), (outcome, ep_samples) in zip(jobs, results, strict=True):
+            for h in range(horizon):
+                parts[h].append(ep_samples[h])
             print(f"{name} seed {seed}: {outcome}", flush=True)
-    scale = np.concatenate([pooled_ml_scales(*(terms[row][h] for row in range(4))) for h in range(horizon)],
-                           axis=1).tolist()  # (3, H)
-    counts = [int(sum(x.size for x in terms[row][0])) for row in range(3)]
-    args.out.write_text(json.dumps({"sim_cov_scale": scale, "counts_lead1": counts}, indent=1) + "\n")
-    print(np.round(np.array(scale), 3))
+    samples = [{k: np.concatenate([p[k] for p in parts[h]]) for k in parts[h][0]} for h in range(horizon)]
+    gains, scale_arr, counts = pooled_calibration(samples)
+    gain, scale = gains.tolist(), scale_arr.tolist()  # (H,), (3, H)
+    args.out.write_text(json.dumps({"sim_mean_gain": gain, "sim_cov_scale": scale, "counts_lead1": counts},
+                                   indent=1) + "\n")
+    print("mean gains", np.round(gains, 3))
+    print(np.round(scale_arr, 3))
     if args.out_weights is not None:
         command = shlex.join(["python", "experiments/calibrate_sim_cov.py", "--seeds", args.seeds, "--out",
                               args.out.name, "--out-weights", args.out_weights.name]
                              + ([] if args.scenarios == ",".join(SCENARIOS) else ["--scenarios", args.scenarios]))
-        doc = weights_document(base, scale, counts, args.seeds, scenarios, command)
+        doc = weights_document(base, scale, counts, args.seeds, scenarios, command, gain)
         args.out_weights.write_text(json.dumps(doc, indent=2) + "\n")
         print(f"wrote {args.out_weights}")
     return 0

@@ -162,6 +162,16 @@ def ml_scale_terms(resid: np.ndarray, cov: np.ndarray, frame: np.ndarray):
     return r[..., 0] ** 2 / c[..., 0, 0], r[..., 1] ** 2 / c[..., 1, 1], iso
 
 
+def ls_displacement_gains(displacement: np.ndarray, realized: np.ndarray) -> np.ndarray:
+    """Least-squares gains (H,) of forecast displacements: g_h = sum d . r / sum |d|^2 over the samples, d the
+    forecast mean minus the present position and r the realized position minus the present position (N, H, 2)
+    [m]; the gain of a lead without any displacement is 1. p + g_h d is the best scaled forecast of p + r in the
+    squared error."""
+    num = np.einsum("nhi,nhi->h", displacement, realized)
+    den = np.einsum("nhi,nhi->h", displacement, displacement)
+    return np.where(den > 0.0, num / np.where(den > 0.0, den, 1.0), 1.0)
+
+
 def pooled_ml_scales(along: list, across: list, standing: list, pooled: list) -> np.ndarray:
     """(3, H) scales from lists of (M_i, H) :func:`ml_scale_terms`: the mean along- and across-track terms of
     moving agents (rows 0, 1) and the mean isotropic term of standing agents (row 2). A row without samples falls
@@ -194,6 +204,9 @@ class GamePredictor:
     cov_scale: (3, H_fit) per-lead-time scales of the forecast covariance (along-track and across-track for
         moving agents, isotropic for standing ones), or (H_fit,) isotropic scales; None until fitted.
     track: the state estimate (fitted by ``fit``; None: the raw last-step estimate).
+    mean_gain: (H_fit,) per-lead-time gains of the forecast mean's displacement from the present position (the
+        mean is p + g_h (mu_h - p)), or None (1: the game's nominal trajectory as it is). Only the simulator
+        calibration sets them (``with_default_weights``); ``fit`` does not.
     """
 
     joint: bool = True
@@ -202,6 +215,7 @@ class GamePredictor:
     population: WeightPopulation | None = None
     cov_scale: np.ndarray | None = None
     track: TrackFilter | None = None
+    mean_gain: np.ndarray | None = None
     name: ClassVar[str] = "game"
 
     @property
@@ -415,6 +429,16 @@ class GamePredictor:
         out[~moving] = cov[~moving] * scale[2][None, :, None, None]
         return out
 
+    def _gained_mean(self, obs: Observation, mean: np.ndarray, horizon: int) -> np.ndarray:
+        """The forecast mean (N, H, 2) with ``mean_gain`` applied to its displacement from the present position
+        (beyond the fitted lead times the last gain); unchanged without gains."""
+        if self.mean_gain is None:
+            return mean
+        g = np.asarray(self.mean_gain, dtype=float).reshape(-1)
+        g = np.concatenate([g, np.repeat(g[-1:], max(horizon - g.size, 0))])[:horizon]  # (H,)
+        present = obs.xy[:, -1][:, None, :]  # (N, 1, 2)
+        return present + g[None, :, None] * (mean - present)
+
     def predict(self, observation: Observation, horizon: int, rng: np.random.Generator) -> GaussianForecast:
         """Forecast every agent of the scene for ``horizon`` steps (deterministic; rng unused)."""
         del rng
@@ -423,7 +447,7 @@ class GamePredictor:
         observation.require_finite()
         mean, cov = self._raw_forecast(observation, horizon, self.weights)
         cov = self._scaled_cov(observation, cov, horizon) + 1e-4 * np.eye(2)
-        return GaussianForecast(mean=mean, cov=cov, dt=observation.dt)
+        return GaussianForecast(mean=self._gained_mean(observation, mean, horizon), cov=cov, dt=observation.dt)
 
     def goal_hypothesis(self, observation: Observation, horizon: int, bearing_goals: np.ndarray) -> np.ndarray:
         """(N, 2) goals [m] of a goal hypothesis in this game's convention: at the distance of the inferred goal
@@ -454,7 +478,7 @@ class GamePredictor:
                              f"({observation.n_agents}, 2), got {goals.shape}")
         mean, cov = self._raw_forecast(observation, horizon, self.weights, goals)
         cov = self._scaled_cov(observation, cov, horizon) + 1e-4 * np.eye(2)
-        return GaussianForecast(mean=mean, cov=cov, dt=observation.dt)
+        return GaussianForecast(mean=self._gained_mean(observation, mean, horizon), cov=cov, dt=observation.dt)
 
     @classmethod
     def with_default_weights(cls, config: GamePredictorConfig | None = None,
@@ -471,6 +495,11 @@ class GamePredictor:
         what the game does not model in real tracks: tracking noise, scooters and cyclists at 2-2.5 m/s in the
         dense Speedway recording; in the simulator they make the forecast variances 2-5x too large); "none": the
         game's own max-ent covariance, unscaled. Both fits are of the joint (mairl) forecaster; maxent reuses them.
+        With "simulated", the mean too: ``sim_mean_gain`` (per-lead least-squares gains of the forecast's
+        displacement, fitted on the same episodes before the covariance scales; see ``mean_gain``), when the file
+        has it. The game's nominal trajectory toward a goal extrapolated 4.8 s ahead runs ahead of a walker who
+        keeps its speed (the stage goal cost pulls it forward: a lone walker at 1.3 m/s is forecast 1.75 m ahead
+        at 1.2 s instead of 1.56), which the simulated crowd's walkers do.
         """
         pop = load_default_population()
         prov = pop.provenance or {}
@@ -484,8 +513,10 @@ class GamePredictor:
             raise ValueError(f"with_default_weights: calibration must be 'simulated', 'recorded' or 'none', "
                              f"got {calibration!r}")
         scale = np.asarray(scale, dtype=float)
+        gain = prov.get("sim_mean_gain") if calibration == "simulated" else None
         return cls(config=config or SHIPPED_CONFIG, weights=pop.median,
-                   population=pop if cls.joint else None, cov_scale=scale, track=TrackFilter())
+                   population=pop if cls.joint else None, cov_scale=scale, track=TrackFilter(),
+                   mean_gain=None if gain is None else np.asarray(gain, dtype=float))
 
 
 @dataclass(frozen=True, eq=False)
