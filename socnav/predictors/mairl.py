@@ -37,9 +37,10 @@ def resolve_mairl_predictor(name: str, crowd: str = "") -> Any:
     The weights are read here, once: socnav.batch calls this when it sets up a job and hands the fitted predictor
     to the forecaster (ForecastSetup.predictor); a MairlForecaster built without one calls it in its constructor.
 
-    Covariance calibration (when `with_default_weights` takes `calibration`): the scales fitted on recorded
+    Calibration (when `with_default_weights` takes `calibration`): the covariance scales fitted on recorded
     tracks ("recorded") for the `replay` crowd, which moves the pedestrians along real recordings, and those
-    fitted on simulated episodes of the game crowd ("simulated") for every simulated crowd.
+    fitted on simulated episodes of the game crowd ("simulated", with the mean's per-lead displacement gains
+    fitted on the same episodes) for every simulated crowd.
     """
     from mairl.predictors import get_predictor, predictor_names
 
