@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+import socnav.crowds.mairl
 from mairl.grouping import COMPANION_MIN_SPEED, companions
 from mairl.population import WeightPopulation
 from socnav.crowds import make_crowd
@@ -68,3 +69,32 @@ def test_walkers_on_a_collision_course_are_not_companions_and_still_avoid_each_o
     assert c1 == 0 and c0 == 0
     np.testing.assert_allclose(with_rule, without, atol=1e-9)  # the rule never applied: same episode
     assert np.min(with_rule) > 0.5  # they passed without touching (0.5 m: the discs touch)
+
+
+def _converging(tmp_path: Path) -> tuple[np.ndarray, int]:
+    """Two companions 0.7 m apart walking +x at 1.3 m/s toward one goal point: their centre distance while both
+    are present, and the pedestrian contacts."""
+    WeightPopulation(("goal", "speed", "effort", "proximity", "ttc"),
+                     np.log([0.01092, 0.2684, 0.3621, 0.00407, 0.0861]), 1e-12 * np.eye(5)).save(tmp_path / "w.json")
+    peds = (PedestrianSpec(start=(-8.0, 0.0), goal=(8.0, 0.35), velocity=(1.3, 0.0)),
+            PedestrianSpec(start=(-8.0, 0.7), goal=(8.0, 0.35), velocity=(1.3, 0.0)))
+    s = Scenario(robot=RobotSpec(start=(0.0, -40.0), goal=(0.0, -45.0)),
+                 world=WorldSpec(bounds=(-20.0, 20.0, -50.0, 20.0)), duration=11.0, pedestrians=peds,
+                 crowd=CrowdSpec(model="mairl", mairl=MairlCrowdParams(weights=str(tmp_path / "w.json"),
+                                                                       temperature=0.0)))
+    ep = run_episode(s, Parked(), make_crowd("mairl"), seed=0)
+    both = ep.ped_active.all(axis=1)
+    return np.linalg.norm(ep.ped_states[both, 0, :2] - ep.ped_states[both, 1, :2], axis=1), int(ep.contacts.a.size)
+
+
+def test_companions_drifting_together_never_touch_and_the_reflex_is_what_keeps_them_apart(tmp_path: Path,
+                                                                                         monkeypatch) -> None:
+    """No interaction term keeps converging companions apart in their game; the contact reflex does (measured: min
+    centre distance 0.55 m with it; 0.496 and a contact without it; 0.7 with the rule off)."""
+    d, contacts = _converging(tmp_path)
+    assert contacts == 0
+    assert np.min(d) > 0.5  # the discs (radius 0.25) never touch
+    assert np.min(d) < 0.6  # they did come together: the companions were not pushed apart by their game
+    monkeypatch.setattr(socnav.crowds.mairl, "contact_reflex", lambda want, *args, **kwargs: want)
+    _, contacts = _converging(tmp_path)
+    assert contacts > 0
