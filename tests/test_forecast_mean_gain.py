@@ -86,3 +86,16 @@ def test_the_calibration_fits_the_gain_first_and_the_scales_on_the_gained_residu
     assert abs(scales[0, 0] - 0.04 / 0.01) < 0.1
     assert scales[1, 0] < 1e-5
     assert counts == [n, n, 0]
+
+
+@needs_weights
+@pytest.mark.parametrize("bad", [[], [1.0, float("nan")], [0.9, -0.1], "x"])
+def test_a_bad_gain_in_the_weights_file_names_the_field(monkeypatch, bad) -> None:
+    import mairl.predictors.game as game
+
+    pop = game.load_default_population()
+    prov = dict(pop.provenance or {}, sim_mean_gain=bad)
+    monkeypatch.setattr(game, "load_default_population", lambda: dataclasses.replace(pop, provenance=prov))
+    with pytest.raises(ValueError, match="sim_mean_gain"):
+        MAIRLPredictor.with_default_weights()
+    assert MAIRLPredictor.with_default_weights(calibration="recorded").mean_gain is None

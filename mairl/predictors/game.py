@@ -38,7 +38,7 @@ from mairl.features import DEFAULT_FEATURES, FeatureParams
 from mairl.grouping import GroupSplit, group_neighbours
 from mairl.irl import Demonstration, IRLConfig, adapt_weights, fit_mairl, single_agent_demo
 from mairl.policy import propagate_moments_batch
-from mairl.population import WeightPopulation, load_default_population
+from mairl.population import WeightPopulation, load_default_population, shipped_weights_path
 from mairl.solver import Game, GameSolverConfig, solve_games
 from mairl.types import GaussianForecast, Observation, Window
 
@@ -514,9 +514,17 @@ class GamePredictor:
                              f"got {calibration!r}")
         scale = np.asarray(scale, dtype=float)
         gain = prov.get("sim_mean_gain") if calibration == "simulated" else None
+        if gain is not None:
+            try:
+                gain = np.asarray(gain, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                gain = np.zeros(0)
+            if gain.size == 0 or not np.all(np.isfinite(gain)) or np.any(gain <= 0.0):
+                raise ValueError(f"{shipped_weights_path()}: provenance.sim_mean_gain must be a non-empty list of "
+                                 f"finite positive gains, got {prov.get('sim_mean_gain')!r}")
         return cls(config=config or SHIPPED_CONFIG, weights=pop.median,
                    population=pop if cls.joint else None, cov_scale=scale, track=TrackFilter(),
-                   mean_gain=None if gain is None else np.asarray(gain, dtype=float))
+                   mean_gain=gain)
 
 
 @dataclass(frozen=True, eq=False)
