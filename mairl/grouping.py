@@ -20,7 +20,8 @@ from enum import StrEnum
 
 import numpy as np
 
-__all__ = ["COMPANION_MIN_SPEED", "GroupSplit", "NeighbourGroup", "closest_approach", "companions", "group_neighbours"]
+__all__ = ["COMPANION_MIN_SPEED", "GroupSplit", "NeighbourGroup", "closest_approach", "companions", "group_neighbours",
+           "relative_closest_approach"]
 
 COMPANION_MIN_SPEED = 0.3
 """Both agents of a companion pair walk at least this fast [m/s] (see `companions`)."""
@@ -62,10 +63,15 @@ def closest_approach(position: np.ndarray, velocity: np.ndarray, horizon_time: f
     """
     q = position if other_position is None else other_position
     w = velocity if other_velocity is None else other_velocity
-    dp = position[:, None, :] - q[None, :, :]  # (M, K, 2)
-    dv = velocity[:, None, :] - w[None, :, :]  # (M, K, 2)
-    vv = np.sum(dv * dv, axis=-1)  # (M, K)
-    tau = np.clip(-np.sum(dp * dv, axis=-1) / np.maximum(vv, 1e-12), 0.0, horizon_time)  # (M, K)
+    return relative_closest_approach(position[:, None, :] - q[None, :, :], velocity[:, None, :] - w[None, :, :],
+                                     horizon_time)
+
+
+def relative_closest_approach(dp: np.ndarray, dv: np.ndarray, horizon_time: float) -> np.ndarray:
+    """Closest distances (...) [m] within [0, horizon_time] [s] of pairs with relative positions dp and velocities
+    dv (..., 2) [m, m/s] kept constant (`closest_approach` on given pairs, element by element the same values)."""
+    vv = np.sum(dv * dv, axis=-1)
+    tau = np.clip(-np.sum(dp * dv, axis=-1) / np.maximum(vv, 1e-12), 0.0, horizon_time)
     return np.linalg.norm(dp + dv * tau[..., None], axis=-1)
 
 

@@ -110,3 +110,22 @@ def test_a_walker_that_turns_into_a_standing_person_while_passing_it_never_touch
     gaps = np.linalg.norm(pos[:, 0] - person, axis=1) - 2 * R
     assert gaps.min() > 0.0
     assert speed[-1, 0] < 0.1  # it stands in front of the person
+
+
+def test_the_reflex_course_test_on_given_pairs_equals_the_all_pairs_closest_approach_bit_for_bit() -> None:
+    """contact_reflex tests the collision course on its near pairs only (mairl.grouping.relative_closest_approach);
+    element by element it is closest_approach's value, so the reflex's output is unchanged (bit-identical
+    episodes on this machine; results/bench/speed.md, last section)."""
+    from mairl.grouping import relative_closest_approach
+
+    rng = np.random.default_rng(5)
+    pos, vel = rng.normal(size=(30, 2)) * 3.0, rng.normal(size=(30, 2))
+    vel[3] = vel[4]  # a pair at equal velocity (dv = 0)
+    other, other_vel = rng.normal(size=(12, 2)) * 3.0, rng.normal(size=(12, 2))
+    for h in (np.inf, 1.5, 0.0):
+        full = closest_approach(pos, vel, h, other, other_vel)  # (30, 12)
+        i, j = np.nonzero(rng.random(full.shape) < 0.3)
+        np.testing.assert_array_equal(relative_closest_approach(pos[i] - other[j], vel[i] - other_vel[j], h),
+                                      full[i, j])
+        np.testing.assert_array_equal(closest_approach(pos, vel, h), relative_closest_approach(
+            pos[:, None] - pos[None], vel[:, None] - vel[None], h))

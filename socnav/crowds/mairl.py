@@ -12,7 +12,13 @@ import numpy as np
 from mairl import DoubleIntegrator, Game, GameSolverConfig, solve_game
 from mairl.dynamics import constant_velocity_rollout
 from mairl.features import FeatureParams
-from mairl.grouping import NeighbourGroup, closest_approach, companions, group_neighbours  # noqa: F401 (socnav.crowds re-exports)
+from mairl.grouping import (  # noqa: F401 (socnav.crowds re-exports)
+    NeighbourGroup,
+    closest_approach,
+    companions,
+    group_neighbours,
+    relative_closest_approach,
+)
 from mairl.population import WeightPopulation, load_default_crowd_population
 from mairl.solver import GamePolicySolution, solve_games
 from socnav.crowds.base import RouteFollower, unit
@@ -199,11 +205,16 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
     obstacle = np.zeros(near.shape, dtype=bool)
     obstacle[:, m:] = True
 
+    ii, jj = np.nonzero(near & ~obstacle)  # the near pedestrian pairs: the only ones whose course is tested
+
     def binding(v: np.ndarray) -> np.ndarray:
         """(M, M + K): the near discs whose cap binds on velocities v (M, 2): every obstacle, and each pedestrian
-        whose straight-line closest approach at v against its current velocity comes within the margin."""
-        on_course = closest_approach(position, v, np.inf, other_pos, other_vel) < contact
-        return near & (obstacle | on_course)
+        whose straight-line closest approach at v against its current velocity comes within the margin
+        (mairl.grouping.closest_approach, element by element on the near pairs only)."""
+        out = near & obstacle
+        out[ii, jj] = relative_closest_approach(position[ii] - other_pos[jj], v[ii] - other_vel[jj],
+                                                np.inf) < contact[ii, jj]
+        return out
 
     out = want.copy()
     result = clip_velocity(out, velocity, max_speed, max_accel, dt)  # (M, 2) what the physics would realize
