@@ -676,6 +676,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dev-fraction", type=float, default=0.6,
                     help="Speedway dev sets: the start-frame quantile that splits each recording's training windows "
                          "(mairl.data.development_splits; fitting windows end before it, scored ones start after it)")
+    ap.add_argument("--speedway-training", choices=["own", "both"], default="own",
+                    help="Speedway dev sets: fit each on its own recording's fitting windows (default) or on both "
+                         "recordings' (mairl.data.development_splits speedway_training; dev_goals15.md, sixth pass)")
     ap.add_argument("--references", action="store_true", help="--study predictor: also fit and score cv and mairl")
     ap.add_argument("--cache", type=Path, default=None, help="pickle the fitted model and solved modes here (reused)")
     ap.add_argument("--study", choices=["all", "sampling", "posterior", "fifth", "predictor", "joint"], default="all",
@@ -696,7 +699,8 @@ def main(argv: list[str] | None = None) -> int:
         old = getattr(config, key)
         config = replace(config, **{key: None if value == "none" else type(old or 1.0)(value)
                                     if not isinstance(old, str) else value})
-    for split in development_splits(args.data_dir, dev_fraction=args.dev_fraction):
+    for split in development_splits(args.data_dir, dev_fraction=args.dev_fraction,
+                                    speedway_training=args.speedway_training):
         if split.name not in args.sets.split(","):
             continue
         train, test = list(split.train), list(split.test)

@@ -91,6 +91,9 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frame-step", type=_positive_int, default=10, help="sgan: frame ids per step (default 10)")
     p.add_argument("--dt", type=positive_float, default=0.4, help="sgan: seconds per step (default 0.4)")
     p.add_argument("--scenes", default=None, help="ethucy: comma-separated subset of eth,hotel,univ,zara1,zara2")
+    p.add_argument("--speedway-training", choices=["own", "both"], default="own",
+                   help="speedway: fit each recording's scene on its own recording's training windows (default) or "
+                        "on both recordings' (one intersection in one LiDAR frame)")
     p.add_argument("--predictors", type=_predictor_list, default=["cv"],
                    help="comma-separated registered predictor names (default: cv)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
@@ -114,6 +117,8 @@ def _evaluate_command(args: argparse.Namespace) -> str:
         parts += ["--data-dir", str(args.data_dir)]
     if args.scenes:
         parts += ["--scenes", args.scenes]
+    if args.dataset == "speedway" and args.speedway_training != "own":
+        parts += ["--speedway-training", args.speedway_training]
     parts += ["--predictors", ",".join(args.predictors), "--out", str(args.out)]
     if args.seed != 0:
         parts += ["--seed", str(args.seed)]
@@ -149,6 +154,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             args.data_dir = Path(root) / args.dataset
     if args.scenes and args.dataset != "ethucy":
         parser.error("--scenes is for --dataset ethucy")
+    if args.dataset != "speedway" and args.speedway_training != "own":
+        parser.error("--speedway-training is for --dataset speedway")
     check_out_dir(parser, args.out)
     splits = _load_splits(args, parser)
     for sp in splits:
@@ -193,7 +200,8 @@ def _load_splits(args: argparse.Namespace, parser: argparse.ArgumentParser):
                 parser.error(f"unknown scene(s) {', '.join(bad)}; choose from {', '.join(ETHUCY_SCENES)}")
             splits = ethucy_splits(args.data_dir, scenes)
         elif args.dataset == "speedway":
-            splits = speedway_splits(args.data_dir)
+            # evaluate: --speedway-training (default own); fit: each scene of --scenes contributes its own windows
+            splits = speedway_splits(args.data_dir, training=getattr(args, "speedway_training", "own"))
         else:
             name = args.name or _sgan_scene_name(args.test[0])
             splits = (standard_split(name, args.train, args.test, frame_step=args.frame_step, dt=args.dt),)

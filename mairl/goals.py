@@ -50,13 +50,17 @@ __all__ = [
 _SHARED_FRAMES = (
     (re.compile(r"^crowds_zara0\d$"), "zara"),
     (re.compile(r"^(students00\d|uni_examples)$"), "students"),
+    (re.compile(r"^speedway_\d{8}-\d{6}$"), "speedway"),
 )
-"""File stems whose recordings share a coordinate frame (the UCY scenes; measured by the issue)."""
+"""File stems whose recordings share a coordinate frame: the UCY scenes (measured by the issue) and the BlueCity
+Speedway recordings (one LiDAR at one intersection: both recordings' pedestrians walk the same sidewalks and
+crosswalks at the same coordinates)."""
 
 
 def frame_key(source: str) -> str:
     """The coordinate frame of a recording: the file stem without a ``_train``/``_val``/``_test`` suffix, with
-    crowds_zara01/02/03 mapped to ``zara`` and students001/003 and uni_examples to ``students``."""
+    crowds_zara01/02/03 mapped to ``zara``, students001/003 and uni_examples to ``students`` and the Speedway
+    recordings (``speedway_YYYYMMDD-HHMMSS``) to ``speedway``."""
     stem = re.sub(r"_(train|val|test)$", "", Path(str(source)).stem)
     for pattern, key in _SHARED_FRAMES:
         if pattern.match(stem):

@@ -15,7 +15,8 @@ def test_frames_shared_by_the_ucy_files_and_separate_otherwise():
     assert {frame_key(f) for f in ("students001.txt", "a/students003_val.txt", "uni_examples_train.txt")} == {
         "students"}
     assert frame_key("biwi_eth.txt") == "biwi_eth" and frame_key("biwi_hotel_train.txt") == "biwi_hotel"
-    assert frame_key("speedway_20240325-145445.csv") == "speedway_20240325-145445"
+    # the two BlueCity recordings: one LiDAR frame (tests/test_speedway_training.py)
+    assert frame_key("speedway_20240325-145445.csv") == frame_key("speedway_20240323-134059.csv") == "speedway"
 
 
 def test_kmeans_recovers_two_exit_regions_and_their_shares():

@@ -5,7 +5,8 @@
   windows from ``<scene>/train`` (the first ~80% of every other file); ``val`` is not used.
 - Speedway (BlueCity LiDAR, 10 Hz): pedestrians only, every 4th frame (2.5 Hz), the first 60% of the resampled
   steps train and the last 40% test; a window belongs to a split only if it lies wholly inside it. Each CSV
-  recording is its own scene (``dense`` = 20240325-145445, ``small`` = 20240323-134059).
+  recording is its own scene (``dense`` = 20240325-145445, ``small`` = 20240323-134059), fitted on its own
+  training windows (``training="both"``: on both recordings', one intersection in one LiDAR frame).
 - Any standard-format data (``sgan``): training and test files given explicitly.
 
 Windows follow :class:`WindowConfig` (observe 8, predict 12, >= 2 complete agents, stride 1).
@@ -14,7 +15,7 @@ Windows follow :class:`WindowConfig` (observe 8, predict 12, >= 2 complete agent
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ __all__ = [
     "ETHUCY_DEV_FILES",
     "ETHUCY_SCENES",
     "SPEEDWAY_RECORDINGS",
+    "SPEEDWAY_TRAINING",
     "SceneSplit",
     "WindowConfig",
     "development_splits",
@@ -201,28 +203,60 @@ def speedway_split(
     )
 
 
+SPEEDWAY_TRAINING = ("own", "both")
+"""How a Speedway scene is fitted (:func:`speedway_splits`): on the training windows of its own recording only
+(the protocol's default), or of both recordings."""
+
+
 def speedway_splits(
-    speedway_dir: str | Path, *, config: WindowConfig = WindowConfig(), every: int = 4, train_fraction: float = 0.6
+    speedway_dir: str | Path, *, config: WindowConfig = WindowConfig(), every: int = 4, train_fraction: float = 0.6,
+    training: str = "own",
 ) -> tuple[SceneSplit, ...]:
     """Both Speedway recordings (``dense``, ``small``) as two scenes; ``speedway_dir`` holds the CSV files.
+
+    Each scene's test windows are its own recording's last 40 % (:func:`speedway_split`). training: ``"own"``
+    (default): a scene is fitted on its own recording's training windows. ``"both"``: on the training windows of
+    both recordings (its own first, then the other's). Both recordings are of the same intersection in the same
+    LiDAR frame (:func:`mairl.goals.frame_key` maps both to ``speedway``), so the other recording's training part
+    is more training data of the same place, as the other UCY files are for a zara fold; no recording's test part
+    is used. Not the default: on the development split it helped at one cut and hurt at another
+    (results/prediction/dev_goals15.md, "Sixth pass").
 
     The shared data root (holding ``speedway/``) works too. ``paper_tracks.csv`` is not a recording (its tracks
     are re-indexed to start at frame 0) and is never used here.
     """
+    if training not in SPEEDWAY_TRAINING:
+        raise ValueError(f"speedway_splits: training must be one of {', '.join(SPEEDWAY_TRAINING)}, "
+                         f"got {training!r}")
     root = Path(speedway_dir)
     if (root / "speedway").is_dir() and not (root / SPEEDWAY_RECORDINGS["dense"]).exists():
         root = root / "speedway"
     missing = [f for f in SPEEDWAY_RECORDINGS.values() if not (root / f).is_file()]
     if missing:
         raise FileNotFoundError(f"Speedway recording(s) not found in {root}: {', '.join(missing)}")
-    return tuple(
+    own = tuple(
         speedway_split(root / fname, name, config=config, every=every, train_fraction=train_fraction)
         for name, fname in SPEEDWAY_RECORDINGS.items()
     )
+    return own if training == "own" else _pooled_training(own)
+
+
+def _pooled_training(splits: Sequence[SceneSplit]) -> tuple[SceneSplit, ...]:
+    """Each split fitted on its own training windows followed by every other split's (test windows unchanged)."""
+    out = []
+    for s in splits:
+        others = [o for o in splits if o is not s]
+        out.append(replace(
+            s, train=WindowSet.concat([s.train] + [o.train for o in others]),
+            protocol=s.protocol + "; fitted on the training windows of " + " and ".join(
+                [f"{s.name} (own)"] + [o.name for o in others]) + " (same intersection, same frame)",
+            reads=s.reads + tuple(r for o in others for r in o.reads)))
+    return tuple(out)
 
 
 def development_splits(
-    data_root: str | Path, *, config: WindowConfig = WindowConfig(), dev_fraction: float = 0.6
+    data_root: str | Path, *, config: WindowConfig = WindowConfig(), dev_fraction: float = 0.6,
+    speedway_training: str = "own",
 ) -> tuple[SceneSplit, ...]:
     """Development scenes for choosing a predictor's settings, disjoint from every protocol's test windows.
 
@@ -230,7 +264,8 @@ def development_splits(
       same files are in every fold), score on their ``val`` parts. No ETH/UCY fold tests on these files.
     - ``dense-dev`` / ``small-dev``: each Speedway recording's protocol training windows split again by start
       frame: windows ending before the ``dev_fraction`` quantile of start frames fit, windows starting at or after
-      it score. All lie in the protocol's training part.
+      it score. All lie in the protocol's training part. speedway_training ``"both"``: each is fitted on the fitting
+      windows of both (as :func:`speedway_splits` with ``training="both"``), scored on its own.
 
     ``data_root`` holds ``ethucy/`` and ``speedway/``.
     """
@@ -239,16 +274,20 @@ def development_splits(
     out = [standard_split("ethucy-dev", [eth / "train" / f"{f}_train.txt" for f in ETHUCY_DEV_FILES],
                           [eth / "val" / f"{f}_val.txt" for f in ETHUCY_DEV_FILES], config=config,
                           protocol="development: ETH/UCY " + ", ".join(ETHUCY_DEV_FILES) + " train -> val")]
-    for split in speedway_splits(root / "speedway", config=config):
+    if speedway_training not in SPEEDWAY_TRAINING:
+        raise ValueError(f"development_splits: speedway_training must be one of {', '.join(SPEEDWAY_TRAINING)}, "
+                         f"got {speedway_training!r}")
+    speedway = []
+    for split in speedway_splits(root / "speedway", config=config, training="own"):
         train = split.train
         cut = np.quantile([w.frame[0] for w in train], dev_fraction)
         fit = [i for i, w in enumerate(train) if w.frame[-1] < cut]
         score = [i for i, w in enumerate(train) if w.frame[0] >= cut]
-        out.append(SceneSplit(
+        speedway.append(SceneSplit(
             name=f"{split.name}-dev",
             train=WindowSet(tuple(train[i] for i in fit), train.summaries),
             test=WindowSet(tuple(train[i] for i in score), train.summaries),
             protocol=f"development: Speedway {split.name} protocol-training windows split at start frame {cut:g}",
             reads=split.reads,
         ))
-    return tuple(out)
+    return tuple(out) + (tuple(speedway) if speedway_training == "own" else _pooled_training(speedway))
