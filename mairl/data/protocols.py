@@ -225,9 +225,7 @@ def speedway_splits(
     The shared data root (holding ``speedway/``) works too. ``paper_tracks.csv`` is not a recording (its tracks
     are re-indexed to start at frame 0) and is never used here.
     """
-    if training not in SPEEDWAY_TRAINING:
-        raise ValueError(f"speedway_splits: training must be one of {', '.join(SPEEDWAY_TRAINING)}, "
-                         f"got {training!r}")
+    _check_training("speedway_splits", "training", training)
     root = Path(speedway_dir)
     if (root / "speedway").is_dir() and not (root / SPEEDWAY_RECORDINGS["dense"]).exists():
         root = root / "speedway"
@@ -239,6 +237,11 @@ def speedway_splits(
         for name, fname in SPEEDWAY_RECORDINGS.items()
     )
     return own if training == "own" else _pooled_training(own)
+
+
+def _check_training(where: str, argument: str, value: str) -> None:
+    if value not in SPEEDWAY_TRAINING:
+        raise ValueError(f"{where}: {argument} must be one of {', '.join(SPEEDWAY_TRAINING)}, got {value!r}")
 
 
 def _pooled_training(splits: Sequence[SceneSplit]) -> tuple[SceneSplit, ...]:
@@ -274,9 +277,7 @@ def development_splits(
     out = [standard_split("ethucy-dev", [eth / "train" / f"{f}_train.txt" for f in ETHUCY_DEV_FILES],
                           [eth / "val" / f"{f}_val.txt" for f in ETHUCY_DEV_FILES], config=config,
                           protocol="development: ETH/UCY " + ", ".join(ETHUCY_DEV_FILES) + " train -> val")]
-    if speedway_training not in SPEEDWAY_TRAINING:
-        raise ValueError(f"development_splits: speedway_training must be one of {', '.join(SPEEDWAY_TRAINING)}, "
-                         f"got {speedway_training!r}")
+    _check_training("development_splits", "speedway_training", speedway_training)
     speedway = []
     for split in speedway_splits(root / "speedway", config=config, training="own"):
         train = split.train
