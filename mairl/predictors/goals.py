@@ -63,10 +63,11 @@ from mairl.predictors.game import GamePredictorConfig, _demo_arrays, companion_p
 from mairl.solver import Game, GameSolverConfig, solve_game
 from mairl.types import GaussianMixtureForecast, Observation, Window
 
-__all__ = ["DECOUPLED_FEATURES", "ERROR_SCALE_BOUNDS", "POSTERIOR_BOUNDS", "POSTERIOR_TOLERANCE", "GoalMixtureConfig",
-           "GoalMixturePredictor", "SelectionData", "error_scale_nll", "fit_error_scales", "fit_posterior",
-           "likelihood_gradient_norm", "mode_goals", "posterior_log_weights", "posterior_mean_error", "posterior_nll",
-           "posterior_starts", "solve_decoupled_games"]
+__all__ = ["DECOUPLED_FEATURES", "ERROR_SCALE_BOUNDS", "POSTERIOR_BOUNDS", "POSTERIOR_TOLERANCE",
+           "GoalMixtureConfig", "GoalMixturePredictor", "SelectionData", "error_scale_nll", "fit_cov_scale",
+           "fit_error_scales", "fit_posterior", "fit_posterior_two_scale", "likelihood_gradient_norm", "mode_goals",
+           "posterior_log_weights", "posterior_mean_error", "posterior_nll", "posterior_starts",
+           "solve_decoupled_games"]
 
 DECOUPLED_FEATURES: tuple[str, ...] = ("goal_direction", "speed", "effort")
 """Features of the decoupled goal games (``interaction=False``): the goal-direction game without proximity."""
@@ -134,6 +135,12 @@ class GoalMixtureConfig:
     held, :func:`fit_error_scales`). The mixture mean is unchanged. Fifth pass, development split
     (``results/prediction/dev_goals15.md``): NLL better on all three sets and best-of-20 much better on Speedway,
     but ETH/UCY dev best-of-20 worse, so it is not the default."""
+    posterior_errors: str = "single"
+    """Error model under which the posterior's parameters are fitted: ``single`` (one covariance scale, jointly
+    with it) or ``two_scale`` (jointly with a two-scale error mixture, :func:`fit_posterior_two_scale`: the
+    heavy-tailed errors of the modes then weigh less in the posterior's fit). With ``two_scale`` the emitted
+    forecast still follows ``error_scales``: its one scale (or its two-scale mixture) is refitted with the robust
+    posterior held."""
 
     def __post_init__(self) -> None:
         if self.pref_speed not in ("present", "mean"):
@@ -149,6 +156,11 @@ class GoalMixtureConfig:
                              f"{self.selection_goals!r}")
         if self.error_scales not in (1, 2):
             raise ValueError(f"GoalMixtureConfig.error_scales must be 1 or 2, got {self.error_scales!r}")
+        if self.posterior_errors not in ("single", "two_scale"):
+            raise ValueError(f"GoalMixtureConfig.posterior_errors must be 'single' or 'two_scale', got "
+                             f"{self.posterior_errors!r}")
+        if self.posterior_errors == "two_scale" and self.posterior_objective != "nll":
+            raise ValueError("GoalMixtureConfig.posterior_errors='two_scale' needs posterior_objective='nll'")
         if self.speed_gain is not None and not self.speed_gain > 0:
             raise ValueError(f"GoalMixtureConfig.speed_gain must be positive or None, got {self.speed_gain}")
 
@@ -481,9 +493,19 @@ class GoalMixturePredictor:
             data, cfg.posterior_objective, posterior_starts(cfg.posterior_design, cfg.posterior_starts, cfg.seed),
             exact=cfg.posterior_design == "grid")
         error_mix, mix_report = None, {}
+        params = np.array([posterior.kappa, posterior.kappa_last, posterior.prior_power, posterior.dist_power,
+                           posterior.keep_bias, posterior.turn_weight, posterior.local_power])
+        if cfg.posterior_errors == "two_scale":
+            params, robust_mix, robust_nll, robust_grad = fit_posterior_two_scale(params, data, scale)
+            posterior = GoalPosterior(kappa=float(params[0]), kappa_last=float(params[1]),
+                                      prior_power=float(params[2]), dist_power=float(params[3]),
+                                      keep_bias=float(params[4]), turn_weight=float(params[5]),
+                                      local_power=float(params[6]))
+            scale, nll, scale_grad = fit_cov_scale(params, data)
+            pgrad = np.append(robust_grad[:7], scale_grad[7])  # each part at its own objective's optimum
+            starts = {**starts, "robust_error_mix": robust_mix.tolist(), "robust_selection_nll": robust_nll,
+                      "robust_gradient_norm": float(np.linalg.norm(robust_grad))}
         if cfg.error_scales == 2:
-            params = np.array([posterior.kappa, posterior.kappa_last, posterior.prior_power, posterior.dist_power,
-                               posterior.keep_bias, posterior.turn_weight, posterior.local_power])
             error_mix, mix_nll_value, mix_grad = fit_error_scales(params, data, scale)
             mix_report = {"error_mix": error_mix.tolist(), "error_mix_selection_nll": mix_nll_value,
                           "error_mix_gradient_norm": float(np.linalg.norm(mix_grad))}
@@ -767,6 +789,42 @@ def fit_error_scales(params: np.ndarray, data: SelectionData, scale: float) -> t
     q = 1.0 / (1.0 + np.exp(-x[2]))
     mix = np.array([[1.0 - q, np.exp(x[0])], [q, np.exp(x[1])]])
     return mix[np.argsort(mix[:, 1])], f(x), projected_gradient(f, x, bounds)
+
+
+def fit_posterior_two_scale(params: np.ndarray, data: SelectionData, scale: float
+                            ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """((7,) posterior parameters, (2, 2) error mixture rows (weight, scale), mean NLL, projected gradient (10,)) of
+    the posterior refitted jointly with the two-scale error mixture (:func:`error_scale_nll` over the posterior's
+    7 parameters and (log s_1, log s_2, logit q)) by L-BFGS-B, started from the single-scale fit ``params`` /
+    ``scale`` and the mixture :func:`fit_error_scales` finds with those held (``posterior_errors = 'two_scale'``).
+    The error mixture's components are sorted by scale; the gradient is in the optimizer's order."""
+    from scipy.optimize import minimize
+
+    mix0, _, _ = fit_error_scales(params, data, scale)
+    x0 = np.concatenate([params, np.log(mix0[:, 1]), [np.log(mix0[1, 0] / mix0[0, 0])]])
+    bounds = list(POSTERIOR_BOUNDS[:7]) + list(ERROR_SCALE_BOUNDS)
+
+    def f(x):
+        return error_scale_nll(x[7:], x[:7], data)
+
+    res = minimize(f, x0, method="L-BFGS-B", bounds=bounds, options={"maxiter": 1000})
+    x = res.x
+    q = 1.0 / (1.0 + np.exp(-x[9]))
+    mix = np.array([[1.0 - q, np.exp(x[7])], [q, np.exp(x[8])]])
+    return x[:7].copy(), mix[np.argsort(mix[:, 1])], float(f(x)), projected_gradient(f, x, bounds)
+
+
+def fit_cov_scale(params: np.ndarray, data: SelectionData) -> tuple[float, float, np.ndarray]:
+    """(scale, mean NLL, projected gradient (8,) with the posterior's 7 components 0) of the one covariance scale
+    minimising :func:`posterior_nll` with the posterior ``params`` (7,) held."""
+    from scipy.optimize import minimize_scalar
+
+    lo, hi = POSTERIOR_BOUNDS[7]
+    res = minimize_scalar(lambda v: posterior_nll(np.append(params, v), data), bounds=(lo, hi), method="bounded",
+                          options={"xatol": 1e-8})
+    ls = float(res.x)
+    g = projected_gradient(lambda v: posterior_nll(np.append(params, v), data), np.array([ls]), [(lo, hi)])
+    return float(np.exp(ls)), float(posterior_nll(np.append(params, ls), data)), np.append(np.zeros(7), g)
 
 
 def projected_gradient(f, x: np.ndarray, bounds: Sequence[tuple[float, float]], step: float = 1e-5) -> np.ndarray:
