@@ -76,12 +76,14 @@ def relative_closest_approach(dp: np.ndarray, dv: np.ndarray, horizon_time: floa
 
 
 def companions(position: np.ndarray, velocity: np.ndarray, distance: float, speed_difference: float,
-               min_speed: float = COMPANION_MIN_SPEED) -> np.ndarray:
-    """Pairs walking together (M, M) bool, symmetric, False on the diagonal: both walk at least `min_speed`
-    [m/s], their centres are closer than `distance` [m] and their velocities differ by less than
-    `speed_difference` [m/s] (a walking group in the sense of Moussaid et al. 2010: near each other, same
-    velocity). Such a pair has nothing to resolve: at constant velocity it keeps its distance (|dv| small), so the
-    MAIRL crowd takes it out of its members' interaction terms (`distance` 0: no pair is a companion pair).
+               min_speed: float = COMPANION_MIN_SPEED, standing: bool = False) -> np.ndarray:
+    """Pairs walking (or standing) together (M, M) bool, symmetric, False on the diagonal: their centres are closer
+    than `distance` [m] and either both walk at least `min_speed` [m/s] with velocities differing by less than
+    `speed_difference` [m/s] (a walking group in the sense of Moussaid et al. 2010: near each other, same velocity)
+    or, with `standing`, both stand (slower than `min_speed`: a group standing together). Such a pair has nothing to
+    resolve: at constant velocity it keeps its distance (|dv| small), so the MAIRL crowd takes it out of its
+    members' interaction terms (`distance` 0: no pair is a companion pair). A walker and a stander are never
+    companions.
 
     position, velocity (M, 2) [m, m/s].
     """
@@ -91,7 +93,10 @@ def companions(position: np.ndarray, velocity: np.ndarray, distance: float, spee
     dp = np.linalg.norm(position[:, None, :] - position[None, :, :], axis=-1)  # (M, M)
     dv = np.linalg.norm(velocity[:, None, :] - velocity[None, :, :], axis=-1)  # (M, M)
     walking = np.linalg.norm(velocity, axis=-1) >= min_speed  # (M,)
-    out = (dp < distance) & (dv < speed_difference) & walking[:, None] & walking[None, :]
+    together = (dv < speed_difference) & walking[:, None] & walking[None, :]
+    if standing:
+        together |= ~walking[:, None] & ~walking[None, :]
+    out = (dp < distance) & together
     np.fill_diagonal(out, False)
     return out
 

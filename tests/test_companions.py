@@ -98,3 +98,42 @@ def test_companions_drifting_together_never_touch_and_the_reflex_is_what_keeps_t
     monkeypatch.setattr(socnav.crowds.mairl, "contact_reflex", lambda want, *args, **kwargs: want)
     _, contacts = _converging(tmp_path)
     assert contacts > 0
+
+
+def test_standers_near_each_other_are_companions_only_with_the_standing_rule() -> None:
+    pos = np.array([[0.0, 0.0], [0.0, 0.8], [0.0, 3.0], [1.0, 0.0]])
+    vel = np.array([[0.0, 0.0], [0.1, 0.0], [0.0, 0.0], [0.35, 0.0]])  # 0-2 stand, 3 walks slowly past them
+    off = companions(pos, vel, 2.0, 0.4)
+    on = companions(pos, vel, 2.0, 0.4, standing=True)
+    assert not off.any()  # the walking rule needs both at COMPANION_MIN_SPEED or more
+    assert np.array_equal(on, on.T) and not on.diagonal().any()
+    # 0-1: both stand, 0.8 m apart; 0-2 and 1-2: 3.0 and 2.2 m apart; 3 walks (|v| 0.35), so never a stander's
+    # companion even though |dv| 0.25-0.35 < 0.4
+    assert {(int(i), int(j)) for i, j in zip(*np.nonzero(np.triu(on)), strict=True)} == {(0, 1)}
+    assert not companions(pos, vel, 0.0, 0.4, standing=True).any()  # distance 0: off
+
+
+def _from_rest(tmp_path: Path, standing: bool) -> np.ndarray:
+    """Two pedestrians standing 0.8 m apart side by side, both setting off at once toward goals 16 m ahead on
+    parallel lines: their centre distance per tick while both are present. Unscaled interaction weights, Nash
+    means."""
+    WeightPopulation(("goal", "speed", "effort", "proximity", "ttc"),
+                     np.log([0.01092, 0.2684, 0.3621, 0.00407, 0.0861]), 1e-12 * np.eye(5)).save(tmp_path / "w.json")
+    peds = (PedestrianSpec(start=(-8.0, 0.0), goal=(8.0, 0.0)), PedestrianSpec(start=(-8.0, 0.8), goal=(8.0, 0.8)))
+    s = Scenario(robot=RobotSpec(start=(0.0, -40.0), goal=(0.0, -45.0)),
+                 world=WorldSpec(bounds=(-20.0, 20.0, -50.0, 20.0)), duration=12.0, pedestrians=peds,
+                 crowd=CrowdSpec(model="mairl", mairl=MairlCrowdParams(
+                     weights=str(tmp_path / "w.json"), temperature=0.0, companions_standing=standing)))
+    ep = run_episode(s, Parked(), make_crowd("mairl"), seed=0)
+    both = ep.ped_active.all(axis=1)
+    return np.linalg.norm(ep.ped_states[both, 0, :2] - ep.ped_states[both, 1, :2], axis=1)
+
+
+def test_a_group_setting_off_from_rest_keeps_together_with_the_standing_rule(tmp_path: Path) -> None:
+    together = _from_rest(tmp_path, True)
+    apart = _from_rest(tmp_path, False)
+    assert together.size > 50 and apart.size > 50
+    # standing companions at the first pass, walking companions after it: nothing acts sideways, 0.8 m throughout
+    assert np.max(np.abs(together - 0.8)) < 0.05
+    # without the standing rule their first game (both at rest) has them avoid each other: they spread
+    assert np.max(apart) > 0.8 + 0.1

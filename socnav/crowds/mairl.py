@@ -352,9 +352,10 @@ class MairlCrowd:
     weights 0; the pedestrians' pair weight on avoiding it is robot_visibility (0: the robot is not in any game), so
     with visibility 1 (the default) they yield to it as to a person. A seen robot near a group whose game is full
     enters that game as a non-reactive obstacle at constant velocity (like the other neighbours left out).
-    Companions (`mairl.grouping.companions`: both walking, closer than companion_distance, velocities within
-    companion_speed_difference) walk together: in their game neither avoids the other (pair weight 0), since at
-    constant velocity they keep their distance and the interaction terms would only push a walking group apart;
+    Companions (`mairl.grouping.companions`: closer than companion_distance and both walking with velocities
+    within companion_speed_difference or, with companions_standing, both standing) keep together: in their game
+    neither avoids the other (pair weight 0), since at constant velocity they keep their distance and the
+    interaction terms would only push a walking (or standing) group apart;
     the contact reflex still keeps them from touching. (A companion in another game is still an obstacle.)
 
     Each tick, every pedestrian follows the stored feedback policy of its game around the mean trajectory at the
@@ -632,7 +633,8 @@ class MairlCrowd:
             radii = np.concatenate([world.radius[members]] + ([[robot.radius]] if group.with_robot else []))
             pair = np.ones((size, size)) - np.eye(size)  # (G, G): w_ij, i avoids j
             together = companions(world.position[members], world.velocity[members], p.companion_distance,
-                                  p.companion_speed_difference)  # (M, M): walking together, nothing to resolve
+                                  p.companion_speed_difference,
+                                  standing=p.companions_standing)  # (M, M): together, nothing to resolve
             pair[:m, :m][together] = 0.0
             if group.with_robot:
                 pair[:m, m] = self.visibility

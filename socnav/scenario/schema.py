@@ -308,6 +308,11 @@ class MairlCrowdParams:
     keeps together; nothing is on a collision course); the contact reflex still keeps them apart. 0: off."""
     companion_speed_difference: float = 0.4
     """See companion_distance [m/s]."""
+    companions_standing: bool = False
+    """True: two pedestrians both standing (slower than mairl.grouping.COMPANION_MIN_SPEED, 0.3 m/s) with centres
+    closer than companion_distance are companions too (a group standing together: at rest they keep their
+    distance, so avoiding each other could only push them apart). Off by default: on the ETH/UCY development file
+    crowds_zara03_train it lowered W1 NN (0.279 -> 0.249 m) but raised ADE / FDE (0.82 / 0.46 -> 0.86 / 0.53)."""
     weights: str = ""
     """Path of a weights JSON (mairl fit); empty: the weights shipped with the package. A relative path is taken
     from the scenario file's directory; outside it and the data directory only with --allow-outside-paths."""
