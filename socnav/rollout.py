@@ -77,7 +77,8 @@ def _spawn_due(world: World, peds: Pedestrians, pending: np.ndarray, clearance: 
                reaction_time: float = 0.0) -> np.ndarray:
     """Spawn pending pedestrians whose time has come, in index order, where no disc (pedestrian or robot) is within
     `clearance` surface distance of their start and, with `reaction_time` > 0, where the start velocity would not
-    bring the pedestrian into contact with the robot (moving at its present velocity) within `reaction_time` [s].
+    bring the pedestrian into contact with any present disc (the robot or a pedestrian, each moving at its present
+    velocity; one spawned earlier in the same call at its start velocity) within `reaction_time` [s].
     Returns the (N,) mask of those that were due but had to wait."""
     ws, rs = world.state()
     due = pending & (peds.spawn_time <= ws.time + 1e-9)
@@ -85,21 +86,24 @@ def _spawn_due(world: World, peds: Pedestrians, pending: np.ndarray, clearance: 
     if not due.any():
         return waited
     pos = np.vstack([ws.position, rs.position[None]])  # (N+1, 2)
+    vel = np.vstack([ws.velocity, rs.velocity[None]])  # (N+1, 2)
     rad = np.concatenate([ws.radius, [rs.radius]])  # (N+1,)
     present = np.concatenate([ws.active, [True]])  # (N+1,)
     for i in np.flatnonzero(due):
         start = peds.start[i]
         velocity = np.zeros(2) if peds.start_velocity is None else peds.start_velocity[i]
         surface = np.linalg.norm(pos - start, axis=1) - rad - peds.radius[i]  # (N+1,)
-        contact = peds.radius[i] + rs.radius
-        if np.any(present & (surface < clearance)) or (
-                reaction_time > 0.0 and float(time_to_contact(start - rs.position, velocity - rs.velocity, contact))
-                < reaction_time):
+        if np.any(present & (surface < clearance)):
             waited[i] = True
             continue
+        if reaction_time > 0.0:
+            ttc = time_to_contact(start - pos[present], velocity - vel[present], peds.radius[i] + rad[present])
+            if np.any(ttc < reaction_time):
+                waited[i] = True
+                continue
         world.spawn(int(i), start, None if peds.start_velocity is None else velocity)
         pending[i] = False
-        present[i], pos[i] = True, start
+        present[i], pos[i], vel[i] = True, start, velocity
     return waited
 
 

@@ -16,7 +16,7 @@ from experiments.parked_robot import parked
 from mairl.grouping import closest_approach
 from socnav.crowds import make_crowd
 from socnav.crowds.mairl import BRAKE_TIME, CONTACT_MARGIN, approach_cap, contact_reflex
-from socnav.episode import ROBOT, Observation, PlanOutput
+from socnav.episode import ROBOT, WALL, Observation, PlanOutput
 from socnav.metrics.safety import compute_min_clearance, find_collision_events
 from socnav.physics import World, clip_velocity
 from socnav.rollout import EpisodeStop, Parked, run_episode
@@ -243,3 +243,47 @@ def test_a_pedestrian_is_not_spawned_on_a_course_into_the_robot_within_the_react
     for velocity in ((0.0, -1.3), (1.3, 0.0)):
         ep = run_episode(scenario(velocity), Parked(), make_crowd("straight_line"), 0)
         assert ep.ped_spawn_tick[0] == 0
+
+
+def test_wall_points_are_each_pedestrians_closest_points_of_the_near_wall_edges() -> None:
+    from socnav.crowds.mairl import REFLEX_RANGE, wall_points
+
+    segments = np.array([[[0.0, 1.0], [4.0, 1.0]], [[10.0, -5.0], [10.0, 5.0]]])  # a near edge and a far one
+    pos = np.array([[1.0, 0.0], [6.0, 0.0], [1.0, -3.0]])
+    rad = np.full(3, 0.25)
+    pts = wall_points(pos, rad, segments, 0.05)
+    # pedestrian 0: (1, 1) at surface gap 1 - 0.3 = 0.7 < REFLEX_RANGE; pedestrian 1: the edge's end (4, 1) at
+    # sqrt(5) - 0.3; pedestrian 2 and the far edge: out of range
+    assert REFLEX_RANGE == 1.0
+    np.testing.assert_allclose(pts, [[1.0, 1.0]])
+    assert wall_points(pos, rad, np.zeros((0, 2, 2)), 0.05).shape == (0, 2)
+
+
+def _into_wall(tmp_path, monkeypatch, walls_in_reflex: bool) -> tuple[int, float]:
+    """A MAIRL pedestrian whose goal lies behind a wall straight ahead (the game knows no walls, so its actions
+    drive into it): (wall contacts, smallest surface gap to the wall [m]) in a 6 s episode."""
+    import socnav.crowds.mairl as crowd_module
+    from mairl.population import WeightPopulation
+    from socnav.scenario import CrowdSpec, MairlCrowdParams, PedestrianSpec, RobotSpec, Scenario, Wall, WorldSpec
+
+    WeightPopulation(("goal", "speed", "effort", "proximity", "ttc"),
+                     np.log([0.01092, 0.2684, 0.3621, 0.00407, 0.0861]), 1e-12 * np.eye(5)).save(tmp_path / "w.json")
+    if not walls_in_reflex:
+        monkeypatch.setattr(crowd_module, "wall_points", lambda *args: np.zeros((0, 2)))
+    wall = Wall("w", ((2.0, -3.0), (2.0, 3.0)), closed=False)
+    s = Scenario(robot=RobotSpec(start=(0.0, -40.0), goal=(0.0, -45.0)),
+                 world=WorldSpec(bounds=(-20.0, 20.0, -50.0, 20.0), walls=(wall,)), duration=6.0,
+                 pedestrians=(PedestrianSpec(start=(-2.0, 0.3), goal=(6.0, 0.0), velocity=(1.3, 0.0)),),
+                 crowd=CrowdSpec(model="mairl", mairl=MairlCrowdParams(weights=str(tmp_path / "w.json"),
+                                                                       temperature=0.0)))
+    ep = run_episode(s, Parked(), make_crowd("mairl"), seed=0)
+    x = ep.ped_states[ep.ped_active[:, 0], 0, 0]
+    gap = float(np.min(2.0 - x - 0.25 - s.physics.wall_radius))
+    return int(np.count_nonzero((ep.contacts.a == 0) & (ep.contacts.b == WALL))), gap
+
+
+def test_the_reflex_keeps_a_mairl_pedestrian_off_a_wall_its_game_drives_it_into(tmp_path, monkeypatch) -> None:
+    contacts, gap = _into_wall(tmp_path, monkeypatch, True)
+    assert contacts == 0 and gap >= CONTACT_MARGIN - 1e-6
+    contacts, gap = _into_wall(tmp_path, monkeypatch, False)
+    assert contacts > 0 and gap < 0.0  # without the wall caps it walks into the wall and sinks into it

@@ -113,6 +113,30 @@ def test_a_spawn_onto_an_occupied_start_is_delayed_not_dropped_and_counted() -> 
 
 
 @pytest.mark.parametrize("reaction", [1.0, 0.0])
+def test_a_walker_that_would_enter_on_another_walkers_body_waits(reaction: float) -> None:
+    """A walker at 1.3 m/s heading for a point where another is due 0.8 m ahead of it, walking back at it at 1.3
+    m/s (centres touch in (0.8 - 0.5) / 2.6 = 0.12 s: nobody could react) waits while they are on that course and
+    enters once the first has passed; with the reaction time off (0) it enters at once and the two collide."""
+    first = PedestrianSpec(start=(-0.8, 0.0), goal=(6.0, 0.0), preferred_speed=1.3, velocity=(1.3, 0.0))
+    second = PedestrianSpec(start=(0.0, 0.0), goal=(-6.0, 0.0), preferred_speed=1.3, velocity=(-1.3, 0.0))
+    s = dataclasses.replace(empty_world(), pedestrians=(first, second), duration=4.0, crowd=CrowdSpec(),
+                            robot=RobotSpec(start=(0.0, -20.0), goal=(0.0, -25.0)),
+                            physics=dataclasses.replace(empty_world().physics, spawn_reaction_time=reaction))
+    ep = run_episode(s, Parked(), make_crowd("straight_line"), seed=0)
+    assert ep.ped_spawn_tick[0] == 0
+    pair = (ep.contacts.a == 0) & (ep.contacts.b == 1)
+    if reaction > 0.0:
+        assert ep.spawn_delayed == 1 and ep.ped_spawn_tick[1] > 0
+        assert not pair.any()
+        # it entered only once the first had walked past its start (straight walkers never turn)
+        t = int(ep.ped_spawn_tick[1])
+        assert ep.ped_states[t, 0, 0] > 0.0
+    else:
+        assert ep.spawn_delayed == 0 and ep.ped_spawn_tick[1] == 0
+        assert pair.any()
+
+
+@pytest.mark.parametrize("reaction", [1.0, 0.0])
 def test_a_walker_that_would_enter_on_the_robots_body_waits(reaction: float) -> None:
     """A pedestrian due 0.1 m from a standing robot and walking at it at 1.2 m/s (contact in 0.08 s, faster than
     anyone reacts) waits while it is on that course; one at the same place walking away enters at once. With the

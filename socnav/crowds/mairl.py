@@ -23,6 +23,7 @@ from mairl.population import WeightPopulation, load_default_crowd_population
 from mairl.solver import GamePolicySolution, solve_games
 from socnav.crowds.base import RouteFollower, unit
 from socnav.episode import RobotState, WorldState
+from socnav.geometry import closest_points
 from socnav.orca import solve_lp2, solve_lp3
 from socnav.physics import clip_velocity
 from socnav.scenario import Pedestrians, Scenario
@@ -236,6 +237,18 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
     return out
 
 
+def wall_points(position: np.ndarray, radius: np.ndarray, segments: np.ndarray, wall_radius: float) -> np.ndarray:
+    """(W, 2) [m] the wall points the contact reflex treats as obstacle discs of radius `wall_radius`: for each of
+    the M pedestrians at position (M, 2) with radius (M,) [m], the closest point of each wall edge of segments
+    (S, 2, 2) [m] whose surface gap to it is below REFLEX_RANGE (every point of a wall is an obstacle for everyone,
+    so the set is shared)."""
+    if segments.shape[0] == 0 or position.shape[0] == 0:
+        return np.zeros((0, 2))
+    q, _ = closest_points(position, segments)  # (S, M, 2)
+    gap = np.linalg.norm(q - position[None], axis=-1) - radius[None] - wall_radius  # (S, M)
+    return q[gap < REFLEX_RANGE]
+
+
 def _keep_caps(want: np.ndarray, velocity: np.ndarray, nx: np.ndarray, ny: np.ndarray, active: np.ndarray,
                cap: np.ndarray, gap: np.ndarray, max_accel: float, dt: float) -> np.ndarray:
     """For R pedestrians: the velocity (R, 2) nearest want (R, 2) inside every active half-plane n . v <= cap
@@ -385,8 +398,11 @@ class MairlCrowd:
     walker may accept a contact; with it a standing robot (or person) is never walked into by a pedestrian's own
     command.
 
-    Walls: the game has no wall feature; pedestrians keep off walls through their route waypoints and the physics
-    (contacts) only.
+    Walls: the game has no wall feature; pedestrians keep off walls through their route waypoints, and the
+    contact reflex caps their approach toward every wall point within REFLEX_RANGE (for each pedestrian the
+    closest point of each near wall edge, an obstacle disc of the physics' wall radius; `wall_points`), so that a
+    command never drives a pedestrian into a wall (one that did sank into it, and the physics pushing it back out
+    moved it into its neighbours).
 
     Weights: `population`, loaded once by whoever sets up the run (socnav.batch loads the scenario's for a job; its
     counterfactual run and its episode share it), is used for every episode. Without one (MairlCrowd() from code)
@@ -418,6 +434,8 @@ class MairlCrowd:
         self.dt = float(scenario.dt)
         self.visibility = float(scenario.crowd.robot_visibility)
         self.max_speed, self.max_accel = float(scenario.crowd.max_speed), float(scenario.crowd.max_accel)
+        self.walls, _ = scenario.world.wall_segments()  # (S, 2, 2): the contact reflex's wall points
+        self.wall_radius = float(scenario.physics.wall_radius)
         self.v_pref = pedestrians.preferred_speed
         self.final_goal, self.despawn_after = pedestrians.goal, pedestrians.despawn_after
         self.goal_tolerance = float(scenario.crowd.goal_tolerance)
@@ -525,11 +543,12 @@ class MairlCrowd:
         if act.size == 0:
             return want
         seen = self.visibility > 0.0
+        walls = wall_points(world.position[act], world.radius[act], self.walls, self.wall_radius)  # (W, 2)
+        obstacles = np.vstack([robot.position[None], walls]) if seen else walls
+        obstacle_radii = np.concatenate([[robot.radius] if seen else [], np.full(walls.shape[0], self.wall_radius)])
         out = want.copy()
         out[act] = contact_reflex(want[act], world.position[act], world.velocity[act], world.radius[act],
-                                  robot.position[None] if seen else np.zeros((0, 2)),
-                                  np.array([robot.radius]) if seen else np.zeros(0),
-                                  self.max_speed, self.max_accel, self.dt)
+                                  obstacles, obstacle_radii, self.max_speed, self.max_accel, self.dt)
         return out
 
     def _stack_plans(self) -> None:

@@ -377,9 +377,9 @@ class PhysicsSpec:
     spawn_clearance: float = 0.05
     """A spawn waits until no disc is within this surface distance of its start [m]."""
     spawn_reaction_time: float = 1.0
-    """A spawn also waits while its start velocity, against the robot's present velocity, would bring it into
-    contact with the robot within this time [s] (a walker that enters on the robot's body, faster than anyone could
-    react, is an artefact of the spawn, not a test of the planner). 0 disables."""
+    """A spawn also waits while its start velocity, against the present velocity of the robot or of a pedestrian,
+    would bring it into contact with that disc within this time [s] (a walker that enters on someone's body, faster
+    than anyone could react, is an artefact of the spawn, not a test of the planner or of the crowd). 0 disables."""
 
     def __post_init__(self) -> None:
         require(1 <= self.substeps <= 1000, "substeps", "must be in [1, 1000]")
