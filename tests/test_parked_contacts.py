@@ -287,3 +287,37 @@ def test_the_reflex_keeps_a_mairl_pedestrian_off_a_wall_its_game_drives_it_into(
     assert contacts == 0 and gap >= CONTACT_MARGIN - 1e-6
     contacts, gap = _into_wall(tmp_path, monkeypatch, False)
     assert contacts > 0 and gap < 0.0  # without the wall caps it walks into the wall and sinks into it
+
+
+def test_a_fast_mover_brakes_before_it_is_within_reflex_range_and_never_touches_a_standing_pedestrian() -> None:
+    """A mover at 6 m/s (a scooter among Speedway's 'pedestrians') heading at a standing person, with the physics'
+    5 m/s^2: it needs 6^2 / (2 * 5) = 3.6 m to stand, more than REFLEX_RANGE (1 m), so the reflex must take the
+    pair in while it is still farther away (closing faster than its cap allows by the next tick)."""
+    from socnav.crowds.mairl import REFLEX_RANGE
+
+    s = Scenario(robot=RobotSpec(start=(0.0, -40.0), goal=(0.0, -45.0)),
+                 world=WorldSpec(bounds=(-30.0, 30.0, -50.0, 20.0)), duration=10.0,
+                 crowd=CrowdSpec(model="mairl", max_speed=6.0, max_accel=5.0),
+                 pedestrians=(PedestrianSpec(start=(0.0, 0.0), goal=(0.0, 0.0)),
+                              PedestrianSpec(start=(12.0, 0.05), goal=(-12.0, 0.05), velocity=(-6.0, 0.0))))
+    w = World(s, np.full(2, R_PED))
+    w.spawn(0, np.zeros(2))
+    w.spawn(1, np.array([12.0, 0.05]), np.array([-6.0, 0.0]))
+    rad = np.full(2, R_PED)
+    gaps, speeds = [], []
+    for _ in range(40):
+        ws, _ = w.state()
+        want = np.array([[0.0, 0.0], [-6.0, 0.0]])
+        want = contact_reflex(want, ws.position, ws.velocity, rad, np.zeros((0, 2)), np.zeros(0), 6.0, 5.0, s.dt)
+        w.command(want, np.zeros(2))
+        w.step()
+        ws, _ = w.state()
+        gaps.append(float(np.linalg.norm(ws.position[1] - ws.position[0])) - 2 * R_PED)
+        speeds.append(float(np.linalg.norm(ws.velocity[1])))
+    c = w.contacts()
+    assert not np.any((c.a == 0) & (c.b == 1))
+    assert min(gaps) >= CONTACT_MARGIN - 1e-6
+    # when it came within REFLEX_RANGE it was already slow enough to stand within its share of the range
+    k = next(i for i, g in enumerate(gaps) if g < REFLEX_RANGE)
+    assert speeds[k] ** 2 / (2 * 5.0) <= REFLEX_RANGE
+    assert max(speeds[:3]) > 5.0  # and it did come in fast

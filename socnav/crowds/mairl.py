@@ -154,8 +154,10 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
                    dt: float) -> np.ndarray:
     """Desired velocities (M, 2) [m/s] of M pedestrians with every approach toward a near disc capped, jointly.
 
-    For pedestrian i and each disc j within REFLEX_RANGE surface distance g_ij (the other pedestrians, sharing the
-    gap half and half, and the obstacles, e.g. a seen robot, whose gap is wholly i's), n_ij the unit vector from i
+    For pedestrian i and each disc j within REFLEX_RANGE surface distance g_ij, or farther but closing faster than
+    its cap (below) would allow by the next tick (a fast mover; such a pair of pedestrians counts for both) (the
+    other pedestrians, sharing the gap half and half, and the obstacles, e.g. a seen robot or a wall point, whose
+    gap is wholly i's), n_ij the unit vector from i
     to j: the half-plane v . n_ij <= approach_cap(share_ij (max(g_ij - CONTACT_MARGIN, 0) + s_ij^2 / (2
     max_accel))), where s_ij = max(v_j . n_ij, 0) is the speed at which another pedestrian j walks away from i (0
     for an obstacle): s_ij^2 / (2 max_accel) is the least distance j covers before it could stand, so the gap
@@ -190,10 +192,24 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
     gap = dist - radius[:, None] - other_rad[None, :]
     near = (gap < REFLEX_RANGE) & (dist > 1e-9)
     near[np.arange(m), np.arange(m)] = False
-    if not near.any():
-        return want
     safe = np.maximum(dist, 1e-9)
     nx, ny = dx / safe, dy / safe  # (M, M + K) unit vectors i -> j
+    other_vel = np.vstack([velocity, np.zeros((obstacle_radius.size, 2))])  # (M + K, 2)
+    # beyond REFLEX_RANGE, a disc is near when the two close faster than the cap (below) would allow by the next
+    # tick: a fast mover must start braking before it is within REFLEX_RANGE of someone (every disc at surface
+    # distance d has x <= d below, so this asks for approach_cap only where the closing speed needs it)
+    closing = (nx * (velocity[:, None, 0] - other_vel[None, :, 0])
+               + ny * (velocity[:, None, 1] - other_vel[None, :, 1]))  # (M, M + K)
+    fast = ~near & (dist > 1e-9) & (closing > max_accel * dt)
+    fast[np.arange(m), np.arange(m)] = False
+    if fast.any():
+        fi, fj = np.nonzero(fast)
+        share = np.where(fj < m, 0.5, 1.0)
+        bound = approach_cap(share * np.maximum(gap[fi, fj] - CONTACT_MARGIN, 0.0), max_accel, dt)
+        near[fi, fj] = closing[fi, fj] > bound - max_accel * dt
+        near[:, :m] |= near[:, :m].T  # a pair of pedestrians is near for both (each keeps its half of the gap)
+    if not near.any():
+        return want
     x = np.maximum(gap - CONTACT_MARGIN, 0.0)
     # a pedestrian walking away from i at s along n covers at least s^2 / (2 max_accel) more before it could stand:
     # the gap to its stopping point, which its braking leaves unchanged
@@ -202,7 +218,6 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
     x[:, :m] *= 0.5  # the gap to another pedestrian is shared half and half; an obstacle's is wholly i's
     cap = approach_cap(x, max_accel, dt)  # (M, M + K)
     contact = radius[:, None] + other_rad[None, :] + CONTACT_MARGIN  # (M, M + K) centre distance of the margin
-    other_vel = np.vstack([velocity, np.zeros((obstacle_radius.size, 2))])  # (M + K, 2)
     obstacle = np.zeros(near.shape, dtype=bool)
     obstacle[:, m:] = True
 
