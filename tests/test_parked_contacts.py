@@ -289,25 +289,37 @@ def test_the_reflex_keeps_a_mairl_pedestrian_off_a_wall_its_game_drives_it_into(
     assert contacts > 0 and gap < 0.0  # without the wall caps it walks into the wall and sinks into it
 
 
-def test_a_fast_mover_brakes_before_it_is_within_reflex_range_and_never_touches_a_standing_pedestrian() -> None:
-    """A mover at 6 m/s (a scooter among Speedway's 'pedestrians') heading at a standing person, with the physics'
-    5 m/s^2: it needs 6^2 / (2 * 5) = 3.6 m to stand, more than REFLEX_RANGE (1 m), so the reflex must take the
-    pair in while it is still farther away (closing faster than its cap allows by the next tick)."""
+FAST = {
+    # a mover at 6 m/s heading at a standing person
+    "oncoming": ((0.0, 0.0), (0.0, 0.0), (12.0, 0.05), (-6.0, 0.0)),
+    # a mover at 4.5 m/s 6 m behind a leader at 2.5 m/s who stops once the mover is within 1.5 m (it arrives)
+    "follower": ((0.0, 0.0), (-2.5, 0.0), (6.0, 0.0), (-4.5, 0.0)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(FAST))
+def test_a_fast_mover_brakes_before_it_is_within_reflex_range_and_never_touches_the_pedestrian_ahead(
+        case: str) -> None:
+    """A mover at 4.5-6 m/s (a scooter among Speedway's 'pedestrians') toward a standing or stopping person, with
+    the physics' 5 m/s^2: it needs 2-3.6 m to stand, more than REFLEX_RANGE (1 m), so the reflex must take the pair
+    in while it is still farther away (approaching faster than its cap allows by the next tick)."""
     from socnav.crowds.mairl import REFLEX_RANGE
 
+    p0, v0, p1, v1 = (np.array(v, dtype=float) for v in FAST[case])
     s = Scenario(robot=RobotSpec(start=(0.0, -40.0), goal=(0.0, -45.0)),
                  world=WorldSpec(bounds=(-30.0, 30.0, -50.0, 20.0)), duration=10.0,
                  crowd=CrowdSpec(model="mairl", max_speed=6.0, max_accel=5.0),
-                 pedestrians=(PedestrianSpec(start=(0.0, 0.0), goal=(0.0, 0.0)),
-                              PedestrianSpec(start=(12.0, 0.05), goal=(-12.0, 0.05), velocity=(-6.0, 0.0))))
+                 pedestrians=(PedestrianSpec(start=tuple(p0), goal=tuple(p0)),
+                              PedestrianSpec(start=tuple(p1), goal=(-12.0, p1[1]))))
     w = World(s, np.full(2, R_PED))
-    w.spawn(0, np.zeros(2))
-    w.spawn(1, np.array([12.0, 0.05]), np.array([-6.0, 0.0]))
+    w.spawn(0, p0, v0)
+    w.spawn(1, p1, v1)
     rad = np.full(2, R_PED)
     gaps, speeds = [], []
     for _ in range(40):
         ws, _ = w.state()
-        want = np.array([[0.0, 0.0], [-6.0, 0.0]])
+        lead = v0 if np.linalg.norm(ws.position[1] - ws.position[0]) - 2 * R_PED > 1.5 else np.zeros(2)
+        want = np.array([lead, v1])  # the person ahead stands (or walks on, then stops); the mover keeps going
         want = contact_reflex(want, ws.position, ws.velocity, rad, np.zeros((0, 2)), np.zeros(0), 6.0, 5.0, s.dt)
         w.command(want, np.zeros(2))
         w.step()
@@ -317,7 +329,7 @@ def test_a_fast_mover_brakes_before_it_is_within_reflex_range_and_never_touches_
     c = w.contacts()
     assert not np.any((c.a == 0) & (c.b == 1))
     assert min(gaps) >= CONTACT_MARGIN - 1e-6
-    # when it came within REFLEX_RANGE it was already slow enough to stand within its share of the range
-    k = next(i for i, g in enumerate(gaps) if g < REFLEX_RANGE)
-    assert speeds[k] ** 2 / (2 * 5.0) <= REFLEX_RANGE
-    assert max(speeds[:3]) > 5.0  # and it did come in fast
+    # if it came within REFLEX_RANGE at all, it was already slow enough to stand within the range
+    k = next((i for i, g in enumerate(gaps) if g < REFLEX_RANGE), None)
+    assert k is None or speeds[k] ** 2 / (2 * 5.0) <= REFLEX_RANGE
+    assert max(speeds[:2]) > 4.0  # and it did come in fast

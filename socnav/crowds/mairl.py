@@ -195,27 +195,23 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
     safe = np.maximum(dist, 1e-9)
     nx, ny = dx / safe, dy / safe  # (M, M + K) unit vectors i -> j
     other_vel = np.vstack([velocity, np.zeros((obstacle_radius.size, 2))])  # (M + K, 2)
-    # beyond REFLEX_RANGE, a disc is near when the two close faster than the cap (below) would allow by the next
-    # tick: a fast mover must start braking before it is within REFLEX_RANGE of someone (every disc at surface
-    # distance d has x <= d below, so this asks for approach_cap only where the closing speed needs it)
-    closing = (nx * (velocity[:, None, 0] - other_vel[None, :, 0])
-               + ny * (velocity[:, None, 1] - other_vel[None, :, 1]))  # (M, M + K)
-    fast = ~near & (dist > 1e-9) & (closing > max_accel * dt)
-    fast[np.arange(m), np.arange(m)] = False
-    if fast.any():
-        fi, fj = np.nonzero(fast)
-        share = np.where(fj < m, 0.5, 1.0)
-        bound = approach_cap(share * np.maximum(gap[fi, fj] - CONTACT_MARGIN, 0.0), max_accel, dt)
-        near[fi, fj] = closing[fi, fj] > bound - max_accel * dt
-        near[:, :m] |= near[:, :m].T  # a pair of pedestrians is near for both (each keeps its half of the gap)
-    if not near.any():
-        return want
     x = np.maximum(gap - CONTACT_MARGIN, 0.0)
     # a pedestrian walking away from i at s along n covers at least s^2 / (2 max_accel) more before it could stand:
     # the gap to its stopping point, which its braking leaves unchanged
     recede = np.maximum(nx[:, :m] * velocity[None, :, 0] + ny[:, :m] * velocity[None, :, 1], 0.0)  # (M, M)
     x[:, :m] += recede * recede / (2.0 * max_accel)
     x[:, :m] *= 0.5  # the gap to another pedestrian is shared half and half; an obstacle's is wholly i's
+    # beyond REFLEX_RANGE a disc is near too when i approaches it faster than its cap (below) allows by the next
+    # tick: a fast mover (or a fast follower) must start braking before it is within REFLEX_RANGE of someone
+    approach = nx * velocity[:, None, 0] + ny * velocity[:, None, 1]  # (M, M + K): i's own speed toward j
+    fast = ~near & (dist > 1e-9) & (approach > max_accel * dt)
+    fast[np.arange(m), np.arange(m)] = False
+    if fast.any():
+        fi, fj = np.nonzero(fast)
+        near[fi, fj] = approach[fi, fj] > approach_cap(x[fi, fj], max_accel, dt) - max_accel * dt
+        near[:, :m] |= near[:, :m].T  # a pair of pedestrians is near for both (each keeps its half of the gap)
+    if not near.any():
+        return want
     cap = approach_cap(x, max_accel, dt)  # (M, M + K)
     contact = radius[:, None] + other_rad[None, :] + CONTACT_MARGIN  # (M, M + K) centre distance of the margin
     obstacle = np.zeros(near.shape, dtype=bool)
