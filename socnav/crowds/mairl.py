@@ -400,7 +400,8 @@ class MairlCrowd:
     v_pref (as the cv crowd does), and waits there while it may not leave yet (a replayed track's end lies ahead).
 
     Contact reflex (after the game's actions; `contact_reflex`): a pedestrian's own approach toward each disc within
-    REFLEX_RANGE that it is on a collision course with (a seen robot: always) is capped so that it never closes
+    REFLEX_RANGE (or farther, when it approaches faster than its cap allows by the next tick: a fast mover) that
+    it is on a collision course with (a seen robot or a wall point: always) is capped so that it never closes
     the surface gap below CONTACT_MARGIN, and can keep to the cap within the acceleration limit (`approach_cap`;
     half and half with another pedestrian, wholly its own toward a seen robot). All of a pedestrian's caps hold
     together: when the velocity the physics would realize breaks one,
