@@ -497,10 +497,7 @@ class GoalMixturePredictor:
                            posterior.keep_bias, posterior.turn_weight, posterior.local_power])
         if cfg.posterior_errors == "two_scale":
             params, robust_mix, robust_nll, robust_grad = fit_posterior_two_scale(params, data, scale)
-            posterior = GoalPosterior(kappa=float(params[0]), kappa_last=float(params[1]),
-                                      prior_power=float(params[2]), dist_power=float(params[3]),
-                                      keep_bias=float(params[4]), turn_weight=float(params[5]),
-                                      local_power=float(params[6]))
+            posterior = _posterior_from(params)
             scale, nll, scale_grad = fit_cov_scale(params, data)
             pgrad = np.append(robust_grad[:7], scale_grad[7])  # each part at its own objective's optimum
             starts = {**starts, "robust_error_mix": robust_mix.tolist(), "robust_selection_nll": robust_nll,
@@ -738,15 +735,27 @@ def fit_posterior(data: SelectionData, objective: str, starts: Sequence[np.ndarr
                          projected_gradient(lambda v: nll(np.append(xb, v)), sc.x, bounds[7:]))
     else:
         raise ValueError(f"fit_posterior: objective must be 'nll' or 'ade', got {objective!r}")
-    kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local, log_scale = (float(v) for v in x)
-    post = GoalPosterior(kappa=kappa, kappa_last=kappa_last, prior_power=prior_power, dist_power=dist_power,
-                         keep_bias=keep_bias, turn_weight=turn, local_power=local)
+    post, log_scale = _posterior_from(x), float(x[7])
     report = {"posterior_objective": objective, "posterior_n_starts": len(runs),
               "posterior_start_objectives": finals, "posterior_start_gradient_norms": grads,
               "posterior_best_start": best,
               "posterior_starts_at_best": int(sum(f <= finals[best] + POSTERIOR_TOLERANCE for f in finals)),
               "posterior_tolerance": POSTERIOR_TOLERANCE}
     return post, float(np.exp(log_scale)), nll(x), grad, report
+
+
+def _posterior_from(params: np.ndarray) -> GoalPosterior:
+    """The posterior of the first 7 parameters in :data:`POSTERIOR_BOUNDS` order."""
+    kappa, kappa_last, prior_power, dist_power, keep_bias, turn, local = (float(v) for v in params[:7])
+    return GoalPosterior(kappa=kappa, kappa_last=kappa_last, prior_power=prior_power, dist_power=dist_power,
+                         keep_bias=keep_bias, turn_weight=turn, local_power=local)
+
+
+def _mixture_rows(x: np.ndarray) -> np.ndarray:
+    """(2, 2) rows (weight, scale) sorted by scale of the error mixture x = (log s_1, log s_2, logit q)."""
+    q = 1.0 / (1.0 + np.exp(-x[2]))
+    mix = np.array([[1.0 - q, np.exp(x[0])], [q, np.exp(x[1])]])
+    return mix[np.argsort(mix[:, 1])]
 
 
 def error_scale_nll(x: np.ndarray, params: np.ndarray, data: SelectionData) -> float:
@@ -786,9 +795,7 @@ def fit_error_scales(params: np.ndarray, data: SelectionData, scale: float) -> t
                      bounds=bounds, options={"maxiter": 500}) for x0 in starts]
     best = runs[int(np.argmin([r.fun for r in runs]))]
     x = best.x
-    q = 1.0 / (1.0 + np.exp(-x[2]))
-    mix = np.array([[1.0 - q, np.exp(x[0])], [q, np.exp(x[1])]])
-    return mix[np.argsort(mix[:, 1])], f(x), projected_gradient(f, x, bounds)
+    return _mixture_rows(x), f(x), projected_gradient(f, x, bounds)
 
 
 def fit_posterior_two_scale(params: np.ndarray, data: SelectionData, scale: float
@@ -809,9 +816,7 @@ def fit_posterior_two_scale(params: np.ndarray, data: SelectionData, scale: floa
 
     res = minimize(f, x0, method="L-BFGS-B", bounds=bounds, options={"maxiter": 1000})
     x = res.x
-    q = 1.0 / (1.0 + np.exp(-x[9]))
-    mix = np.array([[1.0 - q, np.exp(x[7])], [q, np.exp(x[8])]])
-    return x[:7].copy(), mix[np.argsort(mix[:, 1])], float(f(x)), projected_gradient(f, x, bounds)
+    return x[:7].copy(), _mixture_rows(x[7:]), float(f(x)), projected_gradient(f, x, bounds)
 
 
 def fit_cov_scale(params: np.ndarray, data: SelectionData) -> tuple[float, float, np.ndarray]:

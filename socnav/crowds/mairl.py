@@ -204,8 +204,7 @@ def contact_reflex(want: np.ndarray, position: np.ndarray, velocity: np.ndarray,
     # beyond REFLEX_RANGE a disc is near too when i approaches it faster than its cap (below) allows by the next
     # tick: a fast mover (or a fast follower) must start braking before it is within REFLEX_RANGE of someone
     approach = nx * velocity[:, None, 0] + ny * velocity[:, None, 1]  # (M, M + K): i's own speed toward j
-    fast = ~near & (dist > 1e-9) & (approach > max_accel * dt)
-    fast[np.arange(m), np.arange(m)] = False
+    fast = ~near & (dist > 1e-9) & (approach > max_accel * dt)  # (dist > 0 leaves out i itself)
     if fast.any():
         fi, fj = np.nonzero(fast)
         near[fi, fj] = approach[fi, fj] > approach_cap(x[fi, fj], max_accel, dt) - max_accel * dt
@@ -413,8 +412,7 @@ class MairlCrowd:
     Walls: the game has no wall feature; pedestrians keep off walls through their route waypoints, and the
     contact reflex caps their approach toward every wall point within REFLEX_RANGE (for each pedestrian the
     closest point of each near wall edge, an obstacle disc of the physics' wall radius; `wall_points`), so that a
-    command never drives a pedestrian into a wall (one that did sank into it, and the physics pushing it back out
-    moved it into its neighbours).
+    command never drives a pedestrian into a wall.
 
     Weights: `population`, loaded once by whoever sets up the run (socnav.batch loads the scenario's for a job; its
     counterfactual run and its episode share it), is used for every episode. Without one (MairlCrowd() from code)
