@@ -699,14 +699,19 @@ def minimize_in_steps(fun, x0: np.ndarray, lo: float, hi: float, max_step: float
     "relative reduction of f" on an objective with solver noise), is followed by a fresh run from its end, as long
     as each run lowers the objective; the last ends when the projected gradient (on [lo, hi]) is below gtol, a run
     no longer lowers the objective, or max_iterations are spent. Returns (x, total iterations, the last message).
+
+    gtol bounds the Euclidean norm of the projected gradient. L-BFGS-B's own test is on its largest component, so
+    each run is given gtol / sqrt(n): a run that stops on its test then meets ours (with L-BFGS-B given gtol
+    itself, a point whose components are all just below gtol stopped every run at once, unconverged in norm).
     """
     x = np.asarray(x0, dtype=float).copy()
+    component_tol = gtol / np.sqrt(max(x.size, 1))  # max |g_i| <= gtol / sqrt(n) implies ||g|| <= gtol
     total = 0
     f_prev = np.inf
     while True:
         box_lo, box_hi = np.maximum(lo, x - max_step), np.minimum(hi, x + max_step)
         res = minimize(fun, x, jac=True, method="L-BFGS-B", bounds=list(zip(box_lo, box_hi, strict=True)),
-                       callback=callback, options={"maxiter": max(max_iterations - total, 1), "gtol": gtol,
+                       callback=callback, options={"maxiter": max(max_iterations - total, 1), "gtol": component_tol,
                                                    "ftol": 1e-12})
         total += int(res.nit)
         g = np.asarray(res.jac, dtype=float)

@@ -70,6 +70,23 @@ def test_the_fit_moves_a_log_weight_by_at_most_the_step_per_run_and_still_reache
     assert len(starts) >= 4
 
 
+def test_the_fit_is_converged_in_the_norm_of_the_gradient_not_only_in_its_largest_component():
+    """At the start every one of the 4 gradient components is 0.9 gtol: L-BFGS-B's own test (largest component
+    below its tolerance) would pass at once with the tolerance gtol, though the norm is 1.8 gtol. The fit must go
+    on to a point whose gradient norm is below gtol (here the minimum of the quadratic)."""
+    gtol = 1e-3
+    target = np.array([1.0, -2.0, 0.5, 3.0])
+
+    def fun(x):
+        return 0.5 * float(np.sum((x - target) ** 2)), x - target
+
+    x0 = target - 0.9 * gtol
+    assert np.max(np.abs(fun(x0)[1])) < gtol < np.linalg.norm(fun(x0)[1])
+    x, iterations, message = minimize_in_steps(fun, x0, -10.0, 10.0, np.log(10.0), 50, gtol)
+    assert np.linalg.norm(fun(x)[1]) < gtol
+    assert iterations >= 1
+
+
 @pytest.mark.parametrize("scale", [0.25, 1.0])
 def test_action_noise_estimate_recovers_the_sampling_scale_without_jitter(scale):
     demos = _synthetic_demos(num=30, seed=1, scale=scale)
