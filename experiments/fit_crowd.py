@@ -20,9 +20,11 @@ start and of the fitted weights). Velocities are backward differences over one s
 controls velocity differences, as in mairl.irl.
 
 Fit: mairl.irl.fit_shared_weights (one weight vector for all, L-BFGS-B on log theta, exact likelihood, central
-differences) from two starts; the weights file holds the first start's result, and its provenance both fits'
-weights, objectives, gradient norms and their largest relative difference. Noise: mairl.irl.estimate_action_noise
-at the fitted weights (behavioural acceleration noise, tracker jitter removed by the lag-1 autocovariance).
+differences; with ``--solve-from-rest`` every evaluation solves the games from rest, so that the objective does not
+depend on the optimizer's path) from two starts; the weights file holds the first start's result, and its
+provenance both fits' weights, objectives, gradient norms and their largest relative difference. Noise:
+mairl.irl.estimate_action_noise at the fitted weights (behavioural acceleration noise, tracker jitter removed by the
+lag-1 autocovariance).
 
 The file is written to ``--out`` (never into the packages: a path inside mairl/ or socnav/ is refused); ship it by
 copying it to mairl/weights/.
@@ -240,6 +242,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the subset")
     p.add_argument("--max-iterations", type=int, default=40, help="L-BFGS-B iterations per fit")
     p.add_argument("--gtol", type=float, default=1e-3, help="projected gradient norm of convergence")
+    p.add_argument("--solve-from-rest", action="store_true",
+                   help="solve every game from rest at every evaluation (mairl.irl.fit_shared_weights "
+                        "warm_start=False): the objective is then a function of the weights alone; by default each "
+                        "solve starts from the game's last solution, and the game's local equilibria make the "
+                        "objective depend on the optimizer's path")
     p.add_argument("--single-start", action="store_true",
                    help="fit from the first start only (no starts agreement; for a time-bounded run)")
     p.add_argument("--proximity-rate", type=float, default=DEFAULT_PROXIMITY_RATE,
@@ -275,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     def fit(start, demos, label):
         t = time.perf_counter()
         r = fit_shared_weights(demos, start, config, max_iterations=args.max_iterations, gtol=args.gtol,
-                               fd_step=1e-2)
+                               fd_step=1e-2, warm_start=not args.solve_from_rest)
         print(f"{label}: weights {np.round(r.weights, 5).tolist()} objective {r.objective:.5f} gradient norm "
               f"{r.gradient_norm:.2e} ({r.message}; {r.iterations} it, {time.perf_counter() - t:.0f} s)", flush=True)
         return r
@@ -314,6 +321,7 @@ def main(argv: list[str] | None = None) -> int:
                   "policy_var": noise.policy_var, "num_actions": noise.num_actions},
         "population": "one shared weight vector: log_cov is 1e-4 I (no per-agent heterogeneity is fitted)",
         "fit_seconds": round(time.perf_counter() - t0, 1),
+        "games_solved_from_rest": bool(args.solve_from_rest),
     }
     sim_noise = SimNoise(noise.covariance_scale, float(np.sqrt(np.mean(noise.behaviour_var))),
                          float(np.sqrt(np.mean(noise.jitter_var))), noise.dt, NOISE_CRITERION)

@@ -725,13 +725,20 @@ def minimize_in_steps(fun, x0: np.ndarray, lo: float, hi: float, max_step: float
 
 def fit_shared_weights(demos: Sequence[Demonstration], init_weights: np.ndarray, config: IRLConfig = IRLConfig(),
                        max_iterations: int = 60, gtol: float = 1e-4, fd_step: float = 1e-3,
-                       max_log_step: float = MAX_LOG_STEP) -> SharedFit:
+                       max_log_step: float = MAX_LOG_STEP, warm_start: bool = True) -> SharedFit:
     """Maximize the exact demonstrated-action likelihood over one shared weight vector (F,) by L-BFGS-B on
     log theta, the gradient by central differences of step ``fd_step`` in log-weight (each evaluation re-solves
-    every game, warm-started from the last solution at the current point). Every agent plays with the same weights
-    (``Demonstration.roles`` are ignored). Each L-BFGS-B run moves a log-weight by at most ``max_log_step``
-    (`minimize_in_steps`). Converged when the projected gradient norm is below ``gtol`` [nats per action per unit
-    log-weight] and the last solves converged; the returned gradient is recomputed at the final weights.
+    every game). Every agent plays with the same weights (``Demonstration.roles`` are ignored). Each L-BFGS-B run
+    moves a log-weight by at most ``max_log_step`` (`minimize_in_steps`). Converged when the projected gradient
+    norm is below ``gtol`` [nats per action per unit log-weight] and the last solves converged; the returned
+    gradient is recomputed at the final weights.
+
+    warm_start True: each solve starts from the game's last solution at the optimizer's current point (fewer
+    solver iterations). The iterative game solver can reach different local equilibria from different starts, so
+    the objective then depends on the optimizer's path as well as on the weights (on the 40 games of the shipped
+    crowd's fit: 2.99322 along the path against 2.99253 from rest at the same weights, more than the gradient test
+    can resolve). False: every solve starts from rest (zero controls), so the objective, its gradient and the
+    test are functions of the weights alone.
     """
     if not demos:
         raise ValueError("fit_shared_weights: no demonstrations")
@@ -755,7 +762,7 @@ def fit_shared_weights(demos: Sequence[Demonstration], init_weights: np.ndarray,
             sol = solve_game(d.game, d.x0, np.tile(theta, (d.game.num_agents, 1)), config.solver,
                              initial_controls=warm[k])
             unconverged += int(not sol.converged)
-            if keep:
+            if keep and warm_start:
                 warm[k] = sol.controls
             total += float(action_log_likelihood(sol, d).sum())
         if keep:

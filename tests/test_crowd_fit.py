@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 
 from mairl import Game, GameSolverConfig, solve_game
-from mairl.irl import Demonstration, IRLConfig, estimate_action_noise, fit_shared_weights, minimize_in_steps
+from mairl.irl import (
+    Demonstration,
+    IRLConfig,
+    action_log_likelihood,
+    estimate_action_noise,
+    fit_shared_weights,
+    minimize_in_steps,
+)
 from mairl.policy import sample_rollouts
 from mairl.population import DEFAULT_SIM_NOISE_SCALE, SimNoise, WeightPopulation
 
@@ -44,6 +51,19 @@ def test_shared_fit_from_two_starts_agrees_within_five_percent_and_recovers_the_
     # the actions were sampled at temperature 1)
     assert np.all(np.abs(np.log(a.weights[:3] / TRUE[:3])) < np.log(2.0))
     assert a.history[-1] <= a.history[0]
+
+
+def test_a_fit_from_rest_reports_the_objective_of_its_weights_alone():
+    """warm_start False: the fit's final objective is exactly the likelihood of its weights solved from rest
+    (nothing of the optimizer's path in it), and the synthetic weights are still recovered."""
+    demos = _synthetic_demos()
+    fit = fit_shared_weights(demos, np.array([0.05, 0.5, 0.3, 0.1]), CONFIG, gtol=1e-4, warm_start=False)
+    assert fit.converged, fit.message
+    n_actions = sum(d.game.horizon * d.game.num_agents for d in demos)
+    fresh = -sum(float(action_log_likelihood(solve_game(d.game, d.x0, np.tile(fit.weights, (2, 1)), CONFIG.solver),
+                                             d).sum()) for d in demos) / n_actions
+    assert fit.objective == fresh
+    assert np.all(np.abs(np.log(fit.weights[:3] / TRUE[:3])) < np.log(2.0))
 
 
 def test_the_fit_moves_a_log_weight_by_at_most_the_step_per_run_and_still_reaches_a_distant_optimum():
