@@ -245,8 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--solve-from-rest", action="store_true",
                    help="solve every game from rest at every evaluation (mairl.irl.fit_shared_weights "
                         "warm_start=False): the objective is then a function of the weights alone; by default each "
-                        "solve starts from the game's last solution, and the game's local equilibria make the "
-                        "objective depend on the optimizer's path")
+                        "solve starts from the game's last solution, and where the solver ends depends on where it "
+                        "starts, so the objective depends on the optimizer's path")
     p.add_argument("--single-start", action="store_true",
                    help="fit from the first start only (no starts agreement; for a time-bounded run)")
     p.add_argument("--proximity-rate", type=float, default=DEFAULT_PROXIMITY_RATE,

@@ -734,8 +734,8 @@ def fit_shared_weights(demos: Sequence[Demonstration], init_weights: np.ndarray,
     gradient is recomputed at the final weights.
 
     warm_start True: each solve starts from the game's last solution at the optimizer's current point (fewer
-    solver iterations). The iterative game solver can reach different local equilibria from different starts, so
-    the objective then depends on the optimizer's path as well as on the weights (on the 40 games of the shipped
+    solver iterations). What the iterative game solver ends at depends on where it starts, so the objective then
+    depends on the optimizer's path as well as on the weights (on the 40 games of the shipped
     crowd's fit: 2.99322 along the path against 2.99253 from rest at the same weights, more than the gradient test
     can resolve). False: every solve starts from rest (zero controls), so the objective, its gradient and the
     test are functions of the weights alone.
