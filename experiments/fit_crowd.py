@@ -63,6 +63,18 @@ RADIUS = 0.25
 """Disc radius of every agent [m] (the scenarios' flows use 0.25)."""
 MAX_GAME = 4
 NEIGHBOUR_RADIUS = 6.0
+SOLVER_TOL = 1e-5
+SOLVER_ITERATIONS = 200
+"""Iteration cap of each game solve in the fit. At 60 (before session 12) 1-2 of the 40 games of the crowd_all fit did
+not converge near start B's end, the finite-difference gradient there was noise and B's line search failed
+(L-BFGS-B ABNORMAL) 0.012 nats above A's optimum, on a slope that falls all the way to it; at 200 they converge."""
+
+
+def _solves(fit) -> dict:
+    return {"unconverged_solves": fit.unconverged_solves, "unconverged_evaluations": fit.unconverged_evaluations,
+            "evaluations": fit.evaluations, "iterations": fit.iterations, "message": fit.message}
+
+
 START_A = np.array([0.05, 1.0, 0.5, 0.2, 0.5])
 """The first start (goal, speed, effort, proximity, ttc)."""
 START_B_FACTORS = np.array([3.0, 0.4, 2.5, 0.3, 3.0])
@@ -241,6 +253,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="games used (a seeded random subset; all: half from each data set; default 120)")
     p.add_argument("--seed", type=int, default=0, help="seed of the subset")
     p.add_argument("--max-iterations", type=int, default=40, help="L-BFGS-B iterations per fit")
+    p.add_argument("--solver-iterations", type=int, default=SOLVER_ITERATIONS,
+                   help="iteration cap of each game solve (an unconverged solve makes the objective and its "
+                        f"finite-difference gradient noise; default {SOLVER_ITERATIONS})")
     p.add_argument("--gtol", type=float, default=1e-3, help="projected gradient norm of convergence")
     p.add_argument("--solve-from-rest", action="store_true",
                    help="solve every game from rest at every evaluation (mairl.irl.fit_shared_weights "
@@ -277,14 +292,18 @@ def main(argv: list[str] | None = None) -> int:
     games = chosen
     agents = sum(g.states.shape[1] for g in games)
     print(f"{len(games)} games, {agents} walker-games ({stats})", flush=True)
-    config = IRLConfig(solver=GameSolverConfig(tol=1e-5, max_iterations=60))
+    if args.solver_iterations < 1:
+        p.error(f"argument --solver-iterations: {args.solver_iterations} must be >= 1")
+    config = IRLConfig(solver=GameSolverConfig(tol=SOLVER_TOL, max_iterations=args.solver_iterations))
 
     def fit(start, demos, label):
         t = time.perf_counter()
         r = fit_shared_weights(demos, start, config, max_iterations=args.max_iterations, gtol=args.gtol,
                                fd_step=1e-2, warm_start=not args.solve_from_rest)
         print(f"{label}: weights {np.round(r.weights, 5).tolist()} objective {r.objective:.5f} gradient norm "
-              f"{r.gradient_norm:.2e} ({r.message}; {r.iterations} it, {time.perf_counter() - t:.0f} s)", flush=True)
+              f"{r.gradient_norm:.2e} ({r.message}; {r.iterations} it, {time.perf_counter() - t:.0f} s; unconverged "
+              f"solves {r.unconverged_solves} at the end, {r.unconverged_evaluations} of {r.evaluations} "
+              "evaluations had some)", flush=True)
         return r
 
     demos = demonstrations(games, START_A, params, args.proximity_rate)
@@ -311,10 +330,11 @@ def main(argv: list[str] | None = None) -> int:
         "gradient_norm": a.gradient_norm, "converged": a.converged, "iterations": a.iterations,
         "lookahead_time_s": {"goals": tau_goals, "fitted_weights": tau_fit},
         "starts": {"A": {"start": START_A.tolist(), "weights": a.weights.tolist(), "objective": a.objective,
-                         "gradient_norm": a.gradient_norm, "converged": a.converged},
+                         "gradient_norm": a.gradient_norm, "converged": a.converged, **_solves(a)},
                    **({} if b is None else {"B": {
                        "start": (START_A * START_B_FACTORS).tolist(), "weights": b.weights.tolist(),
-                       "objective": b.objective, "gradient_norm": b.gradient_norm, "converged": b.converged}})},
+                       "objective": b.objective, "gradient_norm": b.gradient_norm, "converged": b.converged,
+                       **_solves(b)}})},
         "starts_max_relative_difference": agreement,
         "noise": {"residual_var": noise.residual_var.tolist(), "lag1_cov": noise.lag1_cov.tolist(),
                   "jitter_var_m2": noise.jitter_var.tolist(), "behaviour_var": noise.behaviour_var.tolist(),
@@ -322,6 +342,7 @@ def main(argv: list[str] | None = None) -> int:
         "population": "one shared weight vector: log_cov is 1e-4 I (no per-agent heterogeneity is fitted)",
         "fit_seconds": round(time.perf_counter() - t0, 1),
         "games_solved_from_rest": bool(args.solve_from_rest),
+        "game_solver": {"tol": SOLVER_TOL, "max_iterations": args.solver_iterations},
     }
     sim_noise = SimNoise(noise.covariance_scale, float(np.sqrt(np.mean(noise.behaviour_var))),
                          float(np.sqrt(np.mean(noise.jitter_var))), noise.dt, NOISE_CRITERION)

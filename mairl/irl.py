@@ -671,6 +671,9 @@ class SharedFit:
     iterations: optimizer iterations; evaluations: objective evaluations (each solves every game).
     message: the optimizer's message.
     history: (I+1,) objective per iteration (0 = start).
+    unconverged_solves: game solves that did not converge at ``weights`` (the last evaluation at that point).
+    unconverged_evaluations: evaluations along the whole fit in which at least one game's solve did not converge
+        (there the objective is that of unfinished solves, and its finite-difference gradient is noise).
     """
 
     weights: np.ndarray
@@ -683,6 +686,8 @@ class SharedFit:
     evaluations: int
     message: str
     history: np.ndarray
+    unconverged_solves: int = 0
+    unconverged_evaluations: int = 0
 
 
 MAX_LOG_STEP = float(np.log(10.0))
@@ -751,7 +756,7 @@ def fit_shared_weights(demos: Sequence[Demonstration], init_weights: np.ndarray,
         raise ValueError(f"fit_shared_weights: init_weights must be ({F},) positive, got {w0}")
     n_actions = sum(d.game.horizon * d.game.num_agents for d in demos)
     warm: list[np.ndarray | None] = [None] * len(demos)
-    count = {"evaluations": 0, "unconverged": 0}
+    count = {"evaluations": 0, "unconverged": 0, "unconverged_evaluations": 0}
 
     def nll(psi: np.ndarray, keep: bool = False) -> float:
         theta = np.exp(psi)
@@ -765,6 +770,7 @@ def fit_shared_weights(demos: Sequence[Demonstration], init_weights: np.ndarray,
             if keep and warm_start:
                 warm[k] = sol.controls
             total += float(action_log_likelihood(sol, d).sum())
+        count["unconverged_evaluations"] += int(unconverged > 0)
         if keep:
             count["unconverged"] = unconverged
         return -total / n_actions
@@ -788,7 +794,8 @@ def fit_shared_weights(demos: Sequence[Demonstration], init_weights: np.ndarray,
     return SharedFit(weights=np.exp(x), features=tuple(features), objective=float(f_end), gradient=g_end,
                      gradient_norm=gnorm, converged=bool(gnorm < gtol and count["unconverged"] == 0),
                      iterations=iterations, evaluations=count["evaluations"], message=message,
-                     history=np.asarray(history))
+                     history=np.asarray(history), unconverged_solves=count["unconverged"],
+                     unconverged_evaluations=count["unconverged_evaluations"])
 
 
 @dataclass(frozen=True)

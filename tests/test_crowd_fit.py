@@ -66,6 +66,21 @@ def test_a_fit_from_rest_reports_the_objective_of_its_weights_alone():
     assert np.all(np.abs(np.log(fit.weights[:3] / TRUE[:3])) < np.log(2.0))
 
 
+def test_a_fit_counts_the_game_solves_that_did_not_converge_and_is_not_converged_with_any():
+    """With each game solve capped at one iteration no solve converges: the fit says so (every evaluation had
+    unconverged solves, all 4 games at the end) and is not converged whatever its gradient test said; with the
+    normal cap every solve converges and the counts are 0."""
+    demos = _synthetic_demos()
+    start = np.array([0.05, 0.5, 0.3, 0.1])
+    capped = fit_shared_weights(demos, start, IRLConfig(solver=GameSolverConfig(tol=1e-6, max_iterations=1)),
+                                max_iterations=3, gtol=1e-4, warm_start=False)
+    assert capped.unconverged_solves == len(demos)
+    assert capped.unconverged_evaluations == capped.evaluations > 0
+    assert not capped.converged
+    fit = fit_shared_weights(demos, start, CONFIG, gtol=1e-4, warm_start=False)
+    assert fit.converged and fit.unconverged_solves == 0 and fit.unconverged_evaluations == 0
+
+
 def test_the_fit_moves_a_log_weight_by_at_most_the_step_per_run_and_still_reaches_a_distant_optimum():
     """A convex quadratic whose minimum lies 8 log-units from the start in one coordinate (and at a global bound in
     another): with steps of log 10 the runs stay each within the box of their start, at least 4 runs are needed,
