@@ -36,7 +36,7 @@ def test_companions_are_near_pairs_at_the_same_velocity_both_walking() -> None:
 def _pair(tmp_path: Path, companion_distance: float, oncoming: bool = False) -> tuple[np.ndarray, int]:
     """Two walkers 0.8 m apart sideways, both heading +x at 1.3 m/s (or the second head-on, 0.1 m sideways):
     their centre distance per tick while both are present, and the pedestrian contacts. Unscaled interaction
-    weights (crowd_all.json's fit before its interaction calibration), Nash means."""
+    weights (crowd_all.json's earlier, unconverged fit, before its interaction calibration), Nash means."""
     WeightPopulation(("goal", "speed", "effort", "proximity", "ttc"),
                      np.log([0.01092, 0.2684, 0.3621, 0.00407, 0.0861]), 1e-12 * np.eye(5)).save(tmp_path / "w.json")
     second = (PedestrianSpec(start=(8.0, 0.1), goal=(-8.0, 0.1), velocity=(-1.3, 0.0)) if oncoming

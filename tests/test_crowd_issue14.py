@@ -76,9 +76,9 @@ def test_the_crowd_draws_its_noise_at_the_weights_files_fitted_scale(tmp_path) -
 
 def test_a_seen_robot_next_to_a_full_game_is_an_obstacle(tmp_path: Path) -> None:
     """With games capped at one agent the robot is in no game; the walker still keeps off it (obstacle term). The
-    weights are crowd_all.json's fit before its interaction calibration (results/crowd_fit/crowd_all.json), so
-    that the test is about the obstacle term, not about the shipped interaction scale (with its x 0.25 the seen
-    robot is passed 0.10 m wider than an unseen one, not 0.2)."""
+    weights are crowd_all.json's earlier, unconverged fit before its interaction calibration (the first row of
+    results/crowd_fit/README.md), so that the test is about the obstacle term, not about a shipped interaction
+    scale (with that fit's x 0.25 the seen robot was passed 0.10 m wider than an unseen one, not 0.2)."""
     WeightPopulation(("goal", "speed", "effort", "proximity", "ttc"),
                      np.log([0.01092, 0.2684, 0.3621, 0.00407, 0.0861]), 1e-12 * np.eye(5)).save(tmp_path / "w.json")
     walker = PedestrianSpec(start=(-6.0, 0.0), goal=(6.0, 0.0))
