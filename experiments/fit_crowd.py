@@ -65,8 +65,8 @@ MAX_GAME = 4
 NEIGHBOUR_RADIUS = 6.0
 SOLVER_TOL = 1e-5
 SOLVER_ITERATIONS = 200
-"""Iteration cap of each game solve in the fit. At 60 (before session 12) 1-2 of the 40 games of the crowd_all fit did
-not converge near start B's end, the finite-difference gradient there was noise and B's line search failed
+"""Iteration cap of each game solve in the fit. At 60 (the earlier fixed cap) 1-2 of the 40 games of the crowd_all
+fit did not converge near start B's end, the finite-difference gradient there was noise and B's line search failed
 (L-BFGS-B ABNORMAL) 0.012 nats above A's optimum, on a slope that falls all the way to it; at 200 they converge."""
 
 
@@ -274,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
     for pkg in ("mairl", "socnav"):
         if (REPO / pkg).resolve() in out.parents:
             p.error(f"argument --out: {args.out} lies inside the {pkg} package; write elsewhere and copy it")
+    if args.solver_iterations < 1:
+        p.error(f"argument --solver-iterations: {args.solver_iterations} must be >= 1")
     if not (0.0 < args.proximity_rate < 0.5 / RADIUS):
         p.error(f"argument --proximity-rate: {args.proximity_rate:g} must lie in (0, {0.5 / RADIUS:g}) (the kernel "
                 f"(a d + 1)^-10 is singular for overlapping discs of radius {RADIUS} m beyond that)")
@@ -292,8 +294,6 @@ def main(argv: list[str] | None = None) -> int:
     games = chosen
     agents = sum(g.states.shape[1] for g in games)
     print(f"{len(games)} games, {agents} walker-games ({stats})", flush=True)
-    if args.solver_iterations < 1:
-        p.error(f"argument --solver-iterations: {args.solver_iterations} must be >= 1")
     config = IRLConfig(solver=GameSolverConfig(tol=SOLVER_TOL, max_iterations=args.solver_iterations))
 
     def fit(start, demos, label):

@@ -183,3 +183,13 @@ def test_fit_crowd_refuses_to_write_into_a_package(tmp_path, capsys, package):
         fit_crowd.main(["--dataset", "speedway", "--data-dir", str(tmp_path), "--out", str(target)])
     assert info.value.code == 2 and "--out" in capsys.readouterr().err
     assert not target.exists()
+
+
+def test_fit_crowd_refuses_a_solver_cap_below_one_before_reading_data(tmp_path, capsys):
+    """The data directory is empty: the argument error comes first, naming the argument."""
+    from experiments import fit_crowd
+
+    with pytest.raises(SystemExit) as info:
+        fit_crowd.main(["--dataset", "speedway", "--data-dir", str(tmp_path), "--solver-iterations", "0",
+                        "--out", str(tmp_path / "w.json")])
+    assert info.value.code == 2 and "--solver-iterations" in capsys.readouterr().err
